@@ -1,0 +1,44 @@
+"""Typed exceptions of the numerical core.
+
+Every exception raised on purpose by the core derives from :class:`LPVError` and from the built-in
+exception that describes its nature, so callers may catch either (``except ValueError`` works for
+bad input, ``except LPVError`` for everything the library raises deliberately).
+"""
+
+from __future__ import annotations
+
+
+class LPVError(Exception):
+    """Base class of every error raised on purpose by lpv_reduction_ros."""
+
+
+class ModelValidationError(LPVError, ValueError):
+    """A model's data is malformed: wrong shape, non-finite values, bad ranges, unknown names."""
+
+
+class IllPosedError(ModelValidationError):
+    """The LFT is not well posed: ``I - Dvw Delta`` is singular for some admissible Delta."""
+
+
+class UnstableSystemError(LPVError, ValueError):
+    """The system is not (robustly) stable, so no finite L2 bound exists."""
+
+
+class InfeasibleError(LPVError, RuntimeError):
+    """An LMI problem has no solution (the solver proved infeasibility)."""
+
+
+class SolverError(LPVError, RuntimeError):
+    """A numerical solver failed to return a usable (optimal) solution."""
+
+
+class VerificationError(LPVError, RuntimeError):
+    """A certificate returned by a solver does not pass the independent numpy check."""
+
+
+class DocumentError(LPVError, ValueError):
+    """A model document (file or message) is malformed, of an unknown version, or missing."""
+
+
+class ConfigError(LPVError, ValueError):
+    """A configuration file or option is malformed."""
