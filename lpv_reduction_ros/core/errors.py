@@ -42,3 +42,7 @@ class DocumentError(LPVError, ValueError):
 
 class ConfigError(LPVError, ValueError):
     """A configuration file or option is malformed."""
+
+
+class BagError(LPVError, ValueError):
+    """A rosbag2 bag is missing, corrupted, truncated, or lacks the topics or fields required."""
