@@ -123,6 +123,7 @@ def test_resources_find_source_tree_config():
 
     search = resources.config_search_path()
     assert search[-1] == REPO / "config"
+    assert source_config_yamls(), "config/ holds no *.yaml (the default configs are missing)"
     directory = resources.config_dir()
     assert directory.is_dir()
     assert resources.list_configs() == sorted(p.name for p in directory.glob("*.yaml"))
