@@ -46,3 +46,7 @@ class ConfigError(LPVError, ValueError):
 
 class BagError(LPVError, ValueError):
     """A rosbag2 bag is missing, corrupted, truncated, or lacks the topics or fields required."""
+
+
+class MetricsError(LPVError, ValueError):
+    """Run data cannot be scored: too short, non-finite, not a single step, or no common stamps."""
