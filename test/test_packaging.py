@@ -244,13 +244,14 @@ def test_sourced_install_uses_installed_package_and_share_config(colcon_build, t
 
 @pytest.mark.slow
 def test_colcon_test_runs_pytest(colcon_build, workspace):
-    """`colcon test` finds the [test] extra and runs pytest (one quick test selected here, so
-    the suite does not run itself recursively)."""
+    """`colcon test` finds the [test] extra and runs pytest (one quick test of this file only, so
+    the suite does not run itself recursively and other files' state does not matter)."""
     proc = run([colcon_exe(), "--log-base", workspace / "log", "test",
                 "--base-paths", workspace / "src", "--build-base", workspace / "build",
                 "--install-base", workspace / "install", "--return-code-on-test-failure",
                 "--event-handlers", "console_direct+",
-                "--pytest-args", "-k", "test_package_xml_is_valid_format3_ament_python"],
+                "--pytest-args", "test/test_packaging.py", "-p", "no:cacheprovider",
+                "-k", "test_package_xml_is_valid_format3_ament_python"],
                cwd=workspace, env=colcon_env(workspace))
     assert proc.returncode == 0, f"colcon test failed:\n{proc.stdout}"
     results = list((workspace / "build" / PKG).rglob("pytest.xml"))
