@@ -1,0 +1,502 @@
+"""Reading rosbag2 bags of the loop topics into numpy arrays (no rclpy).
+
+Bags are read with rosbags' :class:`~rosbags.highlevel.AnyReader` (MCAP and SQLite3 storage, a
+bag directory or a bare ``.mcap`` / ``.db3`` file), with the ROS 2 Jazzy typestore as the fallback
+for bags without embedded message definitions. Every way a bag can be unusable (missing, not
+closed, truncated, corrupted, lacking a topic or a signal) raises :class:`BagError` with a message
+that names the bag and the problem; no library exception escapes.
+
+All loop signals are sensor_msgs/JointState stamped with the sample time ``t_k`` (see
+docs/architecture.md); :func:`load_loop_run` pairs measurement, control, reference and scheduling
+samples by that stamp.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BagError
+
+__all__ = [
+    "JOINT_STATE",
+    "STRING",
+    "LOOP_TOPICS",
+    "DOCUMENT_TOPICS",
+    "JointStateSeries",
+    "BagInfo",
+    "BagContents",
+    "LoopRun",
+    "read_bag",
+    "load_loop_run",
+    "loop_run_from_trace",
+]
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+STRING = "std_msgs/msg/String"
+
+#: Loop topics by role (docs/architecture.md).
+LOOP_TOPICS: Mapping[str, str] = {
+    "measurement": "/lpv/measurement",
+    "control": "/lpv/control",
+    "scheduling": "/lpv/scheduling",
+    "reference": "/lpv/reference",
+    "state": "/lpv/state",
+}
+#: Latched JSON documents (std_msgs/String).
+DOCUMENT_TOPICS: tuple[str, ...] = ("/lpv/controller", "/lpv/design_model", "/lpv/bounds")
+
+_FIELDS = ("position", "velocity", "effort")
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class JointStateSeries:
+    """The messages of one sensor_msgs/JointState topic, ordered by header stamp.
+
+    Attributes
+    ----------
+    topic : str
+        Topic name.
+    names : tuple of str
+        Joint names (the same in every message).
+    stamps_ns : ndarray of int64, shape (N,)
+        Header stamps in nanoseconds, strictly increasing.
+    log_times_ns : ndarray of int64, shape (N,)
+        Bag (receive) timestamps of the same messages.
+    position, velocity, effort : ndarray, shape (N, len(names)) or (N, 0)
+        The arrays of every message; a field empty in every message has zero columns.
+    """
+
+    topic: str
+    names: tuple[str, ...]
+    stamps_ns: np.ndarray
+    log_times_ns: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+    @property
+    def t(self) -> np.ndarray:
+        """Header stamps in seconds."""
+        return self.stamps_ns / 1e9
+
+    def column(self, field_name: str, name: str | None = None) -> np.ndarray:
+        """One joint's values of ``field_name`` ("position", "velocity" or "effort").
+
+        Parameters
+        ----------
+        field_name : str
+            Which array of the message.
+        name : str, optional
+            Joint name; may be omitted when the topic has exactly one joint.
+
+        Raises
+        ------
+        BagError
+            If the field is empty on this topic or the joint is not there.
+        """
+        if field_name not in _FIELDS:
+            raise BagError(f"{self.topic}: unknown JointState field {field_name!r}")
+        values = getattr(self, field_name)
+        if values.shape[1] == 0:
+            raise BagError(f"{self.topic}: the messages carry no {field_name} values")
+        if name is None:
+            if len(self.names) != 1:
+                raise BagError(f"{self.topic}: has joints {list(self.names)}, name the one to use")
+            return values[:, 0]
+        if name not in self.names:
+            if len(self.names) == 1:
+                # Another tool may name the single signal differently; one joint is unambiguous.
+                return values[:, 0]
+            raise BagError(f"{self.topic}: no joint {name!r} (joints: {list(self.names)})")
+        return values[:, self.names.index(name)]
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What a bag holds (from its metadata and from what was actually read).
+
+    Attributes
+    ----------
+    path : str
+        The bag as given.
+    storage : str
+        "mcap" or "sqlite3".
+    types : dict
+        Topic -> message type.
+    message_counts : dict
+        Topic -> number of messages read.
+    start_ns, end_ns : int
+        First and last bag timestamp (0 for an empty bag).
+    """
+
+    path: str
+    storage: str
+    types: dict
+    message_counts: dict
+    start_ns: int
+    end_ns: int
+
+
+@dataclass(frozen=True, eq=False)
+class BagContents:
+    """Decoded contents of a bag: JointState topics as arrays, String topics as texts."""
+
+    info: BagInfo
+    joint_states: dict = field(default_factory=dict)
+    strings: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class LoopRun:
+    """One closed-loop run on common sample stamps.
+
+    Attributes
+    ----------
+    label : str
+        Name of the run in tables and plots.
+    source : str
+        Where it came from (bag path or trace file).
+    t : ndarray, shape (N,)
+        Sample times in seconds.
+    y, u, r : ndarray, shape (N,)
+        Output, control and reference at those times.
+    rho : ndarray, shape (N, p)
+        Scheduling parameters (p = 0 when the run has none recorded).
+    rho_names : tuple of str
+        Names of the columns of ``rho``.
+    """
+
+    label: str
+    source: str
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    r: np.ndarray
+    rho: np.ndarray
+    rho_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = self.t.shape[0]
+        for name in ("y", "u", "r"):
+            if getattr(self, name).shape != (n,):
+                raise BagError(f"run {self.label!r}: {name} has shape {getattr(self, name).shape}, expected ({n},)")
+        if self.rho.ndim != 2 or self.rho.shape[0] != n or self.rho.shape[1] != len(self.rho_names):
+            raise BagError(f"run {self.label!r}: rho has shape {self.rho.shape}, expected ({n}, {len(self.rho_names)})")
+
+    @property
+    def e(self) -> np.ndarray:
+        """Tracking error ``r - y``."""
+        return self.r - self.y
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading
+
+
+def _storage_of(path: Path) -> str:
+    if path.is_file():
+        suffix = path.suffix
+    else:
+        suffixes = {p.suffix for p in path.iterdir() if p.suffix in (".mcap", ".db3")}
+        suffix = suffixes.pop() if len(suffixes) == 1 else ""
+    return {".mcap": "mcap", ".db3": "sqlite3"}.get(suffix, "unknown")
+
+
+def _explain(path: Path, err: Exception) -> str:
+    """A one-line reason for a failure of rosbags, with the likely cause where it is known."""
+    text = str(err) or type(err).__name__
+    if isinstance(err, FileNotFoundError) and "metadata" in text:
+        return ("metadata.yaml is missing: the bag was never closed (was the recorder killed "
+                "instead of stopped with SIGINT/SIGTERM?) or it is not a rosbag2 directory")
+    if "end magic" in text or "footer" in text.lower():
+        return f"the MCAP file is truncated or was not closed (no valid footer: {text})"
+    if "malformed" in text or "not a database" in text:
+        return f"the SQLite3 file is truncated or corrupted ({text})"
+    return f"unreadable ({type(err).__name__}: {text})"
+
+
+def _stamp_ns(msg, topic: str, index: int) -> int:
+    stamp = msg.header.stamp
+    sec, nsec = int(stamp.sec), int(stamp.nanosec)
+    if not 0 <= nsec < 1_000_000_000:
+        raise BagError(f"{topic}: message {index} has an invalid stamp ({sec} s, {nsec} ns)")
+    return sec * 1_000_000_000 + nsec
+
+
+def _series(topic: str, rows: list) -> JointStateSeries:
+    """Build a series from (log_time, stamp, names, position, velocity, effort) rows."""
+    names = rows[0][2]
+    for i, row in enumerate(rows):
+        if row[2] != names:
+            raise BagError(f"{topic}: message {i} has joints {list(row[2])}, the first had {list(names)}")
+    arrays = {}
+    for j, fname in enumerate(_FIELDS):
+        lengths = {len(row[3 + j]) for row in rows}
+        if lengths == {0}:
+            arrays[fname] = np.zeros((len(rows), 0))
+            continue
+        if lengths != {len(names)}:
+            raise BagError(f"{topic}: {fname} lengths {sorted(lengths)} do not match the {len(names)} joints "
+                           f"in every message")
+        arrays[fname] = np.array([row[3 + j] for row in rows], dtype=float).reshape(len(rows), len(names))
+    log_times = np.array([row[0] for row in rows], dtype=np.int64)
+    stamps = np.array([row[1] for row in rows], dtype=np.int64)
+    order = np.argsort(stamps, kind="stable")
+    stamps, log_times = stamps[order], log_times[order]
+    arrays = {k: v[order] for k, v in arrays.items()}
+    # A stamp received twice with the same values is one sample sent twice (a restart or a
+    # re-publication); with different values the data are ambiguous and no alignment is right.
+    dup = np.flatnonzero(np.diff(stamps) == 0)
+    if dup.size:
+        for k in dup:
+            if any(not np.array_equal(arrays[f][k], arrays[f][k + 1], equal_nan=True) for f in _FIELDS):
+                raise BagError(f"{topic}: two messages with stamp {stamps[k] / 1e9!r} s carry different values")
+        keep = np.ones(stamps.shape[0], dtype=bool)
+        keep[dup + 1] = False
+        stamps, log_times = stamps[keep], log_times[keep]
+        arrays = {k: v[keep] for k, v in arrays.items()}
+    return JointStateSeries(topic=topic, names=tuple(names), stamps_ns=_readonly(stamps),
+                            log_times_ns=_readonly(log_times), position=_readonly(arrays["position"]),
+                            velocity=_readonly(arrays["velocity"]), effort=_readonly(arrays["effort"]))
+
+
+def read_bag(path, *, topics: Sequence[str] | None = None, require: Sequence[str] = ()) -> BagContents:
+    """Read a rosbag2 bag and decode its JointState and String topics.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A bag directory (with metadata.yaml) or a bare ``.mcap`` / ``.db3`` file.
+    topics : sequence of str, optional
+        Only these topics are decoded (default: every JointState and String topic).
+    require : sequence of str
+        Topics that must be present with at least one message.
+
+    Returns
+    -------
+    BagContents
+
+    Raises
+    ------
+    BagError
+        If the bag is missing, not closed, truncated or corrupted, a message cannot be decoded,
+        a required topic is absent or empty, or a JointState topic is inconsistent.
+    """
+    # rosbags is imported here so that importing the core does not pay for it.
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f"{path}: no such bag")
+    if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap")) and not any(p.glob("*.db3")):
+        raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml and no .mcap/.db3 file)")
+    wanted = None if topics is None else set(topics)
+    rows: dict[str, list] = {}
+    strings: dict[str, list[str]] = {}
+    types: dict[str, str] = {}
+    counts: dict[str, int] = {}
+    expected: dict[str, int] = {}
+    start_ns, end_ns = 0, 0
+    try:
+        with AnyReader([p], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            for conn in reader.connections:
+                types[conn.topic] = conn.msgtype
+                counts.setdefault(conn.topic, 0)
+            selected = [c for c in reader.connections
+                        if c.msgtype in (JOINT_STATE, STRING) and (wanted is None or c.topic in wanted)]
+            if reader.message_count:
+                start_ns, end_ns = int(reader.start_time), int(reader.end_time) - 1
+            for conn in selected:
+                expected[conn.topic] = expected.get(conn.topic, 0) + int(conn.msgcount)
+            for conn, log_time, raw in reader.messages(connections=selected):
+                index = counts[conn.topic]
+                counts[conn.topic] = index + 1
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as err:  # rosbags raises several types for bad CDR
+                    raise BagError(f"{path}: {conn.topic}: message {index} cannot be decoded ({err})") from None
+                if conn.msgtype == STRING:
+                    strings.setdefault(conn.topic, []).append(str(msg.data))
+                else:
+                    rows.setdefault(conn.topic, []).append((
+                        int(log_time), _stamp_ns(msg, conn.topic, index), tuple(msg.name),
+                        np.asarray(msg.position, dtype=float), np.asarray(msg.velocity, dtype=float),
+                        np.asarray(msg.effort, dtype=float)))
+    except BagError:
+        raise
+    except Exception as err:  # noqa: BLE001 - rosbags, apsw, zstd and struct all raise their own types
+        raise BagError(f"{path}: {_explain(p, err)}") from None
+    for topic, n_expected in expected.items():
+        if counts.get(topic, 0) < n_expected:
+            raise BagError(f"{path}: truncated or corrupted: {topic} has {counts.get(topic, 0)} readable messages, "
+                           f"the index lists {n_expected}")
+    missing = [t for t in require if counts.get(t, 0) == 0]
+    if missing:
+        present = {t: counts[t] for t in sorted(counts)}
+        raise BagError(f"{path}: required topic(s) {missing} missing or empty (topics: {present})")
+    info = BagInfo(path=str(path), storage=_storage_of(p), types=types, message_counts=counts,
+                   start_ns=start_ns, end_ns=end_ns)
+    series = {topic: _series(topic, topic_rows) for topic, topic_rows in rows.items()}
+    return BagContents(info=info, joint_states=series, strings={k: tuple(v) for k, v in strings.items()})
+
+
+# ------------------------------------------------------------------------------------------------
+# Loop runs
+
+
+def load_loop_run(path, *, label: str | None = None, topics: Mapping[str, str] | None = None,
+                  output_name: str = "y", control_name: str = "F_u", reference_name: str = "r") -> LoopRun:
+    """A closed-loop run from a bag: y, u, r (and rho if recorded) on their common stamps.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag.
+    label : str, optional
+        Name of the run (default: the bag's file name).
+    topics : mapping, optional
+        Overrides of :data:`LOOP_TOPICS` by role ("measurement", "control", "reference",
+        "scheduling").
+    output_name, control_name, reference_name : str
+        Joint names of y (measurement position), u (control effort) and r (reference position).
+
+    Returns
+    -------
+    LoopRun
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read, lacks measurement, control or reference, or the three share no
+        stamp.
+    """
+    roles = dict(LOOP_TOPICS)
+    if topics:
+        unknown = set(topics) - set(roles)
+        if unknown:
+            raise BagError(f"topics: unknown role(s) {sorted(unknown)}; roles are {sorted(roles)}")
+        roles.update(topics)
+    need = [roles["measurement"], roles["control"], roles["reference"]]
+    contents = read_bag(path, topics=[*need, roles["scheduling"]], require=need)
+    for topic in need:
+        if topic not in contents.joint_states:
+            raise BagError(f"{path}: {topic} is of type {contents.info.types.get(topic)}, expected {JOINT_STATE}")
+    meas = contents.joint_states[roles["measurement"]]
+    ctrl = contents.joint_states[roles["control"]]
+    ref = contents.joint_states[roles["reference"]]
+    sched = contents.joint_states.get(roles["scheduling"])
+    y_all = meas.column("position", output_name)
+    u_all = ctrl.column("effort", control_name)
+    r_all = ref.column("position", reference_name)
+
+    # Samples are paired by exact stamp: every node stamps sample k with the same t_k.
+    common = np.intersect1d(np.intersect1d(meas.stamps_ns, ctrl.stamps_ns), ref.stamps_ns)
+    if sched is not None and len(sched):
+        with_rho = np.intersect1d(common, sched.stamps_ns)
+        # A scheduling topic that shares no stamp is ignored rather than emptying the run.
+        if with_rho.size:
+            common = with_rho
+        else:
+            sched = None
+    if common.size == 0:
+        raise BagError(f"{path}: measurement, control and reference share no stamp")
+
+    def pick(series: JointStateSeries, values: np.ndarray) -> np.ndarray:
+        return values[np.searchsorted(series.stamps_ns, common)]
+
+    if sched is not None and len(sched) and sched.position.shape[1]:
+        rho = pick(sched, sched.position)
+        rho_names = sched.names
+    else:
+        rho = np.zeros((common.size, 0))
+        rho_names = ()
+    run = LoopRun(label=label if label is not None else Path(path).name, source=str(path),
+                  t=_readonly(common / 1e9), y=_readonly(pick(meas, y_all)), u=_readonly(pick(ctrl, u_all)),
+                  r=_readonly(pick(ref, r_all)), rho=_readonly(np.ascontiguousarray(rho)), rho_names=tuple(rho_names))
+    for name in ("y", "u", "r"):
+        values = getattr(run, name)
+        if not np.all(np.isfinite(values)):
+            k = int(np.flatnonzero(~np.isfinite(values))[0])
+            raise BagError(f"{path}: {name} is not finite at t = {run.t[k]!r} s")
+    return run
+
+
+def _trace_array(data: Mapping, key: str, source: str) -> np.ndarray:
+    if key not in data:
+        raise BagError(f"{source}: trace has no {key!r} (keys: {sorted(data)})")
+    try:
+        arr = np.asarray(data[key], dtype=float)
+    except (TypeError, ValueError) as err:
+        raise BagError(f"{source}: trace {key!r} is not numeric ({err})") from None
+    if not np.all(np.isfinite(arr)):
+        raise BagError(f"{source}: trace {key!r} has non-finite values")
+    return arr
+
+
+def loop_run_from_trace(data: Mapping, *, label: str, source: str) -> LoopRun:
+    """A run from an offline simulation trace (``LoopTrace.to_dict()`` of core/simulation.py).
+
+    Parameters
+    ----------
+    data : mapping
+        Holds ``t`` (N,), ``y`` and ``u`` (N,) or (N, 1), ``r`` (N,) or (N, 1), and optionally
+        ``rho`` (N, p) or (N,), and ``parameter_names`` (p names). A mapping with the trace under
+        the key ``"trace"`` is accepted too.
+    label, source : str
+        Name of the run and where it came from (for messages).
+
+    Returns
+    -------
+    LoopRun
+
+    Raises
+    ------
+    BagError
+        If a signal is missing, non-numeric, non-finite or of the wrong length.
+    """
+    if not isinstance(data, Mapping):
+        raise BagError(f"{source}: a simulation trace must be a JSON object")
+    if "t" not in data and isinstance(data.get("trace"), Mapping):
+        data = data["trace"]
+    t = _trace_array(data, "t", source).reshape(-1)
+    n = t.shape[0]
+    if n == 0 or np.any(np.diff(t) <= 0.0):
+        raise BagError(f"{source}: trace 't' must be non-empty and strictly increasing")
+
+    def signal(key: str) -> np.ndarray:
+        arr = _trace_array(data, key, source)
+        if arr.ndim == 2 and arr.shape[0] == n and arr.shape[1] >= 1:
+            arr = arr[:, 0]  # the paper loop is SISO: first (only) channel
+        if arr.shape != (n,):
+            raise BagError(f"{source}: trace {key!r} has shape {arr.shape}, expected ({n},) like 't'")
+        return arr
+
+    y, u, r = signal("y"), signal("u"), signal("r")
+    if "rho" in data:
+        rho = _trace_array(data, "rho", source)
+        rho = rho.reshape(n, 1) if rho.ndim == 1 and rho.shape[0] == n else rho
+        if rho.ndim != 2 or rho.shape[0] != n:
+            raise BagError(f"{source}: trace 'rho' has shape {rho.shape}, expected ({n}, p)")
+    else:
+        rho = np.zeros((n, 0))
+    names = data.get("parameter_names")
+    if names is None:
+        names = [f"rho_{i + 1}" for i in range(rho.shape[1])]
+    if not (isinstance(names, Sequence) and len(names) == rho.shape[1] and all(isinstance(x, str) for x in names)):
+        raise BagError(f"{source}: 'parameter_names' must be {rho.shape[1]} strings")
+    return LoopRun(label=label, source=source, t=_readonly(t.copy()), y=_readonly(y.copy()), u=_readonly(u.copy()),
+                   r=_readonly(r.copy()), rho=_readonly(np.ascontiguousarray(rho, dtype=float)), rho_names=tuple(names))
+
