@@ -310,20 +310,25 @@ def _solve_sdp(sys: LFTSystem, *, solver: str, eps: float, solver_options: dict 
     cons += [Dj >> eps * np.eye(r) for Dj, r in zip(Ds, sizes)]
     prob = cp.Problem(cp.Minimize(gam), cons)
     opts = dict(solver_options or {})
+    if solver not in ("clarabel", "scs"):
+        raise ModelValidationError(f"solver: unknown solver {solver!r} (use 'clarabel' or 'scs')")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        if solver == "clarabel":
-            opts.setdefault("tol_gap_abs", 1e-9)
-            opts.setdefault("tol_gap_rel", 1e-9)
-            opts.setdefault("tol_feas", 1e-9)
-            opts.setdefault("max_iter", 200)
-            prob.solve(solver=cp.CLARABEL, **opts)
-        elif solver == "scs":
-            opts.setdefault("eps", 1e-8)
-            opts.setdefault("max_iters", 100000)
-            prob.solve(solver=cp.SCS, **opts)
-        else:
-            raise ModelValidationError(f"solver: unknown solver {solver!r} (use 'clarabel' or 'scs')")
+        try:
+            if solver == "clarabel":
+                opts.setdefault("tol_gap_abs", 1e-9)
+                opts.setdefault("tol_gap_rel", 1e-9)
+                opts.setdefault("tol_feas", 1e-9)
+                opts.setdefault("max_iter", 200)
+                prob.solve(solver=cp.CLARABEL, **opts)
+            else:
+                opts.setdefault("eps", 1e-8)
+                opts.setdefault("max_iters", 100000)
+                prob.solve(solver=cp.SCS, **opts)
+        except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
+            # cvxpy reports a solver crash as cvxpy.error.SolverError; SCS raises a bare ValueError
+            # when it cannot even set the problem up. Both mean "no solution", not bad input.
+            raise SolverError(f"certified bound: solver {solver} failed ({exc})") from exc
     stats = prob.solver_stats
     status = prob.status
     if status in ("infeasible", "infeasible_inaccurate"):
@@ -401,16 +406,19 @@ def certified_l2_bound(sys: LFTSystem, *, solver: str = "clarabel", eps: float =
     scaling = _Scaling(T=np.eye(msys.nx), S=[np.eye(b.size) for b in msys.blocks])
     errors: list[str] = []
     passes = 0
+    proved_infeasible = False
     for name in solvers:
         sc = scaling
+        eps_pass = eps
         for _ in range(max_passes):
             passes += 1
             work = _apply_scaling(msys, sc)
             try:
-                cert_s, stats = _solve_sdp(work, solver=name, eps=eps, solver_options=solver_options)
+                cert_s, stats = _solve_sdp(work, solver=name, eps=eps_pass, solver_options=solver_options)
             except (SolverError, InfeasibleError) as exc:
                 # no solution to rescale with: go on with the next solver
                 errors.append(f"{name}: {exc}")
+                proved_infeasible = proved_infeasible or isinstance(exc, InfeasibleError)
                 break
             try:
                 gamma, lam = verify_certificate(work, cert_s, gamma_hint=max(stats.objective, 1e-12) * 1.001, margin=margin)
@@ -427,12 +435,19 @@ def certified_l2_bound(sys: LFTSystem, *, solver: str = "clarabel", eps: float =
                 errors.append(f"{name} pass {passes}: status {stats.status}, certificate did not verify")
             else:
                 errors.append(f"{name} pass {passes}: status {stats.status} (not optimal)")
+            # The solver meets LMI <= -eps I only to its tolerance, while the check asks for a margin
+            # relative to ||LMI||; when ||LMI|| >> 1 an optimum that is tight in gamma-independent
+            # directions (several parameter blocks) can never verify. Ask for more strictness next
+            # pass (the bound grows by O(eps) only).
+            F0_f, E_f = _lmi_parts(work, 0.5 * (cert_s.X + cert_s.X.T), cert_s.D_matrix(), cert_s.G_matrix())
+            eps_pass = max(10.0 * eps_pass, 10.0 * margin * _lmi_scale(F0_f, E_f, max(stats.objective, 0.0)))
             # rescale with the (possibly inaccurate) solution and solve again
             Xw = cert_s.X
             Tw = np.linalg.inv(_psd_sqrt(Xw))
             Sw = [_psd_sqrt(Dj) for Dj in cert_s.D]
             sc = _Scaling(T=sc.T @ Tw, S=[Sj_new @ Sj for Sj_new, Sj in zip(Sw, sc.S)])
-    if any("infeasible" in e for e in errors) and all(("infeasible" in e) or ("did not verify" in e) for e in errors):
+    if proved_infeasible:
+        # a solver's proof of infeasibility stands even if the fallback solver merely failed
         raise InfeasibleError("certified bound: " + "; ".join(errors))
     raise SolverError("certified bound: no verified certificate: " + "; ".join(errors))
 

@@ -432,7 +432,7 @@ class LFTSystem:
             s = np.linalg.svd(M, compute_uv=False)
             if s[-1] <= 1e-10 * max(1.0, s[0]):
                 raise IllPosedError(
-                    f"LFT is ill posed: I - Dvw*Delta is singular at delta={list(np.round(d, 6))} "
+                    f"LFT is ill posed: I - Dvw*Delta is singular at delta={np.round(np.asarray(d, dtype=float), 6).tolist()} "
                     f"(smallest singular value {s[-1]:.3e})"
                 )
 
