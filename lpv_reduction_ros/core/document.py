@@ -220,6 +220,7 @@ def system_from_dict(data: Any) -> SystemDocument:
     prov = data.get("provenance", {})
     if not isinstance(prov, dict):
         raise DocumentError("provenance: expected a JSON object")
+    prov = _jsonable(prov, "provenance")  # rejects non-finite numbers, naming where they are
     signals = data.get("signals", {})
     if not isinstance(signals, dict):
         raise DocumentError("signals: expected a JSON object")
@@ -248,8 +249,10 @@ def dumps_system(system: LFTSystem, *, kind: str = "plant", name: str = "", prov
                                  input_names=input_names, output_names=output_names), indent=indent)
 
 
-def _reject_constant(token: str):
-    raise DocumentError(f"document: non-finite number {token} is not allowed")
+def _parse_constant(token: str) -> float:
+    # NaN / Infinity are not JSON, but Python's parser accepts them; read them as floats so that
+    # the field checks below reject them with the field's name (as they do for 1e999 -> inf).
+    return float(token)
 
 
 def loads_system(text: str | bytes) -> SystemDocument:
@@ -262,7 +265,7 @@ def loads_system(text: str | bytes) -> SystemDocument:
     if not isinstance(text, str):
         raise DocumentError(f"document: expected text, got {type(text).__name__}")
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
+        data = json.loads(text, parse_constant=_parse_constant)
     except json.JSONDecodeError as exc:
         raise DocumentError(f"document: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
     return system_from_dict(data)
