@@ -17,6 +17,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Sequence
@@ -28,7 +29,7 @@ from ..core.document import load_system
 from ..core.errors import ConfigError
 from ..core.lft import LFTSystem
 from .cli_common import (ArgumentParser, add_benchmark_options, benchmark_options_given, benchmark_spec_from_args,
-                         dumps_json, run_cli, write_json)
+                         dumps_json, run_cli, stdout_to_stderr, write_json)
 
 __all__ = ["main", "build_parser", "lmi_dimensions", "analyse_system", "format_report"]
 
@@ -167,8 +168,9 @@ def _main(argv: Sequence[str] | None) -> int:
         model = {"source": "benchmark", "file": None, "kind": "plant", "name": "mass_spring_damper",
                  "benchmark": spec.to_dict()}
     t_model = time.perf_counter() - t0
-    result = analyse_system(system, solver=args.solver, margin=args.margin, grid_points=args.grid_points,
-                            max_grid_points=args.max_grid_points)
+    with stdout_to_stderr() if args.json else contextlib.nullcontext():
+        result = analyse_system(system, solver=args.solver, margin=args.margin, grid_points=args.grid_points,
+                                max_grid_points=args.max_grid_points)
     result["timings"] = {"build_model": t_model, **result["timings"], "total": time.perf_counter() - t0}
     report = {"tool": PROG, "version": __version__, "model": {**model, **_describe_model(system)}, **result}
     text = dumps_json(report)

@@ -9,7 +9,9 @@ exceptions (bugs) are not caught, so they keep their traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -31,6 +33,7 @@ __all__ = [
     "benchmark_spec_from_args",
     "dumps_json",
     "write_json",
+    "stdout_to_stderr",
 ]
 
 EXIT_OK = 0
@@ -144,3 +147,25 @@ def dumps_json(obj) -> str:
 def write_json(path: str | Path, obj) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically (no partial file is ever visible)."""
     return atomic_write_text(path, dumps_json(obj) + "\n")
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Within the block, send everything written to file descriptor 1 to stderr.
+
+    Used while computing a result that is printed as JSON: some solvers (SCS) print from C code
+    straight to file descriptor 1, which would corrupt the JSON on stdout.
+    """
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1 (detached process): nothing to protect
+        yield
+        return
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
