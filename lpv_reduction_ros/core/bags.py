@@ -453,7 +453,7 @@ def loop_run_from_trace(data: Mapping, *, label: str, source: str) -> LoopRun:
     ----------
     data : mapping
         Holds ``t`` (N,), ``y`` and ``u`` (N,) or (N, 1), ``r`` (N,) or (N, 1), and optionally
-        ``rho`` (N, p) or (N,), and ``parameter_names`` (p names). A mapping with the trace under
+        ``rho`` (N, p) or (N,), and ``names`` or ``parameter_names`` (p scheduling names). A mapping with the trace under
         the key ``"trace"`` is accepted too.
     label, source : str
         Name of the run and where it came from (for messages).
@@ -492,7 +492,8 @@ def loop_run_from_trace(data: Mapping, *, label: str, source: str) -> LoopRun:
             raise BagError(f"{source}: trace 'rho' has shape {rho.shape}, expected ({n}, p)")
     else:
         rho = np.zeros((n, 0))
-    names = data.get("parameter_names")
+    # LoopTrace.to_dict() calls the scheduling names "names"; "parameter_names" is accepted too.
+    names = data.get("parameter_names", data.get("names"))
     if names is None:
         names = [f"rho_{i + 1}" for i in range(rho.shape[1])]
     if not (isinstance(names, Sequence) and len(names) == rho.shape[1] and all(isinstance(x, str) for x in names)):

@@ -1,0 +1,351 @@
+"""Recorder: writes the loop topics to a rosbag2 bag (MCAP or SQLite3) with rosbags.
+
+There is no rosbag2 on these machines (ros2-here.md), so this node is the package's recorder.
+
+* Subscriptions take the raw CDR bytes (``raw=True``) and those bytes go into the bag unchanged;
+  nothing is decoded, so a malformed message can never stop the recorder.
+* Every subscription is RELIABLE with a deep queue (``queue_depth`` >= 1000): with depth 10 a
+  Python recorder lost 15 of 50 messages, with 1000 none (ros2-here.md). The latched documents
+  (``/lpv/controller``, ``/lpv/design_model``, ``/lpv/bounds``) are subscribed TRANSIENT_LOCAL, so a
+  recorder started after their publisher still records them.
+* Callbacks only stamp the message with the receive time and put it on an unbounded thread-safe
+  queue; a writer thread owns the rosbags Writer. The executor therefore never waits for the disk.
+* The message definitions and RIHS01 type hashes come from rosbags' Jazzy typestore, which
+  matches what rclpy reports on the wire (ros2-here.md), so rosbag2 tools accept the bag.
+* SIGINT or SIGTERM stops the executor, the queue is drained, the bag is closed (MCAP summary and
+  footer, metadata.yaml), per-topic counts are logged, and the process exits 0. A bag that was never
+  closed (the recorder was killed with SIGKILL) has no metadata.yaml, and
+  :func:`lpv_reduction_ros.core.bags.read_bag` says so instead of returning partial data.
+
+Parameters: ``output`` (bag directory, must not exist), ``topics`` (names; ``name:pkg/msg/Type``
+for a topic outside the loop table), ``latched_topics``, ``storage`` (``mcap`` | ``sqlite3``),
+``queue_depth``, ``status_period``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..core.bags import DOCUMENT_TOPICS, JOINT_STATE, LOOP_TOPICS, STRING
+from ..core.errors import ConfigError
+from .common import declare
+
+NODE_NAME = "recorder_node"
+
+#: Topic -> message type of the loop (docs/architecture.md).
+KNOWN_TYPES: dict[str, str] = {**{t: JOINT_STATE for t in LOOP_TOPICS.values()}, **{t: STRING for t in DOCUMENT_TOPICS}}
+DEFAULT_TOPICS: tuple[str, ...] = (*LOOP_TOPICS.values(), *DOCUMENT_TOPICS)
+STORAGES = ("mcap", "sqlite3")
+MIN_QUEUE_DEPTH = 1000
+
+# rosbag2's spelling of an infinite duration in offered_qos_profiles.
+_INFINITE = (9223372036, 854775807)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A recorded topic: name, message type ("pkg/msg/Type"), and whether it is latched."""
+
+    name: str
+    msgtype: str
+    latched: bool
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Validated recorder settings (see the module docstring)."""
+
+    output: str
+    topics: tuple[TopicSpec, ...]
+    storage: str
+    queue_depth: int
+    status_period: float
+
+    def __post_init__(self) -> None:
+        if not self.output:
+            raise ConfigError("output: the bag path is required (e.g. -p output:=/tmp/run1)")
+        if Path(self.output).exists():
+            raise ConfigError(f"output: {self.output} exists already; the recorder never overwrites a bag")
+        if not Path(self.output).absolute().parent.is_dir():
+            raise ConfigError(f"output: the parent directory of {self.output} does not exist")
+        if self.storage not in STORAGES:
+            raise ConfigError(f"storage: must be one of {list(STORAGES)}, got {self.storage!r}")
+        if not self.topics:
+            raise ConfigError("topics: at least one topic is needed")
+        names = [t.name for t in self.topics]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"topics: listed twice: {sorted({n for n in names if names.count(n) > 1})}")
+        if self.queue_depth < MIN_QUEUE_DEPTH:
+            raise ConfigError(f"queue_depth: must be >= {MIN_QUEUE_DEPTH} (a shallow queue loses messages)")
+
+
+def parse_topics(entries: Sequence[str], latched: Sequence[str]) -> tuple[TopicSpec, ...]:
+    """Topic specs from ``topics`` entries (``name`` or ``name:pkg/msg/Type``).
+
+    Raises
+    ------
+    ConfigError
+        For an entry without a type whose topic is not in the loop table, or a malformed one.
+    """
+    specs = []
+    for entry in entries:
+        name, sep, msgtype = str(entry).strip().partition(":")
+        name, msgtype = name.strip(), msgtype.strip()
+        if not name.startswith("/") or not name[1:]:
+            raise ConfigError(f"topics: {entry!r} is not an absolute topic name")
+        if not sep:
+            if name not in KNOWN_TYPES:
+                raise ConfigError(f"topics: {name!r} is not a loop topic; give its type as '{name}:pkg/msg/Type'")
+            msgtype = KNOWN_TYPES[name]
+        if msgtype.count("/") != 2 or not all(msgtype.split("/")):
+            raise ConfigError(f"topics: {entry!r}: the type must look like pkg/msg/Type")
+        specs.append(TopicSpec(name=name, msgtype=msgtype, latched=name in set(latched)))
+    return tuple(specs)
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``pkg/msg/Type``."""
+    pkg, kind, cls = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), cls)
+    except (ImportError, AttributeError) as err:
+        raise ConfigError(f"topics: message type {msgtype} is not installed ({err})") from None
+
+
+def subscription_qos(spec: TopicSpec, depth: int) -> QoSProfile:
+    """RELIABLE with a deep queue; TRANSIENT_LOCAL for latched documents (else VOLATILE)."""
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.latched else DurabilityPolicy.VOLATILE)
+
+
+def offered_qos(spec: TopicSpec):
+    """The publisher QoS of the topic table, stored in the bag for replay (rosbags Qos)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    inf = QosTime(*_INFINITE)
+    return Qos(history=QosHistory.KEEP_LAST, depth=1 if spec.latched else 10, reliability=QosReliability.RELIABLE,
+               durability=QosDurability.TRANSIENT_LOCAL if spec.latched else QosDurability.VOLATILE,
+               deadline=inf, lifespan=inf, liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=inf,
+               avoid_ros_namespace_conventions=False)
+
+
+class BagWriterThread:
+    """Owns a rosbags Writer; messages arrive through an unbounded queue from any thread.
+
+    Parameters
+    ----------
+    config : RecorderConfig
+        Where and how to write.
+    logger
+        An rclpy logger (for the one error message if the disk fails).
+    """
+
+    _STOP = object()
+
+    def __init__(self, config: RecorderConfig, logger) -> None:
+        self._config = config
+        self._logger = logger
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.received = {spec.name: 0 for spec in config.topics}
+        self.written = {spec.name: 0 for spec in config.topics}
+        self.error: str = ""
+        self._setup_error: BaseException | None = None
+        self._ready = threading.Event()
+        # The thread creates, fills and closes the Writer itself: SQLite3 connections may only be
+        # used by the thread that opened them.
+        self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
+        self._thread.start()
+        self._ready.wait()
+        if self._setup_error is not None:
+            self._thread.join()
+            raise self._setup_error
+
+    def _open(self):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.errors import WriterError
+        from rosbags.typesys import Stores, get_typestore
+
+        config = self._config
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        for spec in config.topics:
+            if spec.msgtype not in typestore.fielddefs:
+                raise ConfigError(f"topics: {spec.msgtype} is not in the ROS 2 Jazzy typestore of rosbags")
+        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[config.storage]
+        writer = Writer(Path(config.output), version=9, storage_plugin=plugin)
+        try:
+            writer.open()
+        except (WriterError, OSError) as err:
+            raise ConfigError(f"output: cannot create the bag: {err}") from None
+        connections = {}
+        for spec in config.topics:
+            connections[spec.name] = writer.add_connection(
+                spec.name, spec.msgtype, typestore=typestore, offered_qos_profiles=[offered_qos(spec)])
+        return writer, connections
+
+    def put(self, topic: str, timestamp_ns: int, data: bytes) -> None:
+        """Queue one message (called from executor callbacks; never blocks)."""
+        self.received[topic] += 1
+        self._queue.put((topic, timestamp_ns, data))
+
+    @property
+    def pending(self) -> int:
+        """Messages queued but not yet written."""
+        return self._queue.qsize()
+
+    def _run(self) -> None:
+        try:
+            writer, connections = self._open()
+        except BaseException as err:
+            self._setup_error = err
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            while True:
+                item = self._queue.get()
+                if item is self._STOP:
+                    break
+                if self.error:
+                    continue  # keep draining so that close() returns
+                topic, stamp, data = item
+                try:
+                    writer.write(connections[topic], stamp, data)
+                    self.written[topic] += 1
+                except Exception as err:  # disk full, I/O error: stop writing, report at close
+                    self.error = f"writing {topic} failed: {err}"
+                    self._logger.error(f"{self.error}; no further messages are written")
+        finally:
+            try:
+                writer.close()
+            except Exception as err:
+                self.error = self.error or f"closing the bag failed: {err}"
+
+    def close(self) -> None:
+        """Write everything queued so far, then close the bag (summary, footer, metadata.yaml)."""
+        self._queue.put(self._STOP)
+        self._thread.join()
+
+
+class RecorderNode(Node):
+    """rclpy node: raw deep-queue subscriptions feeding a :class:`BagWriterThread`."""
+
+    def __init__(self, *, context=None) -> None:
+        # No /rosout: the final counts are logged after the context is shut down, when a rosout
+        # publisher could only fail; the console log is the recorder's report.
+        super().__init__(NODE_NAME, context=context, enable_rosout=False)
+        topics = declare(self, "topics", list(DEFAULT_TOPICS),
+                         "topics to record; 'name' for loop topics, 'name:pkg/msg/Type' for others")
+        latched = declare(self, "latched_topics", list(DOCUMENT_TOPICS),
+                          "topics subscribed TRANSIENT_LOCAL (latched documents)")
+        self.config = RecorderConfig(
+            output=declare(self, "output", "", "bag directory to create (must not exist)"),
+            topics=parse_topics(topics, latched),
+            storage=declare(self, "storage", "mcap", f"bag storage, one of {list(STORAGES)}"),
+            queue_depth=declare(self, "queue_depth", MIN_QUEUE_DEPTH,
+                                f"subscription queue depth (>= {MIN_QUEUE_DEPTH})", min_value=MIN_QUEUE_DEPTH),
+            status_period=declare(self, "status_period", 5.0, "seconds between progress logs (0: none)",
+                                  min_value=0.0),
+        )
+        classes = {spec.name: message_class(spec.msgtype) for spec in self.config.topics}
+        self.writer = BagWriterThread(self.config, self.get_logger())
+        self._closed = False
+        try:
+            for spec in self.config.topics:
+                self.create_subscription(classes[spec.name], spec.name, self._callback(spec.name),
+                                         subscription_qos(spec, self.config.queue_depth), raw=True)
+        except BaseException:
+            self.finish()  # leave a closed (empty) bag rather than one without metadata
+            raise
+        if self.config.status_period > 0.0:
+            self.create_timer(self.config.status_period, self._status)
+        self.get_logger().info(f"recording {len(self.config.topics)} topics to {self.config.output} "
+                               f"({self.config.storage}): {[s.name for s in self.config.topics]}")
+
+    def _callback(self, topic: str):
+        put = self.writer.put
+
+        def on_message(data: bytes) -> None:
+            put(topic, time.time_ns(), data)
+
+        return on_message
+
+    def _status(self) -> None:
+        self.get_logger().info(f"status: received={sum(self.writer.received.values())} "
+                               f"written={sum(self.writer.written.values())} pending={self.writer.pending}")
+
+    def finish(self) -> int:
+        """Flush and close the bag, log the counts; returns the exit code (0, or 1 on write errors)."""
+        if self._closed:
+            return 1 if self.writer.error else 0
+        self._closed = True
+        self.writer.close()
+        counts = ", ".join(f"{t}: {n}" for t, n in self.writer.written.items())
+        total = sum(self.writer.written.values())
+        if self.writer.error:
+            self.get_logger().error(f"bag {self.config.output} closed after an error ({self.writer.error}); "
+                                    f"it holds {total} messages ({counts})")
+            return 1
+        self.get_logger().info(f"bag {self.config.output} closed: {total} messages ({counts})")
+        return 0
+
+
+def main(args=None) -> int:
+    """Entry point (``recorder_node``); returns the process exit code.
+
+    0 after SIGINT/SIGTERM with the bag closed, 1 on a write error, 2 on a configuration error
+    (one line on stderr, no traceback).
+    """
+    from rclpy.exceptions import ParameterException
+
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    try:
+        # rclpy installs its SIGINT/SIGTERM handlers only for the default context unless asked;
+        # without them SIGTERM would kill the process before the bag is closed.
+        rclpy.init(args=list(sys.argv if args is None else args), context=context,
+                   signal_handler_options=SignalHandlerOptions.ALL)
+    except Exception as exc:  # bad --ros-args, missing params file
+        print(f"{NODE_NAME}: cannot start ROS: {exc}", file=sys.stderr)
+        return 1
+    node = None
+    try:
+        try:
+            node = RecorderNode(context=context)
+        except (ConfigError, ParameterException, ValueError, TypeError) as exc:
+            print(f"{NODE_NAME}: configuration error: {exc}", file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            # A second Ctrl-C while the queue drains would leave a bag without its summary.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            executor.shutdown()
+        return node.finish()
+    finally:
+        if node is not None:
+            node.finish()
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
