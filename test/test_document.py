@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import re
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,3 +285,29 @@ def test_atomic_write_text_replaces_content(tmp_path):
     assert p.read_text() == "world"
     assert _leftovers(p.parent) == ["x.txt"]
     assert not any(name.endswith(".tmp") for name in os.listdir(p.parent))
+
+
+DOC_PAGE = Path(__file__).resolve().parent.parent / "docs" / "document-format.md"
+
+
+def _code_blocks(language: str) -> list[str]:
+    text = DOC_PAGE.read_text()
+    return re.findall(rf"```{language}\n(.*?)```", text, flags=re.S)
+
+
+def test_documented_example_loads_and_reader_snippet_agrees(tmp_path, monkeypatch):
+    """docs/document-format.md: the example is a valid document, and the numpy-only reader on the
+    page gives the same frozen models as the library (for the example and a multi-block model)."""
+    example = _code_blocks("json")[0]
+    doc = loads_system(example)
+    assert doc.system.parameters == (Parameter("rho", 0.0, 2.0),)
+    A, *_ = doc.system.frozen_matrices([2.0])
+    np.testing.assert_allclose(A, [[0.0, 1.0], [-(0.5 + 0.3 * 2.0), -0.75]], atol=1e-15)
+    snippet = _code_blocks("python")[0]
+    monkeypatch.chdir(tmp_path)
+    for system, rho in ((doc.system, [0.7]), (awkward_system(), [0.2, 5.0])):
+        save_system(tmp_path / "model.json", system)
+        namespace: dict = {}
+        exec(snippet, namespace)
+        for got, expected in zip(namespace["frozen"](rho), system.frozen_matrices(rho)):
+            np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
