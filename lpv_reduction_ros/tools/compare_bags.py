@@ -1,0 +1,369 @@
+"""``lpv-compare-bags``: step metrics and run-to-run differences of recorded loops.
+
+Usage::
+
+    lpv-compare-bags BAG [BAG ...] --out DIR [--labels L ...] [--reference-sim SIM.json]
+
+Each bag (ours, or any rosbag2 bag with sensor_msgs/JointState loop topics named as in
+docs/architecture.md) is read with :func:`lpv_reduction_ros.core.bags.load_loop_run`; y, u, r and
+rho are paired by their sample stamp. An offline simulation trace (the JSON of
+``LoopTrace.to_dict()`` from core/simulation.py) can be added as one more run. For every run the
+step metrics of :mod:`lpv_reduction_ros.core.metrics` are computed, and for every pair of runs the
+RMS and maximum of the y and u differences on their common stamps.
+
+The results folder ``DIR`` holds ``metrics.json`` (everything), ``metrics.csv`` (one row per run),
+``differences.csv`` (one row per pair), ``metrics.md`` (both tables and the figures) and the overlay
+plots ``y.png``, ``u.png``, ``error.png`` and, when scheduling was recorded, ``rho.png``. It is
+written into a temporary folder next to ``DIR`` and renamed, so it appears complete or not at all.
+
+Exit status (the contract of every ``lpv-*`` tool, tools/cli_common.py): 0 on success; 2 with one
+line ``error: ...`` on stderr and no traceback for a bad option, an unusable bag or trace, data that
+cannot be scored, or an existing results folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.bags import LoopRun, load_loop_run, loop_run_from_trace
+from ..core.errors import BagError, ConfigError, LPVError
+from ..core.metrics import RunDifference, StepMetrics, run_difference, step_metrics
+from .cli_common import ArgumentParser, run_cli
+
+__all__ = ["RunResult", "PairResult", "Comparison", "compare_runs", "write_results", "load_simulation", "main"]
+
+PROG = "lpv-compare-bags"
+FORMAT_NAME = "lpv-bag-comparison"
+FORMAT_VERSION = 1
+METRIC_FIELDS = tuple(StepMetrics.__dataclass_fields__)
+DIFFERENCE_FIELDS = tuple(RunDifference.__dataclass_fields__)
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """One run and its step metrics."""
+
+    run: LoopRun
+    kind: str  # "bag" or "simulation"
+    metrics: StepMetrics
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """Differences of run ``b`` minus run ``a``."""
+
+    a: str
+    b: str
+    difference: RunDifference
+
+
+@dataclass(frozen=True, eq=False)
+class Comparison:
+    """Metrics of every run and differences of every pair, with the settings used."""
+
+    runs: tuple[RunResult, ...]
+    pairs: tuple[PairResult, ...]
+    settings: dict
+
+    def to_dict(self) -> dict:
+        """The JSON document written as metrics.json (without the figure list)."""
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "settings": dict(self.settings),
+            "runs": [{"label": r.run.label, "kind": r.kind, "source": r.run.source,
+                      "n_samples": int(r.run.t.size), "t_start": float(r.run.t[0]), "t_end": float(r.run.t[-1]),
+                      "scheduling": list(r.run.rho_names), "metrics": r.metrics.to_dict()} for r in self.runs],
+            "differences": [{"a": p.a, "b": p.b, **p.difference.to_dict()} for p in self.pairs],
+        }
+
+
+def compare_runs(runs: list[tuple[LoopRun, str]], *, step_time: float | None = None,
+                 step_amplitude: float | None = None, tolerance: float = 1e-6) -> Comparison:
+    """Step metrics of every run and differences of every pair.
+
+    Parameters
+    ----------
+    runs : list of (LoopRun, kind)
+        The runs with their kind ("bag" or "simulation"); labels must be unique.
+    step_time, step_amplitude : float, optional
+        The reference step, when it cannot be detected from r (see
+        :func:`~lpv_reduction_ros.core.metrics.step_metrics`).
+    tolerance : float
+        Stamp matching tolerance in seconds for the differences.
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    MetricsError
+        If a run cannot be scored or two runs share no stamp (the message names the run).
+    ConfigError
+        If labels repeat or no run is given.
+    """
+    if not runs:
+        raise ConfigError("no runs to compare")
+    labels = [run.label for run, _ in runs]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"run labels must be unique, got {labels}")
+    results = []
+    for run, kind in runs:
+        try:
+            m = step_metrics(run.t, run.y, run.r, run.u, step_time=step_time, step_amplitude=step_amplitude)
+        except LPVError as err:
+            raise type(err)(f"run {run.label!r} ({run.source}): {err}") from None
+        results.append(RunResult(run=run, kind=kind, metrics=m))
+    pairs = []
+    for i in range(len(runs)):
+        for j in range(i + 1, len(runs)):
+            a, b = runs[i][0], runs[j][0]
+            try:
+                d = run_difference(a.t, a.y, a.u, b.t, b.y, b.u, tolerance=tolerance)
+            except LPVError as err:
+                raise type(err)(f"runs {a.label!r} and {b.label!r}: {err}") from None
+            pairs.append(PairResult(a=a.label, b=b.label, difference=d))
+    settings = {"step_time": step_time, "step_amplitude": step_amplitude, "stamp_tolerance": tolerance,
+                "settling_band": 0.02, "rise_limits": [0.1, 0.9]}
+    return Comparison(runs=tuple(results), pairs=tuple(pairs), settings=settings)
+
+
+def load_simulation(path, *, label: str) -> LoopRun:
+    """A run from a simulation trace JSON file (see :func:`~lpv_reduction_ros.core.bags.loop_run_from_trace`).
+
+    Raises
+    ------
+    BagError
+        If the file is missing, not JSON, or lacks a signal.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise BagError(f"{path}: cannot read the simulation trace ({err.strerror or err})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise BagError(f"{path}: not valid JSON ({err})") from None
+    return loop_run_from_trace(data, label=label, source=str(path))
+
+
+# ------------------------------------------------------------------------------------------------
+# Output
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def _csv_text(header: list[str], rows: list[list]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow([repr(v) if isinstance(v, float) else v for v in row])
+    return buf.getvalue()
+
+
+_MD_METRICS = [("rise_time", "rise time [s]"), ("overshoot_percent", "overshoot [%]"),
+               ("settling_time", "settling time (2 %) [s]"), ("steady_state_error", "steady-state error"),
+               ("iae", "IAE"), ("peak_control", "peak abs(u)")]
+
+
+def _markdown(comparison: Comparison, figures: list[str]) -> str:
+    lines = ["# Bag comparison", "",
+             "Step metrics per run (conventions: lpv_reduction_ros/core/metrics.py, docs/bags.md).", "",
+             "| run | kind | samples | " + " | ".join(title for _, title in _MD_METRICS) + " |",
+             "|---|---|---|" + "---|" * len(_MD_METRICS)]
+    for r in comparison.runs:
+        d = r.metrics.to_dict()
+        lines.append(f"| {r.run.label} | {r.kind} | {r.run.t.size} | "
+                     + " | ".join(_fmt(d[key]) for key, _ in _MD_METRICS) + " |")
+    if comparison.pairs:
+        lines += ["", "Differences on common stamps (b - a).", "",
+                  "| a | b | common samples | RMS y | max abs y | RMS u | max abs u |", "|---|---|---|---|---|---|---|"]
+        for p in comparison.pairs:
+            d = p.difference
+            lines.append(f"| {p.a} | {p.b} | {d.n_common} | {_fmt(d.rms_y)} | {_fmt(d.max_y)} | "
+                         f"{_fmt(d.rms_u)} | {_fmt(d.max_u)} |")
+    lines += ["", "Sources:", ""]
+    lines += [f"- {r.run.label}: `{r.run.source}`" for r in comparison.runs]
+    if figures:
+        lines += [""] + [f"![{Path(f).stem}]({f})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def _plots(comparison: Comparison, directory: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [r.run for r in comparison.runs]
+    written = []
+
+    def save(fig, name):
+        fig.tight_layout()
+        fig.savefig(directory / name, dpi=110)
+        plt.close(fig)
+        written.append(name)
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.step(runs[0].t, runs[0].r, where="post", color="k", linestyle="--", linewidth=1.0, label=f"r ({runs[0].label})")
+    for run in runs:
+        ax.plot(run.t, run.y, label=run.label)
+    ax.set(xlabel="t [s]", ylabel="y", title="Output")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    save(fig, "y.png")
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for run in runs:
+        ax.step(run.t, run.u, where="post", label=run.label)  # u is held over each sample period
+    ax.set(xlabel="t [s]", ylabel="u (F_u)", title="Control")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    save(fig, "u.png")
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for run in runs:
+        ax.plot(run.t, run.e, label=run.label)
+    ax.axhline(0.0, color="k", linewidth=0.8)
+    ax.set(xlabel="t [s]", ylabel="e = r - y", title="Tracking error")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    save(fig, "error.png")
+
+    with_rho = [run for run in runs if run.rho.shape[1]]
+    if with_rho:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for run in with_rho:
+            for j, name in enumerate(run.rho_names):
+                ax.step(run.t, run.rho[:, j], where="post", label=f"{name} ({run.label})")
+        ax.set(xlabel="t [s]", ylabel="rho", title="Scheduling parameters")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small", ncol=2)
+        save(fig, "rho.png")
+    return written
+
+
+def write_results(comparison: Comparison, out_dir, *, overwrite: bool = False) -> Path:
+    """Write the results folder (module docstring) completely or not at all.
+
+    Parameters
+    ----------
+    comparison : Comparison
+        What to write.
+    out_dir : str or os.PathLike
+        The folder to create.
+    overwrite : bool
+        Replace an existing folder (swapped in by rename, the old one removed afterwards).
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    FileExistsError
+        If ``out_dir`` exists and ``overwrite`` is false.
+    """
+    out = Path(out_dir)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists already (use --overwrite to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        figures = _plots(comparison, tmp)
+        doc = comparison.to_dict()
+        doc["figures"] = figures
+        (tmp / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        header = ["label", "kind", "source", *METRIC_FIELDS]
+        rows = [[r.run.label, r.kind, r.run.source, *(r.metrics.to_dict()[k] for k in METRIC_FIELDS)]
+                for r in comparison.runs]
+        (tmp / "metrics.csv").write_text(_csv_text(header, rows), encoding="utf-8")
+        rows = [[p.a, p.b, *(p.difference.to_dict()[k] for k in DIFFERENCE_FIELDS)] for p in comparison.pairs]
+        (tmp / "differences.csv").write_text(_csv_text(["a", "b", *DIFFERENCE_FIELDS], rows), encoding="utf-8")
+        (tmp / "metrics.md").write_text(_markdown(comparison, figures), encoding="utf-8")
+        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; a results folder is meant to be shared
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+            old.rmdir()
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# CLI
+
+
+def _parser() -> ArgumentParser:
+    p = ArgumentParser(prog=PROG, description="Compare recorded closed-loop bags (and an offline "
+                       "simulation): step metrics, differences, overlay plots.")
+    p.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 bag directory (or .mcap/.db3 file)")
+    p.add_argument("--out", required=True, metavar="DIR", help="results folder to create")
+    p.add_argument("--labels", nargs="+", metavar="LABEL", help="one label per bag (default: bag names)")
+    p.add_argument("--reference-sim", metavar="SIM.json", help="offline simulation trace (LoopTrace JSON)")
+    p.add_argument("--sim-label", default="simulation", help="label of the simulation run (default: %(default)s)")
+    p.add_argument("--step-time", type=float, help="reference step time [s] (default: detected from r)")
+    p.add_argument("--step-amplitude", type=float, help="reference step size (with --step-time)")
+    p.add_argument("--tolerance", type=float, default=1e-6, help="stamp matching tolerance [s] (default: %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    return p
+
+
+def _main(argv) -> int:
+    parser = _parser()
+    args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
+    if args.labels is not None and len(args.labels) != len(args.bags):
+        parser.error(f"--labels: {len(args.labels)} labels for {len(args.bags)} bags")
+    if (args.step_time is None) != (args.step_amplitude is None):
+        parser.error("--step-time and --step-amplitude go together")
+    labels = args.labels or [Path(b).name for b in args.bags]
+    labels_all = [*labels, args.sim_label] if args.reference_sim else labels
+    if len(set(labels_all)) != len(labels_all):
+        parser.error(f"labels must be unique, got {labels_all} (use --labels / --sim-label)")
+    if Path(args.out).exists() and not args.overwrite:
+        # Checked before reading anything: no work is done for a folder that cannot be written.
+        raise FileExistsError(f"{args.out} exists already (use --overwrite to replace it)")
+    runs = [(load_loop_run(bag, label=label), "bag") for bag, label in zip(args.bags, labels)]
+    if args.reference_sim:
+        runs.append((load_simulation(args.reference_sim, label=args.sim_label), "simulation"))
+    comparison = compare_runs(runs, step_time=args.step_time, step_amplitude=args.step_amplitude,
+                              tolerance=args.tolerance)
+    out = write_results(comparison, args.out, overwrite=args.overwrite)
+    print(f"{PROG}: {len(runs)} runs, {len(comparison.pairs)} pairs -> {out}")
+    for r in comparison.runs:
+        m = r.metrics
+        print(f"  {r.run.label}: rise {m.rise_time:.4g} s, overshoot {m.overshoot_percent:.3g} %, "
+              f"settling {m.settling_time:.4g} s, IAE {m.iae:.4g}, peak |u| {m.peak_control:.4g}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of ``lpv-compare-bags``; returns the exit status (module docstring)."""
+    return run_cli(_main, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
