@@ -176,3 +176,15 @@ def test_run_cli_maps_expected_errors_only(capsys):
     # a bug is not an expected error: it keeps its traceback
     with pytest.raises(ZeroDivisionError):
         run_cli(raiser(ZeroDivisionError("bug")))
+
+
+def test_sampled_grid_includes_the_diagonal(capsys):
+    """With more parameters than the product grid allows, the all-equal points are still
+    evaluated: the chain's worst frozen model (every spring softest) equals the n_rho = 1 one."""
+    one = frozen_hinf_grid(mass_spring_damper(n_masses=3), points_per_parameter=5)
+    assert analyse.main(["--json", "--n-masses", "3", "--n-rho", "3", "--grid-points", "5",
+                         "--max-grid-points", "20"]) == 0
+    fl = json.loads(capsys.readouterr().out)["frozen_lower_bound"]
+    assert fl["n_points"] == 25 and fl["grid"].startswith("diagonal")
+    assert fl["max"] == pytest.approx(one.max, rel=1e-9)
+    assert fl["argmax"] == {"rho_1": -1.0, "rho_2": -1.0, "rho_3": -1.0}

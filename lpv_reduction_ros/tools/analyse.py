@@ -22,8 +22,10 @@ import sys
 import time
 from collections.abc import Sequence
 
+import numpy as np
+
 from .. import __version__
-from ..core.analysis import VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid
+from ..core.analysis import VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid, parameter_grid
 from ..core.benchmark import mass_spring_damper
 from ..core.document import load_system
 from ..core.errors import ConfigError
@@ -31,7 +33,7 @@ from ..core.lft import LFTSystem
 from .cli_common import (ArgumentParser, add_benchmark_options, benchmark_options_given, benchmark_spec_from_args,
                          dumps_json, run_cli, stdout_to_stderr, write_json)
 
-__all__ = ["main", "build_parser", "lmi_dimensions", "analyse_system", "format_report"]
+__all__ = ["main", "build_parser", "lmi_dimensions", "frozen_grid", "analyse_system", "format_report"]
 
 PROG = "lpv-analyse"
 
@@ -77,6 +79,24 @@ def lmi_dimensions(system: LFTSystem) -> dict:
             "merged_block_sizes": sizes, "lmi_size": nx + merged.nw + merged.nu + merged.ny, "n_variables": n_vars}
 
 
+def frozen_grid(system: LFTSystem, *, grid_points: int, max_grid_points: int) -> tuple[np.ndarray, str]:
+    """Physical parameter points for the frozen lower bound, and a description of them.
+
+    The product grid of ``grid_points`` values per parameter if it has at most
+    ``max_grid_points`` points. Otherwise :func:`parameter_grid`'s sample (vertices when few
+    enough, seeded random points) plus the diagonal: every parameter at the same relative
+    position of its range, ``grid_points`` positions. The diagonal holds the frozen models in which
+    all parameters are equal, e.g. the softest chain of the benchmark, which random points of many
+    parameters almost never come near.
+    """
+    grid = parameter_grid(system, points_per_parameter=grid_points, max_points=max_grid_points)
+    if system.n_parameters == 0 or grid_points ** system.n_parameters <= max_grid_points:
+        return grid, "full product grid"
+    t = np.linspace(0.0, 1.0, grid_points)
+    diagonal = np.stack([p.lo + t * (p.hi - p.lo) for p in system.parameters], axis=1)
+    return np.vstack([diagonal, grid]), "diagonal, plus vertices if few enough and seeded random points"
+
+
 def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float = VERIFY_MARGIN,
                    grid_points: int = 21, max_grid_points: int = 500) -> dict:
     """Certified bound and frozen-grid lower bound of ``system`` as a JSON-ready dict.
@@ -92,11 +112,11 @@ def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float
     if not margin > 0.0:
         raise ConfigError(f"--margin must be positive, got {margin}")
     t0 = time.perf_counter()
-    frozen = frozen_hinf_grid(system, points_per_parameter=grid_points, max_points=max_grid_points)
+    grid, grid_kind = frozen_grid(system, grid_points=grid_points, max_grid_points=max_grid_points)
+    frozen = frozen_hinf_grid(system, grid)
     t_frozen = time.perf_counter() - t0
     bound = certified_l2_bound(system, solver=solver, margin=margin)
     k = int(frozen.values.argmax())
-    full_grid = system.n_parameters == 0 or grid_points ** system.n_parameters <= max_grid_points
     return {
         "certified_bound": {**bound.to_dict(), **lmi_dimensions(system)},
         "frozen_lower_bound": {
@@ -104,7 +124,7 @@ def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float
             "argmax": {name: float(v) for name, v in zip(system.parameter_names, frozen.argmax)},
             "peak_frequency": float(frozen.peak_frequencies[k]),
             "n_points": int(len(frozen.values)),
-            "grid": "full product grid" if full_grid else "vertices and seeded random points",
+            "grid": grid_kind,
             "points_per_parameter": int(grid_points),
         },
         "gap_ratio": bound.gamma / frozen.max if frozen.max > 0 else None,
