@@ -1,0 +1,207 @@
+"""LPV balanced truncation with constant structured generalized Gramians (Wood 1995, Beck 1997).
+
+For an LFT system with merged blocks, the structured Gramians ``(P, P_d)`` and ``(Q, Q_d)`` satisfy::
+
+    [[A P + P A' + Bw P_d Bw' + Bu Bu',  P Cv' + Bw P_d Dvw' + Bu Dvu'],
+     [   *                           ,  Dvw P_d Dvw' + Dvu Dvu' - P_d ]]  <  0
+
+    [[A'Q + Q A + Cv' Q_d Cv + Cy' Cy,  Q Bw + Cv' Q_d Dvw + Cy' Dyw],
+     [   *                           ,  Dvw' Q_d Dvw + Dyw' Dyw - Q_d ]]  <  0
+
+with ``P_d, Q_d`` block diagonal (full blocks per parameter, so they commute with Delta). A balancing
+transformation of the states (and, optionally, of the delta channels within each block) makes both
+diagonal and equal; truncating the states (and channels) with the smallest generalized singular
+values gives a reduced LFT model with a-priori bound ``2 * sum(truncated singular values)``. The
+bound is certified a posteriori with :func:`~lpv_reduction_ros.core.analysis.certified_l2_bound`.
+For affine models with ``Dvw = 0`` these are the Gramians of the vertex Lyapunov inequalities with
+a D-scaled parameter channel.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..errors import ModelValidationError, SolverError
+from ..lft import Block, LFTSystem
+
+__all__ = ["GeneralizedGramians", "structured_gramians", "balanced_truncation", "BalancedTruncation"]
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralizedGramians:
+    P: np.ndarray
+    Q: np.ndarray
+    Pd: tuple[np.ndarray, ...]
+    Qd: tuple[np.ndarray, ...]
+    blocks: tuple[Block, ...]
+    solve_time: float
+    n_sdp: int
+
+
+def _blockdiag_var(cp, sizes):
+    Vs = [cp.Variable((r, r), symmetric=True) for r in sizes]
+    full = cp.bmat([[Vs[i] if i == j else np.zeros((sizes[i], sizes[j])) for j in range(len(sizes))]
+                    for i in range(len(sizes))]) if sizes else None
+    return Vs, full
+
+
+def _solve(prob, cp, what: str):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, max_iter=200)
+    if prob.status not in ("optimal", "optimal_inaccurate"):
+        raise SolverError(f"{what}: solver status {prob.status!r}")
+
+
+def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-9) -> GeneralizedGramians:
+    """Structured generalized Gramians minimising ``trace(P Q)`` heuristically.
+
+    The first pass minimises ``trace(P)`` and ``trace(Q)``; each further pass minimises
+    ``trace(Q_prev P)`` and ``trace(P_prev Q)`` (with the channel parts weighted alike), the usual
+    convex heuristic for the non-convex ``trace(P Q)``.
+    """
+    import cvxpy as cp
+
+    t0 = time.perf_counter()
+    m = sys.merged()
+    nx, q, nu, ny = m.nx, m.nw, m.nu, m.ny
+    sizes = [b.size for b in m.blocks]
+    WP, WQ = np.eye(nx), np.eye(nx)
+    WPd = [np.eye(r) for r in sizes]
+    WQd = [np.eye(r) for r in sizes]
+    n_sdp = 0
+    P_val = Q_val = None
+    Pd_val: list = []
+    Qd_val: list = []
+    for it in range(max(1, iterations)):
+        # controllability
+        P = cp.Variable((nx, nx), symmetric=True)
+        Pds, Pd = _blockdiag_var(cp, sizes)
+        r11 = m.A @ P + P @ m.A.T + m.Bu @ m.Bu.T
+        r12 = P @ m.Cv.T + m.Bu @ m.Dvu.T
+        r22 = m.Dvu @ m.Dvu.T
+        if q:
+            r11 = r11 + m.Bw @ Pd @ m.Bw.T
+            r12 = r12 + m.Bw @ Pd @ m.Dvw.T
+            r22 = r22 + m.Dvw @ Pd @ m.Dvw.T - Pd
+            lmi = cp.bmat([[r11, r12], [r12.T, r22]])
+        else:
+            lmi = r11
+        lmi = 0.5 * (lmi + lmi.T)
+        obj = cp.trace(WQ @ P) + sum(cp.trace(w @ v) for w, v in zip(WQd, Pds))
+        cons = [lmi << -eps * np.eye(lmi.shape[0]), P >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Pds]
+        _solve(cp.Problem(cp.Minimize(obj), cons), cp, "controllability Gramian")
+        n_sdp += 1
+        P_val, Pd_val = np.array(P.value), [np.array(v.value) for v in Pds]
+        # observability
+        Q = cp.Variable((nx, nx), symmetric=True)
+        Qds, Qd = _blockdiag_var(cp, sizes)
+        s11 = m.A.T @ Q + Q @ m.A + m.Cy.T @ m.Cy
+        s12 = Q @ m.Bw + m.Cy.T @ m.Dyw
+        s22 = m.Dyw.T @ m.Dyw
+        if q:
+            s11 = s11 + m.Cv.T @ Qd @ m.Cv
+            s12 = s12 + m.Cv.T @ Qd @ m.Dvw
+            s22 = s22 + m.Dvw.T @ Qd @ m.Dvw - Qd
+            lmi = cp.bmat([[s11, s12], [s12.T, s22]])
+        else:
+            lmi = s11
+        lmi = 0.5 * (lmi + lmi.T)
+        obj = cp.trace(WP @ Q) + sum(cp.trace(w @ v) for w, v in zip(WPd, Qds))
+        cons = [lmi << -eps * np.eye(lmi.shape[0]), Q >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Qds]
+        _solve(cp.Problem(cp.Minimize(obj), cons), cp, "observability Gramian")
+        n_sdp += 1
+        Q_val, Qd_val = np.array(Q.value), [np.array(v.value) for v in Qds]
+        # weights for the next pass, normalised so that neither term dominates
+        WQ, WP = Q_val / np.trace(Q_val), P_val / np.trace(P_val)
+        WQd = [v / max(np.trace(v), 1e-300) for v in Qd_val]
+        WPd = [v / max(np.trace(v), 1e-300) for v in Pd_val]
+    return GeneralizedGramians(P=0.5 * (P_val + P_val.T), Q=0.5 * (Q_val + Q_val.T), Pd=tuple(Pd_val), Qd=tuple(Qd_val),
+                               blocks=m.blocks, solve_time=time.perf_counter() - t0, n_sdp=n_sdp)
+
+
+def _balance(P: np.ndarray, Q: np.ndarray):
+    """``T, Tinv, sigma`` with ``Tinv P Tinv' = T' Q T = diag(sigma)`` (square-root method)."""
+    Lp = np.linalg.cholesky(0.5 * (P + P.T))
+    Lq = np.linalg.cholesky(0.5 * (Q + Q.T))
+    U, s, Vt = np.linalg.svd(Lq.T @ Lp)
+    root = np.sqrt(s)
+    T = Lp @ Vt.T / root
+    Tinv = (U.T @ Lq.T) / root[:, None]
+    return T, Tinv, s
+
+
+@dataclass(frozen=True, eq=False)
+class BalancedTruncation:
+    """Result of :func:`balanced_truncation`."""
+
+    reduced: LFTSystem
+    state_singular_values: np.ndarray
+    channel_singular_values: tuple[np.ndarray, ...]
+    a_priori_bound: float
+    gramians: GeneralizedGramians
+
+    def to_dict(self) -> dict:
+        return {"state_singular_values": self.state_singular_values.tolist(),
+                "channel_singular_values": [s.tolist() for s in self.channel_singular_values],
+                "a_priori_bound": self.a_priori_bound, "gramian_solve_time": self.gramians.solve_time,
+                "n_sdp": self.gramians.n_sdp}
+
+
+def balanced_truncation(sys: LFTSystem, order: int, *, channels: dict[str, int] | None = None,
+                        gramians: GeneralizedGramians | None = None, iterations: int = 2) -> BalancedTruncation:
+    """LPV balanced truncation to ``order`` states (and, optionally, fewer delta channels).
+
+    Parameters
+    ----------
+    sys : LFTSystem
+    order : int
+        Number of states kept, ``0 <= order < sys.nx``.
+    channels : dict, optional
+        Number of delta channels to keep per parameter (default: all). Channels are balanced within
+        each parameter's block, so the reduced Delta is still ``delta_j I``.
+    gramians : GeneralizedGramians, optional
+        Precomputed Gramians of ``sys`` (as returned by :func:`structured_gramians`).
+
+    Returns
+    -------
+    BalancedTruncation
+        The reduced model (merged blocks) and the a-priori bound ``2 * sum`` of the truncated
+        state and channel singular values.
+    """
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 0 <= order < sys.nx:
+        raise ModelValidationError(f"order: must be an integer in 0..{sys.nx - 1} (the model has {sys.nx} states), got {order!r}")
+    m = sys.merged()
+    gram = gramians if gramians is not None else structured_gramians(m, iterations=iterations)
+    T, Tinv, sig = _balance(gram.P, gram.Q)
+    keep = {b.parameter: b.size for b in m.blocks}
+    for name, k in (channels or {}).items():
+        if name not in keep:
+            raise ModelValidationError(f"channels: unknown parameter {name!r} (known: {list(keep)})")
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= keep[name]:
+            raise ModelValidationError(f"channels: parameter {name!r} needs 1..{keep[name]} channels, got {k!r}")
+        keep[name] = int(k)
+    Td_list, Tdinv_list, sigd = [], [], []
+    for b, Pd, Qd in zip(m.blocks, gram.Pd, gram.Qd):
+        Td, Tdinv, sd = _balance(Pd, Qd)
+        Td_list.append(Td[:, :keep[b.parameter]])
+        Tdinv_list.append(Tdinv[:keep[b.parameter]])
+        sigd.append(sd)
+    Tr, Tinvr = T[:, :order], Tinv[:order]
+    if m.blocks:
+        Tdr = sla.block_diag(*Td_list)
+        Tdinvr = sla.block_diag(*Tdinv_list)
+    else:
+        Tdr = Tdinvr = np.zeros((0, 0))
+    new_blocks = tuple(Block(b.parameter, keep[b.parameter]) for b in m.blocks)
+    red = LFTSystem(A=Tinvr @ m.A @ Tr, Bw=Tinvr @ m.Bw @ Tdr, Bu=Tinvr @ m.Bu, Cv=Tdinvr @ m.Cv @ Tr,
+                    Dvw=Tdinvr @ m.Dvw @ Tdr, Dvu=Tdinvr @ m.Dvu, Cy=m.Cy @ Tr, Dyw=m.Dyw @ Tdr, Dyu=m.Dyu,
+                    parameters=m.parameters, blocks=new_blocks)
+    bound = 2.0 * (float(np.sum(sig[order:])) + sum(float(np.sum(sd[keep[b.parameter]:])) for b, sd in zip(m.blocks, sigd)))
+    return BalancedTruncation(reduced=red, state_singular_values=sig, channel_singular_values=tuple(sigd),
+                              a_priori_bound=bound, gramians=gram)
