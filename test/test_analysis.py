@@ -46,6 +46,16 @@ def random_stable_lft(rng) -> LFTSystem:
             return G
 
 
+def assert_verification_beats_rounding(system: LFTSystem, bound) -> None:
+    """The LMI's largest eigenvalue at the reported gamma must be negative by far more than the
+    rounding error of a symmetric eigenvalue computation (about n * eps * ||F||); otherwise the
+    'verification' is decided by floating-point noise."""
+    cert = bound.certificate
+    F = bound_lmi(system.merged(), cert.X, cert.D_matrix(), cert.G_matrix(), bound.gamma)
+    noise = F.shape[0] * np.finfo(float).eps * np.linalg.norm(F, 2)
+    assert np.linalg.eigvalsh(F)[-1] < -100.0 * noise, (bound.gamma, np.linalg.eigvalsh(F)[-1], noise)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_lti_bound_equals_hinf_norm(seed):
     rng = np.random.default_rng(seed)
@@ -64,6 +74,7 @@ def test_random_lft_bound_is_never_below_frozen_maximum(seed):
     frozen = frozen_hinf_grid(G, points_per_parameter=9)
     assert bound.gamma >= frozen.max * (1 - 1e-7), (bound.gamma, frozen.max, frozen.argmax)
     assert bound.max_eigenvalue < 0
+    assert_verification_beats_rounding(G, bound)
     # the certificate (merged blocks) verifies again from scratch
     gamma, lam = verify_certificate(G.merged(), bound.certificate)
     assert gamma == pytest.approx(bound.gamma, rel=1e-6)
@@ -81,6 +92,7 @@ def test_certificate_reverifies_and_lmi_is_negative_at_gamma(small_chain):
     M = G.merged()
     cert = bound.certificate
     assert cert.block_parameters == ("rho_1", "rho_2")
+    assert_verification_beats_rounding(G, bound)
     gamma, lam = verify_certificate(M, cert, margin=bound.margin)
     assert gamma == pytest.approx(bound.gamma, rel=1e-6)
     L = bound_lmi(M, cert.X, cert.D_matrix(), cert.G_matrix(), bound.gamma)
@@ -183,7 +195,7 @@ def test_optimum_tight_in_gamma_free_directions_still_verifies():
                   parameters=(Parameter("p", -1.0, 1.0), Parameter("s", 0.0, 3.0)),
                   blocks=(Block("p", 1), Block("s", 2), Block("p", 1)))
     bound = certified_l2_bound(G, fallback=False)
-    assert bound.solver.passes >= 1
+    assert_verification_beats_rounding(G, bound)
     assert bound.gamma == pytest.approx(2.6444096, rel=1e-5)
     assert bound.gamma >= frozen_hinf_grid(G, points_per_parameter=9).max
 

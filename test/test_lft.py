@@ -80,6 +80,12 @@ def test_freeze_accepts_mapping_and_checks_names():
         G.frozen_matrices([0.0])
     with pytest.raises(ModelValidationError, match="rho: contains NaN"):
         G.frozen_matrices([np.nan, 1.0])
+    with pytest.raises(ModelValidationError, match="rho: values must be numbers"):
+        G.frozen_matrices(["low", 1.0])
+    with pytest.raises(ModelValidationError, match="delta: expected 2 values, got 1"):
+        G.frozen_matrices_normalised([0.5])
+    with pytest.raises(ModelValidationError, match="delta: expected 2 values, got 3"):
+        G.frozen_matrices_normalised([0.5, 0.1, 0.2])
 
 
 def test_merged_groups_channels_and_preserves_frozen_models():

@@ -350,7 +350,10 @@ class LFTSystem:
             if missing or extra:
                 raise ModelValidationError(f"rho: missing parameters {missing}, unknown parameters {extra}")
             rho = [rho[n] for n in self.parameter_names]
-        vec = np.atleast_1d(np.asarray(rho, dtype=float)).ravel()
+        try:
+            vec = np.atleast_1d(np.asarray(rho, dtype=float)).ravel()
+        except (TypeError, ValueError) as exc:
+            raise ModelValidationError(f"rho: values must be numbers, got {rho!r}") from exc
         if vec.size != self.n_parameters:
             raise ModelValidationError(f"rho: expected {self.n_parameters} values ({list(self.parameter_names)}), got {vec.size}")
         if not np.all(np.isfinite(vec)):
@@ -379,6 +382,8 @@ class LFTSystem:
     def delta_diagonal(self, delta) -> np.ndarray:
         """Diagonal of Delta as a vector (cheaper than :meth:`delta_matrix`)."""
         d = np.atleast_1d(np.asarray(delta, dtype=float)).ravel()
+        if d.size != self.n_parameters:
+            raise ModelValidationError(f"delta: expected {self.n_parameters} values, got {d.size}")
         if not self.blocks:
             return np.zeros(0)
         return np.repeat(d[list(self._block_index)], [b.size for b in self.blocks])
