@@ -47,6 +47,7 @@ setup(
         'rosbags',
         'mcap',
         'mcap-ros2-support',
+        'threadpoolctl',
     ],
     extras_require={
         'test': ['pytest', 'pytest-timeout'],

@@ -1,0 +1,11 @@
+# The paper's unstructured case: order-4 reduced model of the N = 10 benchmark (n_rho = 1),
+# affine in the scheduling parameter (Dvw = 0, order + 1 = 5 delta channels).
+model:
+  benchmark: {n_masses: 10, n_rho: 1, coupling: paper}
+reduction:
+  order: 4
+  structure: affine
+  method: barrier
+  tol: 1.0e-4
+  maxit: 25
+  frozen_points: 41
