@@ -1,0 +1,22 @@
+# Plant node: the full benchmark plant (paper Section IV) integrated exactly at sample time Ts.
+# Run: ros2 run lpv_reduction_ros plant_node --ros-args --params-file config/plant.yaml
+plant_node:
+  ros__parameters:
+    model_file: ""            # empty: the built-in benchmark below
+    benchmark:
+      n_masses: 10
+      n_rho: 1
+      mass: 1.0
+      damping: 0.75
+      k0: 0.5
+      k_rho: 0.3
+      rho_lo: -1.0
+      rho_hi: 1.0
+      coupling: paper
+    sample_time: 0.01         # Ts [s]; the same value on every node
+    mode: lockstep            # lockstep | free_running
+    rate: 0.0                 # free running: wall-clock rate [Hz]; 0 = 1/sample_time
+    n_steps: 0                # 0: run until stopped
+    publish_clock: true
+    retransmit_period: 0.5    # lockstep: re-send a pending request after this long [s]
+    stats_file: ""

@@ -1,0 +1,395 @@
+"""The sampled-data loop: continuous LFT plant, LFT controller at sample time Ts, held signals.
+
+This is the reference that the ROS 2 node loop reproduces in lockstep mode (docs/topics.md); the
+nodes use the very same :class:`PlantStepper` and :class:`ControllerStepper`, so both give the
+same numbers up to message transport (which is exact for float64).
+
+Contract, for samples ``k = 0, 1, ...`` at ``t_k = (k * Ts_ns) / 1e9`` (``Ts_ns`` = the sample time
+in whole nanoseconds, see :func:`~lpv_reduction_ros.core.scheduling.sample_times`):
+
+1. ``rho_k = rho(t_k)`` and ``r_k = r(t_k)`` from the profiles, held over ``[t_k, t_{k+1})``.
+2. Measurement ``y_k = C(rho_k) x(t_k)``. The plant must be strictly proper at every frozen
+   ``rho`` (``D(rho) = 0``): its output may not depend on ``u_k`` of the same sample, otherwise
+   the loop would be algebraic. A plant with a non-zero frozen ``D`` raises
+   :class:`~lpv_reduction_ros.core.errors.ModelValidationError` (entries up to
+   ``1e-12 * max(1, |C|_max)`` count as zero: they are rounding residue of the LFT evaluation).
+3. Error ``e_k = r_k - y_k``.
+4. Controller (continuous LFT ``K``, input ``e``, output ``u``), exact zero-order-hold
+   discretisation at frozen ``rho_k`` with ``e_k`` held: ``u_k = C_K(rho_k) xk_k + D_K(rho_k) e_k``,
+   ``xk_{k+1} = Ad xk_k + Bd e_k`` with ``[[Ad, Bd], [0, I]] = expm([[A_K, B_K], [0, 0]] Ts)``.
+5. Output limits (explicit configuration): ``u_k`` is saturated to ``[u_min, u_max]`` and the
+   number of saturated samples is reported. The controller state is updated with ``e_k`` as in
+   step 4 whether or not ``u_k`` saturated (no anti-windup).
+6. Plant, exact for held ``u_k`` and frozen ``rho_k``:
+   ``x_{k+1} = Phi x_k + Gamma u_k`` with ``[[Phi, Gamma], [0, I]] = expm([[A, B], [0, 0]] Ts)``.
+
+Discretisations are cached by the exact bytes of ``rho`` (constant or step profiles reuse them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .errors import ConfigError, ModelValidationError
+from .lft import LFTSystem
+from .scheduling import SchedulingProfile, ScalarProfile, sample_time_ns, sample_times
+
+__all__ = [
+    "LoopTrace",
+    "OpenLoopTrace",
+    "PlantStepper",
+    "ControllerStepper",
+    "simulate_sampled_loop",
+    "simulate_open_loop",
+]
+
+# Largest number of cached discretisations per stepper; a random profile changes rho every
+# sample, so the cache is cleared when full instead of growing without bound.
+_CACHE_LIMIT = 4096
+_STRICTLY_PROPER_TOL = 1e-12
+
+
+def _zoh(A: np.ndarray, B: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A * ts
+    M[:n, n:] = B * ts
+    E = scipy.linalg.expm(M)
+    return np.ascontiguousarray(E[:n, :n]), np.ascontiguousarray(E[:n, n:])
+
+
+def _parameter_index(system: LFTSystem, names: Sequence[str], what: str) -> np.ndarray:
+    names = tuple(names)
+    missing = [n for n in system.parameter_names if n not in names]
+    if missing:
+        raise ModelValidationError(
+            f"{what} is scheduled by {list(system.parameter_names)} but the scheduling signal only provides "
+            f"{list(names)} (missing {missing})"
+        )
+    return np.array([names.index(n) for n in system.parameter_names], dtype=int)
+
+
+class PlantStepper:
+    """Exact one-sample evolution of a continuous LFT plant at frozen rho with held input.
+
+    Parameters
+    ----------
+    plant : LFTSystem
+        Continuous-time plant; strictly proper at every frozen rho (module docstring).
+    sample_time : float
+        Ts in seconds, a whole number of nanoseconds.
+    scheduling_names : sequence of str, optional
+        Names of the entries of the rho vectors passed to :meth:`output` and :meth:`advance`
+        (default: the plant's own parameter order).
+    """
+
+    def __init__(self, plant: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None = None) -> None:
+        if not isinstance(plant, LFTSystem):
+            raise ModelValidationError(f"plant: expected an LFTSystem, got {type(plant).__name__}")
+        sample_time_ns(sample_time)
+        self.plant = plant
+        self.sample_time = float(sample_time)
+        names = plant.parameter_names if scheduling_names is None else tuple(scheduling_names)
+        self.scheduling_names = names
+        self._index = _parameter_index(plant, names, "the plant")
+        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    @property
+    def nx(self) -> int:
+        return self.plant.nx
+
+    def matrices(self, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Phi, Gamma, C)`` at frozen ``rho`` (vector in ``scheduling_names`` order)."""
+        rho = np.ascontiguousarray(rho, dtype=float)
+        key = rho.tobytes()
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        own = rho[self._index]
+        A, B, C, D = self.plant.frozen_matrices(own)
+        if D.size and np.max(np.abs(D)) > _STRICTLY_PROPER_TOL * max(1.0, float(np.max(np.abs(C))) if C.size else 1.0):
+            raise ModelValidationError(
+                f"the plant has direct feedthrough D = {D.tolist()} at rho = {own.tolist()}; the sampled-data loop "
+                "needs a strictly proper plant (y_k = C x_k may not depend on u_k of the same sample)"
+            )
+        Phi, Gam = _zoh(A, B, self.sample_time)
+        entry = (Phi, Gam, np.ascontiguousarray(C))
+        if len(self._cache) >= _CACHE_LIMIT:
+            self._cache.clear()
+        self._cache[key] = entry
+        return entry
+
+    def output(self, x: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """``y_k = C(rho_k) x_k``."""
+        return self.matrices(rho)[2] @ x
+
+    def advance(self, x: np.ndarray, u: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """``x_{k+1} = Phi(rho_k) x_k + Gamma(rho_k) u_k``."""
+        Phi, Gam, _ = self.matrices(rho)
+        return Phi @ x + Gam @ u
+
+
+class ControllerStepper:
+    """One sample of an LFT controller, ZOH-discretised at frozen rho (module docstring).
+
+    Parameters
+    ----------
+    controller : LFTSystem
+        Continuous-time controller, input e = r - y (``nu`` = plant ``ny``), output u.
+    sample_time : float
+        Ts in seconds, a whole number of nanoseconds.
+    scheduling_names : sequence of str, optional
+        Names of the entries of the rho vectors passed to :meth:`step`.
+    u_limits : (float, float), optional
+        Saturation ``[u_min, u_max]`` applied to every control channel.
+    """
+
+    def __init__(self, controller: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None = None,
+                 u_limits: tuple[float, float] | None = None) -> None:
+        if not isinstance(controller, LFTSystem):
+            raise ModelValidationError(f"controller: expected an LFTSystem, got {type(controller).__name__}")
+        sample_time_ns(sample_time)
+        self.controller = controller
+        self.sample_time = float(sample_time)
+        names = controller.parameter_names if scheduling_names is None else tuple(scheduling_names)
+        self.scheduling_names = names
+        self._index = _parameter_index(controller, names, "the controller")
+        self.u_limits = _check_limits(u_limits)
+        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    @property
+    def nx(self) -> int:
+        return self.controller.nx
+
+    def matrices(self, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(Ad, Bd, C_K, D_K)`` at frozen ``rho``."""
+        rho = np.ascontiguousarray(rho, dtype=float)
+        key = rho.tobytes()
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        A, B, C, D = self.controller.frozen_matrices(rho[self._index])
+        Ad, Bd = _zoh(A, B, self.sample_time)
+        entry = (Ad, Bd, np.ascontiguousarray(C), np.ascontiguousarray(D))
+        if len(self._cache) >= _CACHE_LIMIT:
+            self._cache.clear()
+        self._cache[key] = entry
+        return entry
+
+    def step(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``(u_k, xk_{k+1}, saturated)`` from ``xk_k``, ``e_k`` and ``rho_k``."""
+        Ad, Bd, C, D = self.matrices(rho)
+        u = C @ xk + D @ e
+        saturated = False
+        if self.u_limits is not None:
+            lo, hi = self.u_limits
+            clipped = np.minimum(np.maximum(u, lo), hi)
+            saturated = bool(np.any(clipped != u))
+            u = clipped
+        return u, Ad @ xk + Bd @ e, saturated
+
+
+def _check_limits(u_limits) -> tuple[float, float] | None:
+    if u_limits is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in u_limits)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"u_limits: expected (u_min, u_max), got {u_limits!r}") from exc
+    if np.isnan(lo) or np.isnan(hi) or not lo < hi:
+        raise ConfigError(f"u_limits: need u_min < u_max, got ({lo}, {hi})")
+    return (lo, hi)
+
+
+def _check_steps(n_steps) -> int:
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ConfigError(f"n_steps: must be a positive integer, got {n_steps!r}")
+    return int(n_steps)
+
+
+def _initial(name: str, value, n: int) -> np.ndarray:
+    if value is None:
+        return np.zeros(n)
+    arr = np.asarray(value, dtype=float).ravel()
+    if arr.size != n:
+        raise ConfigError(f"{name}: expected {n} values, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name}: contains NaN or infinite values")
+    return arr.copy()
+
+
+def _profile_matrix(name: str, profile, t: np.ndarray, width: int) -> np.ndarray:
+    if not callable(profile):
+        raise ConfigError(f"{name}: expected a profile (callable on an array of times), got {type(profile).__name__}")
+    vals = np.asarray(profile(t), dtype=float)
+    vals = vals.reshape(t.size, -1) if vals.size else np.zeros((t.size, width))
+    if vals.shape != (t.size, width):
+        raise ConfigError(f"{name}: expected {width} value(s) per sample, got shape {vals.shape}")
+    if not np.all(np.isfinite(vals)):
+        raise ConfigError(f"{name}: the profile produced NaN or infinite values")
+    return vals
+
+
+def _scheduling_names(scheduling, plant: LFTSystem) -> tuple[str, ...]:
+    if isinstance(scheduling, SchedulingProfile):
+        return scheduling.names
+    return plant.parameter_names
+
+
+@dataclass(frozen=True, eq=False)
+class LoopTrace:
+    """Signals of a sampled-data closed loop, one row per sample ``k``.
+
+    Attributes
+    ----------
+    t : (n,) sample times. rho : (n, n_rho) scheduling values (``names`` order). r, y, e : (n, ny).
+    u : (n, nu) applied (possibly saturated) control. x : (n, nx_plant) plant state at ``t_k``.
+    xk : (n, nx_controller) controller state at ``t_k``. x_final, xk_final : states at ``t_n``.
+    n_saturated : number of samples where a limit was active. names : scheduling parameter names.
+    """
+
+    t: np.ndarray
+    rho: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    e: np.ndarray
+    x: np.ndarray
+    xk: np.ndarray
+    x_final: np.ndarray
+    xk_final: np.ndarray
+    sample_time: float
+    names: tuple[str, ...]
+    n_saturated: int
+
+    def __post_init__(self) -> None:
+        for name in ("t", "rho", "r", "y", "u", "e", "x", "xk", "x_final", "xk_final"):
+            getattr(self, name).setflags(write=False)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready data (lists of floats)."""
+        out = {name: getattr(self, name).tolist() for name in
+               ("t", "rho", "r", "y", "u", "e", "x", "xk", "x_final", "xk_final")}
+        out.update(sample_time=self.sample_time, names=list(self.names), n_saturated=self.n_saturated)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class OpenLoopTrace:
+    """Open-loop signals: t (n,), rho (n, n_rho), u (n, nu), y (n, ny), x (n, nx), x_final (nx,)."""
+
+    t: np.ndarray
+    rho: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    x: np.ndarray
+    x_final: np.ndarray
+    sample_time: float
+    names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        for name in ("t", "rho", "u", "y", "x", "x_final"):
+            getattr(self, name).setflags(write=False)
+
+    def to_dict(self) -> dict:
+        out = {name: getattr(self, name).tolist() for name in ("t", "rho", "u", "y", "x", "x_final")}
+        out.update(sample_time=self.sample_time, names=list(self.names))
+        return out
+
+
+def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_time: float, n_steps: int,
+                          scheduling: SchedulingProfile | ScalarProfile, reference, x0=None, xk0=None,
+                          u_limits: tuple[float, float] | None = None, start_step: int = 0) -> LoopTrace:
+    """Simulate the sampled-data closed loop of the module docstring.
+
+    Parameters
+    ----------
+    plant : LFTSystem
+        Continuous-time plant (strictly proper at frozen rho).
+    controller : LFTSystem
+        Continuous-time controller with input ``e = r - y`` and output ``u``; its parameters must
+        be among the scheduling names (matched by name).
+    sample_time : float
+        Ts in seconds (a whole number of nanoseconds).
+    n_steps : int
+        Number of samples.
+    scheduling : SchedulingProfile
+        rho(t); callable on an array of times giving ``(n, n_rho)``. Any other callable is taken to
+        give the plant's parameters in the plant's order.
+    reference : profile
+        r(t); callable on an array of times giving ``(n,)`` or ``(n, ny)``.
+    x0, xk0 : array_like, optional
+        Initial plant and controller states (default zero).
+    u_limits : (float, float), optional
+        Output saturation ``(u_min, u_max)``; ``None`` means no limits.
+    start_step : int
+        Index of the first sample (times ``t_k`` with ``k >= start_step``); with ``x0``/``xk0`` it
+        continues a loop from the middle, e.g. after a controller restart with zero state.
+
+    Returns
+    -------
+    LoopTrace
+
+    Raises
+    ------
+    ConfigError
+        Bad options or profiles.
+    ModelValidationError
+        Dimension mismatch between plant and controller, missing parameters, a plant with
+        feedthrough, or rho outside a system's range.
+    """
+    n = _check_steps(n_steps)
+    if controller.nu != plant.ny or controller.ny != plant.nu:
+        raise ModelValidationError(
+            f"the controller maps {controller.nu} input(s) to {controller.ny} output(s), but the loop needs "
+            f"{plant.ny} (plant outputs) to {plant.nu} (plant inputs)"
+        )
+    names = _scheduling_names(scheduling, plant)
+    plant_step = PlantStepper(plant, sample_time=sample_time, scheduling_names=names)
+    ctrl_step = ControllerStepper(controller, sample_time=sample_time, scheduling_names=names, u_limits=u_limits)
+    t = sample_times(sample_time, n, start_step=int(start_step))
+    rho = _profile_matrix("scheduling", scheduling, t, len(names))
+    r = _profile_matrix("reference", reference, t, plant.ny)
+    x = _initial("x0", x0, plant.nx)
+    xk = _initial("xk0", xk0, controller.nx)
+    X = np.empty((n, plant.nx))
+    XK = np.empty((n, controller.nx))
+    Y = np.empty((n, plant.ny))
+    U = np.empty((n, plant.nu))
+    E = np.empty((n, plant.ny))
+    n_sat = 0
+    for k in range(n):
+        X[k] = x
+        XK[k] = xk
+        rk = rho[k]
+        y = plant_step.output(x, rk)
+        e = r[k] - y
+        u, xk, sat = ctrl_step.step(xk, e, rk)
+        n_sat += sat
+        x = plant_step.advance(x, u, rk)
+        Y[k], E[k], U[k] = y, e, u
+    return LoopTrace(t=t, rho=rho, r=r, y=Y, u=U, e=E, x=X, xk=XK, x_final=x, xk_final=xk,
+                     sample_time=float(sample_time), names=names, n_saturated=int(n_sat))
+
+
+def simulate_open_loop(plant: LFTSystem, *, sample_time: float, n_steps: int, scheduling, input_profile,
+                       x0=None, start_step: int = 0) -> OpenLoopTrace:
+    """Open-loop response of the plant to a held input profile ``u(t_k)`` (same scheme, no controller)."""
+    n = _check_steps(n_steps)
+    names = _scheduling_names(scheduling, plant)
+    plant_step = PlantStepper(plant, sample_time=sample_time, scheduling_names=names)
+    t = sample_times(sample_time, n, start_step=int(start_step))
+    rho = _profile_matrix("scheduling", scheduling, t, len(names))
+    u_all = _profile_matrix("input_profile", input_profile, t, plant.nu)
+    x = _initial("x0", x0, plant.nx)
+    X = np.empty((n, plant.nx))
+    Y = np.empty((n, plant.ny))
+    for k in range(n):
+        X[k] = x
+        Y[k] = plant_step.output(x, rho[k])
+        x = plant_step.advance(x, u_all[k], rho[k])
+    return OpenLoopTrace(t=t, rho=rho, u=u_all, y=Y, x=X, x_final=x, sample_time=float(sample_time), names=names)

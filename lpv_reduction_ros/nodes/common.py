@@ -1,0 +1,280 @@
+"""Shared pieces of the ROS 2 nodes: topics, QoS, message <-> numpy, parameters, the run wrapper.
+
+Topic names, types and QoS are documented in docs/topics.md; keep both in sync.
+"""
+
+from __future__ import annotations
+
+import array
+import os
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
+
+from ..core.benchmark import COUPLINGS, MassSpringDamperSpec, mass_spring_damper
+from ..core.document import load_system
+from ..core.errors import LPVError
+from ..core.lft import LFTSystem
+
+__all__ = [
+    "TOPIC_CONTROLLER", "TOPIC_DESIGN_MODEL", "TOPIC_BOUNDS", "TOPIC_SCHEDULING", "TOPIC_REFERENCE",
+    "TOPIC_MEASUREMENT", "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_CLOCK",
+    "LATCHED_QOS", "LOOP_QOS", "CLOCK_QOS", "MODES",
+    "stamp_from_ns", "ns_from_stamp", "joint_state", "float_array",
+    "read_joint_field", "declare", "declare_float_array", "warn_unknown_parameters", "run_node",
+    "NodeConfigError", "PlantSource", "declare_plant_source", "load_plant",
+]
+
+TOPIC_CONTROLLER = "/lpv/controller"
+TOPIC_DESIGN_MODEL = "/lpv/design_model"
+TOPIC_BOUNDS = "/lpv/bounds"
+TOPIC_SCHEDULING = "/lpv/scheduling"
+TOPIC_REFERENCE = "/lpv/reference"
+TOPIC_MEASUREMENT = "/lpv/measurement"
+TOPIC_STATE = "/lpv/state"
+TOPIC_CONTROL = "/lpv/control"
+TOPIC_CLOCK = "/clock"
+
+MODES = ("lockstep", "free_running")
+
+# Documents: a late or restarted subscriber must still get the last one (like robot_description).
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Loop signals: reliable so that lockstep never loses a sample; small depth (one sample in flight).
+LOOP_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+# /clock: reliable publisher; rclpy's own time source subscribes best effort, which is compatible.
+CLOCK_QOS = LOOP_QOS
+
+
+class NodeConfigError(LPVError, ValueError):
+    """A node's parameters are inconsistent (beyond what the typed declarations catch)."""
+
+
+def stamp_from_ns(ns: int) -> Time:
+    """``builtin_interfaces/Time`` for ``ns`` nanoseconds (non-negative)."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def ns_from_stamp(stamp: Time) -> int:
+    """Integer nanoseconds of a stamp (exact)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def float_array(values: np.ndarray) -> array.array:
+    """``array.array('d')`` of a float64 vector (fast path for message fields, ros2-here.md)."""
+    return array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes())
+
+
+def joint_state(names: Sequence[str], stamp_ns: int, *, position: np.ndarray | None = None,
+                velocity: np.ndarray | None = None, effort: np.ndarray | None = None) -> JointState:
+    """A JointState with the given names, stamp and float64 arrays (missing fields stay empty)."""
+    msg = JointState()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.name = list(names)
+    if position is not None:
+        msg.position = float_array(position)
+    if velocity is not None:
+        msg.velocity = float_array(velocity)
+    if effort is not None:
+        msg.effort = float_array(effort)
+    return msg
+
+
+def read_joint_field(msg: JointState, field: str, names: Sequence[str]) -> np.ndarray:
+    """The ``field`` ('position', 'velocity' or 'effort') of ``msg`` as float64, checked.
+
+    Raises
+    ------
+    ValueError
+        If the names differ from ``names``, the length is wrong, or a value is not finite. The
+        nodes log and drop such a message (one bad message never stops a node).
+    """
+    if list(msg.name) != list(names):
+        raise ValueError(f"names {list(msg.name)} differ from the expected {list(names)}")
+    values = np.array(getattr(msg, field), dtype=np.float64)
+    if values.shape != (len(names),):
+        raise ValueError(f"{field} has {values.size} values, expected {len(names)}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{field} contains NaN or infinite values")
+    return values
+
+
+def declare(node: Node, name: str, default, description: str, *, min_value: float | int | None = None,
+            max_value: float | int | None = None, read_only: bool = True):
+    """Declare a typed, described parameter and return its value.
+
+    The type is fixed by ``default`` (a wrong-typed override makes rclpy raise from here); a range
+    (``min_value``/``max_value``, inclusive) is enforced by rclpy for integers and floats. Empty
+    list defaults must be typed explicitly by the caller (rclpy would make them byte arrays), so
+    this helper rejects them.
+    """
+    if isinstance(default, list) and not default:
+        raise TypeError(f"parameter {name}: an empty list default has no type; give a typed default")
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if min_value is not None or max_value is not None:
+        if isinstance(default, bool):
+            raise TypeError(f"parameter {name}: a bool has no range")
+        if isinstance(default, int):
+            lo = int(min_value) if min_value is not None else -(2 ** 63)
+            hi = int(max_value) if max_value is not None else 2 ** 63 - 1
+            desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=0)]
+        else:
+            lo = float(min_value) if min_value is not None else -sys.float_info.max
+            hi = float(max_value) if max_value is not None else sys.float_info.max
+            desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    return node.declare_parameter(name, default, desc).value
+
+
+def declare_float_array(node: Node, name: str, description: str, *, default: Sequence[float] | None = None):
+    """Declare a DOUBLE_ARRAY parameter; returns a tuple of floats, or ``default`` when unset.
+
+    Declared by type (not by an empty-list default, which rclpy would turn into a byte array), so
+    an integer list such as ``[1, 2]`` is rejected by rclpy with a type error naming the parameter.
+    """
+    from rclpy.parameter import Parameter
+
+    desc = ParameterDescriptor(description=description, read_only=True)
+    value = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, desc).value
+    if value is None:
+        return None if default is None else tuple(float(v) for v in default)
+    return tuple(float(v) for v in value)
+
+
+def warn_unknown_parameters(node: Node) -> None:
+    """Log a warning for every override in the parameter files that this node did not declare.
+
+    A typo in a parameter file is otherwise silently ignored by rclpy. A warning (not an error),
+    because one file with a ``/**`` section may legitimately serve several nodes.
+    """
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    unknown = sorted(n for n in overrides if not node.has_parameter(n))
+    if unknown:
+        node.get_logger().warning(f"ignoring parameters this node does not declare: {unknown}")
+
+
+def _is_parameter_error(exc: BaseException) -> bool:
+    from rclpy.exceptions import ParameterException
+    return isinstance(exc, (ParameterException, LPVError))
+
+
+def _make_executor(context):
+    """The executor of every node: ``rclpy.experimental.EventsExecutor`` by default.
+
+    ``LPV_ROS_EXECUTOR=single`` selects the SingleThreadedExecutor instead (used by
+    bench/bench_ros_loop.py to compare the two; see docs/topics.md).
+    """
+    choice = os.environ.get("LPV_ROS_EXECUTOR", "events")
+    if choice == "single":
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    if choice != "events":
+        raise NodeConfigError(f"LPV_ROS_EXECUTOR: must be 'events' or 'single', got {choice!r}")
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
+    """Create the node with ``factory(context=...)``, spin it, and return the exit code.
+
+    - Configuration errors at start (wrong-typed or out-of-range parameters, invalid files or
+      profiles) print one clear line ``<node>: configuration error: ...`` to stderr and return 2.
+    - SIGINT and SIGTERM (rclpy's signal handlers shut the context down) return 0 after destroying
+      the node.
+    - A node that finishes on its own (e.g. the plant after ``n_steps``) completes its
+      ``done`` future (attribute, :class:`rclpy.task.Future`) and the function returns
+      ``node.exit_code`` (default 0).
+
+    The events executor is used for its speed (ros2-here.md: about twice the lockstep rate of the
+    single-threaded executor), driven by ``spin_once`` (see the comment in the code).
+    """
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=list(sys.argv if args is None else args), context=context)
+    except Exception as exc:  # bad --ros-args, missing params file
+        print(f"{node_name}: cannot start ROS: {exc}", file=sys.stderr)
+        return 1
+    node = None
+    try:
+        try:
+            executor = _make_executor(context)
+            node = factory(context=context)
+        except KeyboardInterrupt:  # SIGINT while starting (e.g. loading a large model)
+            return 0
+        except Exception as exc:
+            if _is_parameter_error(exc):
+                print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
+                return 2
+            print(f"{node_name}: failed to start: {exc}", file=sys.stderr)
+            traceback.print_exc()
+            return 1
+        executor.add_node(node)
+        done = getattr(node, "done", None)
+        try:
+            # spin_once in a loop, not spin(): measured here (rclpy 7.1.6), EventsExecutor.spin()
+            # neither runs timers nor returns on SIGINT, while spin_once(timeout) does both.
+            while context.ok() and not (done is not None and done.done()):
+                executor.spin_once(timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.shutdown()
+        return int(getattr(node, "exit_code", 0))
+    finally:
+        if node is not None:
+            on_exit = getattr(node, "on_exit", None)
+            if on_exit is not None:
+                on_exit()
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+# ---------------------------------------------------------------------- plant source (shared)
+
+
+@dataclass(frozen=True)
+class PlantSource:
+    """Where the plant model comes from: a model document file, or the benchmark settings."""
+
+    model_file: str
+    benchmark: MassSpringDamperSpec
+
+    def to_dict(self) -> dict:
+        return {"model_file": self.model_file, "benchmark": None if self.model_file else self.benchmark.to_dict()}
+
+
+def declare_plant_source(node: Node) -> PlantSource:
+    """Declare ``model_file`` and the ``benchmark.*`` parameters; return the frozen source."""
+    d = MassSpringDamperSpec()
+    model_file = declare(node, "model_file", "", "plant model document (JSON); empty: the built-in benchmark")
+    spec = MassSpringDamperSpec(
+        n_masses=declare(node, "benchmark.n_masses", d.n_masses, "benchmark: number of masses", min_value=2, max_value=500),
+        n_rho=declare(node, "benchmark.n_rho", d.n_rho, "benchmark: number of scheduling parameters", min_value=1, max_value=500),
+        mass=declare(node, "benchmark.mass", d.mass, "benchmark: mass of each body [kg]", min_value=1e-9),
+        damping=declare(node, "benchmark.damping", d.damping, "benchmark: damping coefficient d", min_value=0.0),
+        k0=declare(node, "benchmark.k0", d.k0, "benchmark: nominal stiffness k0"),
+        k_rho=declare(node, "benchmark.k_rho", d.k_rho, "benchmark: stiffness sensitivity k_rho"),
+        rho_lo=declare(node, "benchmark.rho_lo", d.rho_lo, "benchmark: lower end of every rho range"),
+        rho_hi=declare(node, "benchmark.rho_hi", d.rho_hi, "benchmark: upper end of every rho range"),
+        coupling=declare(node, "benchmark.coupling", d.coupling, f"benchmark: coupling variant, one of {list(COUPLINGS)}"),
+    )
+    return PlantSource(model_file=model_file, benchmark=spec)
+
+
+def load_plant(source: PlantSource) -> LFTSystem:
+    """The plant of ``source`` (a document of any kind holding an LFT system, or the benchmark)."""
+    if source.model_file:
+        return load_system(source.model_file).system
+    return mass_spring_damper(source.benchmark)
+

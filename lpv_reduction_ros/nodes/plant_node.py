@@ -1,0 +1,306 @@
+"""Plant node: integrates the full continuous-time LFT plant under received rho and force.
+
+Lockstep mode (docs/topics.md, "Lockstep protocol"): sample ``k`` starts when the plant publishes
+``/clock = t_k``; once the scheduling value stamped ``t_k`` has arrived it publishes ``y_k`` and the
+state ``x_k`` (stamped ``t_k``); when the control stamped ``t_k`` arrives it advances exactly to
+``t_{k+1}`` (:class:`~lpv_reduction_ros.core.simulation.PlantStepper`) and starts sample ``k+1``.
+Messages are matched by stamp; early ones are buffered, stale duplicates dropped, malformed ones
+logged and dropped. While waiting, the current request (clock tick, and measurement once known)
+is re-sent every ``retransmit_period`` seconds, so a node that starts late or restarts (e.g. the
+controller) picks the loop up; all receivers treat repeated stamps idempotently.
+
+Free-running mode: a wall-clock timer at ``rate`` Hz (default ``1 / sample_time``) advances one
+sample per tick with the latest received rho and force (force 0 until the first control arrives;
+the first tick waits for a first rho). Ticks that start more than one period late are missed
+deadlines, counted, logged, and summarised at exit with the loop period's p50/p99.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from ..core.document import atomic_write_text
+from ..core.errors import ConfigError
+from ..core.scheduling import sample_time_ns
+from ..core.simulation import PlantStepper
+from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
+                     TOPIC_STATE, NodeConfigError, declare, declare_float_array, declare_plant_source, joint_state,
+                     load_plant, ns_from_stamp, read_joint_field, run_node, stamp_from_ns, warn_unknown_parameters)
+
+NODE_NAME = "plant_node"
+# Buffered early messages are bounded: a misbehaving publisher cannot grow memory without limit.
+_MAX_BUFFER = 64
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Frozen configuration of the plant node (from its parameters)."""
+
+    sample_time: float
+    mode: str
+    rate: float
+    n_steps: int
+    publish_clock: bool
+    retransmit_period: float
+    initial_state: tuple[float, ...] | None
+    stats_file: str
+
+
+class PlantNode(Node):
+    """The plant node (module docstring)."""
+
+    def __init__(self, *, context=None) -> None:
+        super().__init__(NODE_NAME, context=context)
+        source = declare_plant_source(self)
+        cfg = PlantConfig(
+            sample_time=declare(self, "sample_time", 0.01, "sample time Ts [s] (a whole number of nanoseconds)",
+                                min_value=1e-9, max_value=3600.0),
+            mode=declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
+            rate=declare(self, "rate", 0.0, "free-running wall-clock rate [Hz]; 0: 1/sample_time", min_value=0.0,
+                         max_value=1e6),
+            n_steps=declare(self, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
+            publish_clock=declare(self, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
+            retransmit_period=declare(self, "retransmit_period", 0.5,
+                                      "lockstep: re-send the pending request after this many seconds [s]",
+                                      min_value=0.01, max_value=60.0),
+            initial_state=declare_float_array(self, "initial_state", "initial plant state x(0) (nx values); unset: zero"),
+            stats_file=declare(self, "stats_file", "", "write a JSON run summary to this file at exit; empty: none"),
+        )
+        warn_unknown_parameters(self)
+        if cfg.mode not in MODES:
+            raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
+        if cfg.mode == "lockstep" and not cfg.publish_clock:
+            raise NodeConfigError("parameter publish_clock: must be true in lockstep mode (the clock drives the loop)")
+        self.ts_ns = sample_time_ns(cfg.sample_time)
+        plant = load_plant(source)
+        if plant.nu != 1 or plant.ny != 1:
+            raise ConfigError(f"plant: the loop has one force and one measurement, the model has nu={plant.nu}, ny={plant.ny}")
+        self.plant = plant
+        self.stepper = PlantStepper(plant, sample_time=cfg.sample_time)
+        # Early check of feedthrough at the centre of the box (raises ModelValidationError).
+        self.stepper.matrices(np.array([p.center for p in plant.parameters]))
+        x0 = np.zeros(plant.nx) if cfg.initial_state is None else np.array(cfg.initial_state)
+        if x0.shape != (plant.nx,) or not np.all(np.isfinite(x0)):
+            raise NodeConfigError(f"parameter initial_state: expected {plant.nx} finite values, got {x0.tolist()}")
+        self.cfg = cfg
+        self.names = plant.parameter_names
+        self.x = x0
+        self.k = 0
+        self.rho: np.ndarray | None = None
+        self.early_rho: dict[int, np.ndarray] = {}
+        self.early_u: dict[int, np.ndarray] = {}
+        self.y: np.ndarray | None = None
+        self.done = Future()
+        self.exit_code = 0
+        self.counts = {"samples": 0, "malformed": 0, "stale": 0, "retransmits": 0, "missed_deadlines": 0,
+                       "stale_control": 0}
+        self.periods: list[float] = []
+        if source.model_file or plant.nx % 2:
+            self.state_names = [f"x_{i + 1}" for i in range(plant.nx)]
+            self.split_state = False
+        else:
+            self.state_names = [f"m_{i + 1}" for i in range(plant.nx // 2)]
+            self.split_state = True
+
+        self.pub_y = self.create_publisher(JointState, TOPIC_MEASUREMENT, LOOP_QOS)
+        self.pub_x = self.create_publisher(JointState, TOPIC_STATE, LOOP_QOS)
+        self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS) if cfg.publish_clock else None
+        self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
+        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS)
+        self.t_start = time.monotonic()
+        self.last_progress = time.monotonic()
+        if cfg.mode == "lockstep":
+            self.u_latest = None
+            self.create_timer(cfg.retransmit_period, self._retransmit)
+            self._publish_clock()
+        else:
+            self.u_latest = np.zeros(plant.nu)
+            rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
+            self.period = 1.0 / rate
+            self.next_deadline: float | None = None
+            self.last_tick: float | None = None
+            self.create_timer(self.period, self._tick)
+        self.get_logger().info(
+            f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
+            f"n_steps={cfg.n_steps or 'unlimited'}"
+        )
+
+    # ------------------------------------------------------------------ messages
+    def _t_ns(self) -> int:
+        return self.k * self.ts_ns
+
+    def _publish_clock(self) -> None:
+        if self.pub_clock is not None:
+            msg = Clock()
+            msg.clock = stamp_from_ns(self._t_ns())
+            self.pub_clock.publish(msg)
+
+    def _publish_measurement(self) -> None:
+        t_ns = self._t_ns()
+        self.pub_y.publish(joint_state(["y"], t_ns, position=self.y))
+        if self.split_state:
+            n = self.plant.nx // 2
+            self.pub_x.publish(joint_state(self.state_names, t_ns, position=self.x[:n], velocity=self.x[n:]))
+        else:
+            self.pub_x.publish(joint_state(self.state_names, t_ns, position=self.x))
+
+    def _read(self, msg: JointState, field: str, names, what: str) -> tuple[int, np.ndarray] | None:
+        try:
+            values = read_joint_field(msg, field, names)
+        except ValueError as exc:
+            self.counts["malformed"] += 1
+            self.get_logger().warning(f"ignoring malformed {what} message: {exc}")
+            return None
+        stamp = ns_from_stamp(msg.header.stamp)
+        if stamp % self.ts_ns:
+            self.counts["malformed"] += 1
+            self.get_logger().warning(
+                f"ignoring {what} stamped {stamp} ns: not a multiple of the sample time {self.ts_ns} ns "
+                "(is sample_time the same on every node?)")
+            return None
+        return stamp // self.ts_ns, values
+
+    def _on_scheduling(self, msg: JointState) -> None:
+        got = self._read(msg, "position", self.names, "scheduling")
+        if got is None:
+            return
+        k, rho = got
+        if self.cfg.mode == "free_running":
+            self.rho = rho
+            return
+        if k < self.k or (k == self.k and self.rho is not None):
+            self.counts["stale"] += 1
+            return
+        if k > self.k:
+            if len(self.early_rho) < _MAX_BUFFER:
+                self.early_rho[k] = rho
+            return
+        self._start_sample(rho)
+
+    def _start_sample(self, rho: np.ndarray) -> None:
+        try:
+            self.y = self.stepper.output(self.x, rho)
+        except ValueError as exc:  # rho outside the plant's range, feedthrough: drop the message
+            self.counts["malformed"] += 1
+            self.get_logger().error(f"cannot use scheduling value {rho.tolist()} at t_k={self._t_ns()} ns: {exc}")
+            return
+        self.rho = rho
+        self._publish_measurement()
+        u = self.early_u.pop(self.k, None)
+        if u is not None:
+            self._finish_sample(u)
+
+    def _on_control(self, msg: JointState) -> None:
+        got = self._read(msg, "effort", ["F_u"], "control")
+        if got is None:
+            return
+        k, u = got
+        if self.cfg.mode == "free_running":
+            if k + 1 < self.k:
+                self.counts["stale_control"] += 1
+            self.u_latest = u
+            return
+        if k < self.k:
+            self.counts["stale"] += 1
+            return
+        if k > self.k or self.rho is None:
+            if len(self.early_u) < _MAX_BUFFER:
+                self.early_u[k] = u
+            return
+        self._finish_sample(u)
+
+    def _finish_sample(self, u: np.ndarray) -> None:
+        self.x = self.stepper.advance(self.x, u, self.rho)
+        self.k += 1
+        self.counts["samples"] += 1
+        self.rho = None
+        self.y = None
+        self.last_progress = time.monotonic()
+        for buf in (self.early_rho, self.early_u):
+            for old in [j for j in buf if j < self.k]:
+                del buf[old]
+        if self.cfg.n_steps and self.k >= self.cfg.n_steps:
+            self._finish()
+            return
+        self._publish_clock()
+        rho = self.early_rho.pop(self.k, None)
+        if rho is not None:
+            self._start_sample(rho)
+
+    def _retransmit(self) -> None:
+        if self.done.done() or time.monotonic() - self.last_progress < self.cfg.retransmit_period:
+            return
+        self.counts["retransmits"] += 1
+        self._publish_clock()
+        if self.y is not None:
+            self._publish_measurement()
+        waiting = "control" if self.rho is not None else "scheduling"
+        if self.counts["retransmits"] % 10 == 1:
+            self.get_logger().info(f"waiting for {waiting} at t_k={self._t_ns() / 1e9:.9g} s (k={self.k})")
+
+    # ------------------------------------------------------------------ free running
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if self.rho is None:
+            return  # no scheduling value yet: the loop has not started
+        if self.next_deadline is None:
+            self.next_deadline = now
+        if self.last_tick is not None:
+            self.periods.append(now - self.last_tick)
+        self.last_tick = now
+        late = now - self.next_deadline
+        if late > self.period:
+            missed = int(late // self.period)
+            self.counts["missed_deadlines"] += missed
+            self.next_deadline += missed * self.period
+            self.get_logger().warning(f"missed {missed} deadline(s) at k={self.k} ({late * 1e3:.3f} ms late)",
+                                      throttle_duration_sec=1.0)
+        self.next_deadline += self.period
+        rho = self.rho
+        self.y = self.stepper.output(self.x, rho)
+        self._publish_clock()
+        self._publish_measurement()
+        self.x = self.stepper.advance(self.x, self.u_latest, rho)
+        self.k += 1
+        self.counts["samples"] += 1
+        if self.cfg.n_steps and self.k >= self.cfg.n_steps:
+            self._finish()
+
+    # ------------------------------------------------------------------ end
+    def _finish(self) -> None:
+        if not self.done.done():
+            self.done.set_result(True)
+
+    def summary(self) -> dict:
+        wall = time.monotonic() - self.t_start
+        out = {"mode": self.cfg.mode, "sample_time": self.cfg.sample_time, "wall_time": wall, **self.counts,
+               "final_step": self.k, "final_state": self.x.tolist()}
+        if self.periods:
+            p = np.array(self.periods)
+            out.update(period_p50=float(np.percentile(p, 50)), period_p99=float(np.percentile(p, 99)),
+                       period_max=float(p.max()), nominal_period=self.period)
+        return out
+
+    def on_exit(self) -> None:
+        s = self.summary()
+        text = ", ".join(f"{k}={v}" for k, v in s.items() if k != "final_state")
+        self.get_logger().info(f"summary: {text}")
+        if self.cfg.stats_file:
+            atomic_write_text(self.cfg.stats_file, json.dumps(s, indent=1) + "\n")
+
+
+def main(args=None) -> int:
+    """Entry point (``plant_node``); returns the process exit code."""
+    return run_node(NODE_NAME, PlantNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

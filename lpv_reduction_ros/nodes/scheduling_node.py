@@ -1,0 +1,162 @@
+"""Scheduling source: publishes rho(t) and the reference r(t) from parameter-defined profiles.
+
+Profiles (kinds ``constant``, ``steps``, ``sine``, ``ramps``, ``random``) come from
+:mod:`lpv_reduction_ros.core.scheduling`, the same objects the offline simulator evaluates. The
+parameter names and ranges are those of the plant (same ``model_file`` / ``benchmark.*``
+parameters as the plant node); a profile that leaves a range is a configuration error at start.
+
+Lockstep mode: each ``/clock`` tick ``t_k`` is answered with rho and r stamped ``t_k`` and, ahead of
+time, for the next ``lookahead`` samples (so the plant has ``rho_{k+1}`` before it needs it and the
+round trip through this node leaves the critical path). A repeated tick (the plant re-sending a
+pending request) is answered again for ``t_k .. t_{k+lookahead}``.
+
+Free-running mode: publishes at ``rate`` Hz (default ``1 / sample_time``), stamped with the sample
+time ``t = round(elapsed / Ts) * Ts`` of the wall time elapsed since start.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, profile_from_spec, sample_time_ns,
+                               scheduling_from_spec)
+from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, NodeConfigError,
+                     declare, declare_float_array, declare_plant_source, joint_state, load_plant, ns_from_stamp,
+                     run_node, warn_unknown_parameters)
+
+NODE_NAME = "scheduling_node"
+
+DEFAULT_RHO = ProfileSpec(kind="constant", value=0.0)
+DEFAULT_REFERENCE = ProfileSpec(kind="steps", initial=0.0, times=(0.0,), levels=(1.0,))
+
+
+def declare_profile(node: Node, prefix: str, default: ProfileSpec, what: str) -> ProfileSpec:
+    """Declare the ``<prefix>.*`` parameters of a profile; return the frozen :class:`ProfileSpec`."""
+    d = default
+
+    def p(name, value, text, **kw):
+        return declare(node, f"{prefix}.{name}", value, f"{what}: {text}", **kw)
+
+    kind = p("kind", d.kind, f"profile kind, one of {list(PROFILE_KINDS)}")
+    return ProfileSpec(
+        kind=kind,
+        value=p("value", d.value, "constant: the value"),
+        initial=p("initial", d.initial, "steps: value before the first step (NaN: the first level); "
+                  "random: value at t=0 (NaN: middle of the range)"),
+        times=declare_float_array(node, f"{prefix}.times", f"{what}: steps: step times / ramps: knot times [s]",
+                                  default=d.times),
+        levels=declare_float_array(node, f"{prefix}.levels", f"{what}: steps: levels after each step / ramps: knot values",
+                                   default=d.levels),
+        offset=p("offset", d.offset, "sine: offset"),
+        amplitude=p("amplitude", d.amplitude, "sine: amplitude"),
+        period=p("period", d.period, "sine: period [s]", min_value=1e-9),
+        phase=p("phase", d.phase, "sine: phase [rad]"),
+        lo=p("lo", d.lo, "random: lower bound (NaN: the parameter's range)"),
+        hi=p("hi", d.hi, "random: upper bound (NaN: the parameter's range)"),
+        rate_limit=p("rate_limit", d.rate_limit, "random: largest slope [1/s]", min_value=1e-12),
+        knot_interval=p("knot_interval", d.knot_interval, "random: time between random knots [s]", min_value=1e-9),
+        seed=p("seed", d.seed, "random: seed (component j uses seed + j)", min_value=0),
+    )
+
+
+@dataclass(frozen=True)
+class SchedulingConfig:
+    """Frozen configuration of the scheduling node."""
+
+    sample_time: float
+    mode: str
+    rate: float
+    lookahead: int
+    rho: ProfileSpec
+    reference: ProfileSpec
+
+
+class SchedulingNode(Node):
+    """The scheduling source (module docstring)."""
+
+    def __init__(self, *, context=None) -> None:
+        super().__init__(NODE_NAME, context=context)
+        source = declare_plant_source(self)
+        cfg = SchedulingConfig(
+            sample_time=declare(self, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
+                                min_value=1e-9, max_value=3600.0),
+            mode=declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
+            rate=declare(self, "rate", 0.0, "free-running publish rate [Hz]; 0: 1/sample_time", min_value=0.0,
+                         max_value=1e6),
+            lookahead=declare(self, "lookahead", 1, "lockstep: also answer this many future samples per tick",
+                              min_value=0, max_value=1000),
+            rho=declare_profile(self, "rho", DEFAULT_RHO, "scheduling profile"),
+            reference=declare_profile(self, "reference", DEFAULT_REFERENCE, "reference profile"),
+        )
+        warn_unknown_parameters(self)
+        if cfg.mode not in MODES:
+            raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
+        self.ts_ns = sample_time_ns(cfg.sample_time)
+        plant = load_plant(source)
+        self.cfg = cfg
+        self.names = plant.parameter_names
+        self.rho_profile: SchedulingProfile = scheduling_from_spec(plant.parameters, cfg.rho)
+        self.ref_profile = profile_from_spec(cfg.reference)
+        self.pub_rho = self.create_publisher(JointState, TOPIC_SCHEDULING, LOOP_QOS)
+        self.pub_r = self.create_publisher(JointState, TOPIC_REFERENCE, LOOP_QOS)
+        self.sent_up_to = -1
+        self.last_tick = -1
+        self.n_published = 0
+        if cfg.mode == "lockstep":
+            self.create_subscription(Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS)
+        else:
+            rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
+            self.t0 = time.monotonic()
+            self.create_timer(1.0 / rate, self._tick)
+        self.get_logger().info(f"scheduling {list(self.names)}: rho {cfg.rho.kind}, reference {cfg.reference.kind}, "
+                               f"mode={cfg.mode}")
+
+    def publish_sample(self, k: int) -> None:
+        """Publish rho and r stamped ``t_k`` (``t_k = k * Ts_ns / 1e9``, as in the simulator)."""
+        t_ns = k * self.ts_ns
+        t = np.array([t_ns / 1e9])
+        rho = self.rho_profile(t)[0]
+        r = self.ref_profile(t)
+        self.pub_rho.publish(joint_state(self.names, t_ns, position=rho))
+        self.pub_r.publish(joint_state(["r"], t_ns, position=r))
+        self.n_published += 1
+
+    def _on_clock(self, msg: Clock) -> None:
+        t_ns = ns_from_stamp(msg.clock)
+        if t_ns % self.ts_ns:
+            self.get_logger().error(
+                f"ignoring /clock {t_ns} ns: not a multiple of the sample time {self.ts_ns} ns "
+                "(is sample_time the same on every node?)", throttle_duration_sec=2.0)
+            return
+        k = t_ns // self.ts_ns
+        last = k + self.cfg.lookahead
+        # A tick at or before the last one is the plant re-sending a pending request: answer again.
+        first = k if k <= self.last_tick else max(k, self.sent_up_to + 1)
+        self.last_tick = max(self.last_tick, k)
+        for j in range(first, last + 1):
+            self.publish_sample(j)
+        self.sent_up_to = max(self.sent_up_to, last)
+
+    def _tick(self) -> None:
+        elapsed = time.monotonic() - self.t0
+        k = int(math.floor(elapsed / self.cfg.sample_time + 0.5))
+        self.publish_sample(k)
+
+    def on_exit(self) -> None:
+        self.get_logger().info(f"summary: published {self.n_published} samples")
+
+
+def main(args=None) -> int:
+    """Entry point (``scheduling_node``); returns the process exit code."""
+    return run_node(NODE_NAME, SchedulingNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
