@@ -57,8 +57,9 @@ def build_parser() -> ArgumentParser:
     a.add_argument("--grid-points", type=int, default=21, metavar="N",
                    help="frozen grid: points per parameter, equally spaced over its range (default 21)")
     a.add_argument("--max-grid-points", type=int, default=500, metavar="M",
-                   help="frozen grid: at most M points; a larger product grid is replaced by the vertices and "
-                        "seeded random points (default 500)")
+                   help="frozen grid: at most M points; a larger product grid is replaced by the diagonal (all "
+                        "parameters at the same relative position), the vertices if few enough, and seeded random "
+                        "points (default 500)")
     o = parser.add_argument_group("output")
     o.add_argument("--json", action="store_true", help="print the result as JSON (and nothing else) on stdout")
     o.add_argument("--out", metavar="FILE", default=None, help="also write the JSON result to FILE (atomically)")
