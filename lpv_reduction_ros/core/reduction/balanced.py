@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import ModelValidationError, SolverError
+from ..errors import InfeasibleError, ModelValidationError, SolverError
 from ..lft import Block, LFTSystem
 
 __all__ = ["GeneralizedGramians", "structured_gramians", "balanced_truncation", "BalancedTruncation"]
@@ -54,6 +54,8 @@ def _solve(prob, cp, what: str):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, max_iter=200)
+    if prob.status in ("infeasible", "infeasible_inaccurate"):
+        raise InfeasibleError(f"{what}: no structured Gramian exists (the model is not stable for arbitrarily fast parameter variation)")
     if prob.status not in ("optimal", "optimal_inaccurate"):
         raise SolverError(f"{what}: solver status {prob.status!r}")
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid
-from ..errors import ModelValidationError
+from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
+from ..errors import ModelValidationError, UnstableSystemError
 from ..lft import Block, LFTSystem, difference
 from .balanced import BalancedTruncation, balanced_truncation, structured_gramians
 from .fixed_structure import METHODS, FixedStructureSynthesis, IterationRecord, SynthesisResult
@@ -174,6 +174,11 @@ class FixedStructureReductor:
         if not isinstance(G, LFTSystem):
             raise ModelValidationError(f"G: expected an LFTSystem, got {type(G).__name__}")
         self.G = G.merged()
+        # no finite error bound exists for an unstable model: say so before any SDP is tried
+        stable, worst, where = frozen_stability(self.G, parameter_grid(self.G, points_per_parameter=5, max_points=243))
+        if not stable:
+            raise UnstableSystemError(f"model to reduce is unstable: frozen state matrix at rho={np.round(where, 6).tolist()} "
+                                      f"has an eigenvalue with real part {worst:.3e}")
         self.plant = reduction_generalized_plant(self.G)
         self._gramians = None
 
