@@ -50,3 +50,8 @@ class BagError(LPVError, ValueError):
 
 class MetricsError(LPVError, ValueError):
     """Run data cannot be scored: too short, non-finite, not a single step, or no common stamps."""
+
+
+class UnstabilisableError(LPVError, ValueError):
+    """A design problem has no stabilising controller: a mode that is not stable cannot be reached
+    by the control input or seen by the measurement (not stabilisable / not detectable)."""

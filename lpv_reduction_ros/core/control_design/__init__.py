@@ -1,0 +1,18 @@
+"""LPV controller design (paper Section IV-B): weights, mixed-sensitivity plant, synthesis, evaluation.
+
+- :mod:`.weights`: weights from YAML (gains or transfer functions) as LTI LFT systems;
+- :mod:`.generalized_plant`: mixed-sensitivity generalized plant keeping the plant's delta channel;
+- :mod:`.lpv_synthesis`: Apkarian-Gahinet (1995) Thm 5.1 synthesis, controller scheduled by a copy
+  of Delta, with the certified closed-loop bound verified by :mod:`..analysis`;
+- :mod:`.evaluation`: closed-loop evaluation of any controller with the full plant.
+"""
+
+from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant, tracking_plant
+from .lpv_synthesis import SynthesisOptions, SynthesisResult, remove_feedthrough, synthesise_lpv
+from .weights import MixedSensitivityWeights, WeightSpec, weight_from_spec, weights_from_config
+
+__all__ = [
+    "WeightSpec", "MixedSensitivityWeights", "weight_from_spec", "weights_from_config",
+    "mixed_sensitivity_plant", "tracking_plant", "N_MEAS", "N_CTRL",
+    "SynthesisOptions", "SynthesisResult", "synthesise_lpv", "remove_feedthrough",
+]

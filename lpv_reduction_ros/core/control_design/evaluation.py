@@ -1,0 +1,278 @@
+"""Closed-loop evaluation of an LPV controller with the full plant G (paper Section IV-B, Figs. 6-8).
+
+For any controller ``K`` (input ``e = r - y``, output ``u``; any order and parameter blocks whose
+parameters are among G's), :func:`evaluate_controller` reports:
+
+- the certified induced-L2 bound of the true weighted closed loop ``F_l(P_G, K)`` (r -> z, full G),
+  verified by :func:`~lpv_reduction_ros.core.analysis.certified_l2_bound`;
+- stability of the frozen closed loop ``F_l(P_track(G), K)`` on a fine parameter grid (largest
+  real part of the closed-loop poles), with K scheduled by the same rho as G;
+- the steady-state error ``|1 - T(0)|`` of a unit step at every grid point (exact DC gain);
+- frozen singular values of the closed loop T = y/r and of the controller on a rho grid;
+- step responses (y and u) at frozen rho, and under time-varying rho(t) (sine, ramps, random
+  rate-limited) from the sampled-data simulator :func:`~lpv_reduction_ros.core.simulation.simulate_sampled_loop`;
+- step metrics of each response (:func:`~lpv_reduction_ros.core.metrics.step_metrics`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..analysis import L2Bound, certified_l2_bound, frozen_sigma, frozen_stability, frozen_step, parameter_grid
+from ..errors import ModelValidationError, UnstableSystemError
+from ..lft import LFTSystem, lower_lft
+from ..metrics import StepMetrics, step_metrics
+from ..scheduling import ProfileSpec, StepProfile, scheduling_from_spec
+from ..simulation import LoopTrace, simulate_sampled_loop
+from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant, tracking_plant
+from .weights import MixedSensitivityWeights
+
+__all__ = ["EvaluationOptions", "ControllerEvaluation", "TimeVaryingRun", "evaluate_controller",
+           "default_profiles", "closed_loop_tracking", "steady_state_errors"]
+
+
+def default_profiles() -> tuple[tuple[str, ProfileSpec], ...]:
+    """The three time-varying scheduling cases: a sine, ramps end to end, a random rate-limited signal."""
+    return (
+        ("sine", ProfileSpec(kind="sine", offset=0.0, amplitude=1.0, period=10.0)),
+        ("ramps", ProfileSpec(kind="ramps", times=(0.0, 10.0, 20.0, 30.0), levels=(-1.0, 1.0, -1.0, 1.0))),
+        ("random", ProfileSpec(kind="random", rate_limit=0.5, knot_interval=0.5, seed=1)),
+    )
+
+
+@dataclass(frozen=True)
+class EvaluationOptions:
+    """Settings of :func:`evaluate_controller` (all times in seconds).
+
+    ``stability_points`` points per parameter for the stability grid; ``plot_rho`` the frozen grid
+    of the figures (the paper's {-1, -0.5, 0, 0.5, 1} for a range [-1, 1]: given as normalised
+    values and mapped to each parameter's range); ``omega`` in rad/s; ``t_final``/``dt`` for the
+    frozen step responses; ``sample_time`` and ``profiles`` for the time-varying runs;
+    ``certify`` computes the certified bound of the true closed loop.
+    """
+
+    stability_points: int = 101
+    plot_rho: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    omega: tuple[float, ...] = tuple(np.logspace(-3, 2, 251).tolist())
+    t_final: float = 40.0
+    dt: float = 0.05
+    sample_time: float = 0.02
+    profiles: tuple[tuple[str, ProfileSpec], ...] = field(default_factory=default_profiles)
+    certify: bool = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.stability_points, bool) or not isinstance(self.stability_points, int) or self.stability_points < 2:
+            raise ModelValidationError(f"evaluation: stability_points must be an integer >= 2, got {self.stability_points!r}")
+        for name in ("t_final", "dt", "sample_time"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ModelValidationError(f"evaluation: {name} must be a positive number, got {v!r}")
+        if self.dt >= self.t_final or self.sample_time >= self.t_final:
+            raise ModelValidationError("evaluation: dt and sample_time must be smaller than t_final")
+        if any(abs(v) > 1.0 for v in self.plot_rho):
+            raise ModelValidationError(f"evaluation: plot_rho are normalised values in [-1, 1], got {self.plot_rho}")
+
+    def to_dict(self) -> dict:
+        return {"stability_points": self.stability_points, "plot_rho": list(self.plot_rho),
+                "omega_range": [min(self.omega), max(self.omega), len(self.omega)], "t_final": self.t_final,
+                "dt": self.dt, "sample_time": self.sample_time,
+                "profiles": {n: s.to_dict() for n, s in self.profiles}, "certify": self.certify}
+
+
+@dataclass(frozen=True, eq=False)
+class TimeVaryingRun:
+    """One sampled-data step response under a time-varying rho(t)."""
+
+    name: str
+    trace: LoopTrace
+    metrics: StepMetrics
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerEvaluation:
+    """Everything :func:`evaluate_controller` measured (arrays over ``rho_plot`` / ``omega`` / ``t``)."""
+
+    bound: L2Bound | None
+    stable: bool
+    max_real_part: float
+    worst_rho: np.ndarray
+    n_stability_points: int
+    steady_state_error_max: float
+    rho_plot: np.ndarray
+    steady_state_error: np.ndarray
+    omega: np.ndarray
+    sigma_T: np.ndarray
+    sigma_S: np.ndarray
+    sigma_K: np.ndarray
+    t: np.ndarray
+    y_step: np.ndarray
+    u_step: np.ndarray
+    frozen_metrics: tuple[StepMetrics, ...]
+    time_varying: tuple[TimeVaryingRun, ...]
+    timings: dict
+
+    def summary(self) -> dict:
+        """Scalars for the metrics table (JSON-ready)."""
+        fm = self.frozen_metrics
+        out = {
+            "certified_bound_full_G": self.bound.gamma if self.bound is not None else None,
+            "stable_on_grid": bool(self.stable),
+            "max_closed_loop_real_part": self.max_real_part,
+            "n_stability_points": self.n_stability_points,
+            "steady_state_error_max": self.steady_state_error_max,
+            "rise_time_mean": float(np.mean([m.rise_time for m in fm])),
+            "settling_time_mean": float(np.mean([m.settling_time for m in fm])),
+            "overshoot_percent_max": float(np.max([m.overshoot_percent for m in fm])),
+            "iae_mean": float(np.mean([m.iae for m in fm])),
+            "peak_control_max": float(np.max([m.peak_control for m in fm])),
+        }
+        for run in self.time_varying:
+            m = run.metrics
+            out[f"tv_{run.name}_rise_time"] = m.rise_time
+            out[f"tv_{run.name}_settling_time"] = m.settling_time
+            out[f"tv_{run.name}_overshoot_percent"] = m.overshoot_percent
+            out[f"tv_{run.name}_steady_state_error"] = m.steady_state_error
+            out[f"tv_{run.name}_iae"] = m.iae
+            out[f"tv_{run.name}_peak_control"] = m.peak_control
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "summary": self.summary(),
+            "bound": self.bound.to_dict() if self.bound is not None else None,
+            "worst_rho": np.asarray(self.worst_rho).tolist(),
+            "rho_plot": self.rho_plot.tolist(),
+            "steady_state_error": self.steady_state_error.tolist(),
+            "frozen_metrics": [m.to_dict() for m in self.frozen_metrics],
+            "time_varying": {r.name: r.metrics.to_dict() for r in self.time_varying},
+            "timings": dict(self.timings),
+        }
+
+
+def closed_loop_tracking(G: LFTSystem, K: LFTSystem) -> LFTSystem:
+    """``F_l(P_track(G), K)``: r -> [y, u, e] with G's and K's delta channels."""
+    _check_controller(G, K)
+    return lower_lft(tracking_plant(G), K, n_meas=N_MEAS, n_ctrl=N_CTRL)
+
+
+def _check_controller(G: LFTSystem, K: LFTSystem) -> None:
+    if not isinstance(K, LFTSystem):
+        raise ModelValidationError(f"controller: expected an LFTSystem, got {type(K).__name__}")
+    if K.nu != 1 or K.ny != 1:
+        raise ModelValidationError(f"controller: must be SISO (input e, output u), got {K.ny}x{K.nu}")
+    unknown = [n for n in K.parameter_names if n not in G.parameter_names]
+    if unknown:
+        raise ModelValidationError(f"controller: parameters {unknown} are not parameters of the plant {list(G.parameter_names)}")
+
+
+def steady_state_errors(CL: LFTSystem, rho_grid: np.ndarray) -> np.ndarray:
+    """``|1 - T(0)|`` (T = r -> y, first output of CL) at each grid point (exact DC gain)."""
+    out = []
+    for rho in np.atleast_2d(rho_grid):
+        A, B, C, D = CL.frozen_matrices(rho)
+        dc = D[0, 0] - C[0] @ np.linalg.solve(A, B[:, 0])
+        out.append(abs(1.0 - dc))
+    return np.array(out)
+
+
+def _plot_grid(G: LFTSystem, plot_rho) -> np.ndarray:
+    """Physical points: the normalised values applied to every parameter at once (a diagonal sweep)."""
+    d = np.asarray(plot_rho, dtype=float)
+    return np.stack([p.denormalise(d) for p in G.parameters], axis=1) if G.parameters else np.zeros((len(d), 0))
+
+
+def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivityWeights,
+                        options: EvaluationOptions | None = None) -> ControllerEvaluation:
+    """Evaluate controller ``K`` in closed loop with the full plant ``G`` (see module docstring).
+
+    Parameters
+    ----------
+    G : LFTSystem
+        The full plant (SISO, strictly proper at frozen rho for the sampled-data runs).
+    K : LFTSystem
+        Controller, input e, output u; parameters among G's (matched by name).
+    weights : MixedSensitivityWeights
+        The design weights; used for the certified bound of the weighted true closed loop.
+    options : EvaluationOptions, optional
+
+    Returns
+    -------
+    ControllerEvaluation
+
+    Raises
+    ------
+    ModelValidationError
+        Incompatible controller.
+    UnstableSystemError
+        If the closed loop is unstable at a grid point (no bound, no step responses).
+    """
+    opts = options or EvaluationOptions()
+    timings = {}
+    t0 = time.perf_counter()
+    CL = closed_loop_tracking(G, K)
+    grid = parameter_grid(CL, points_per_parameter=opts.stability_points, max_points=max(2000, opts.stability_points))
+    stable, worst, where = frozen_stability(CL, grid)
+    timings["stability"] = time.perf_counter() - t0
+    if not stable:
+        raise UnstableSystemError(
+            f"closed loop with the full plant is unstable at rho={np.round(where, 6).tolist()} "
+            f"(closed-loop pole with real part {worst:.3e})"
+        )
+    sse_grid = steady_state_errors(CL, grid)
+    bound = None
+    if opts.certify:
+        t0 = time.perf_counter()
+        CLw = lower_lft(mixed_sensitivity_plant(G, weights), K, n_meas=N_MEAS, n_ctrl=N_CTRL)
+        bound = certified_l2_bound(CLw)
+        timings["certified_bound"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rho_plot = _plot_grid(G, opts.plot_rho)
+    omega = np.asarray(opts.omega, dtype=float)
+    # sigma of single channels: T = r->y (output 0), S = r->e (output 2)
+    sigma_T = np.abs(_siso_response(CL, rho_plot, omega, out=0))
+    sigma_S = np.abs(_siso_response(CL, rho_plot, omega, out=2))
+    Kp = K.with_parameters(G.parameters) if K.parameters != G.parameters else K
+    sigma_K = frozen_sigma(Kp, rho_plot, omega)[:, :, 0]
+    timings["frequency"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    n_t = int(round(opts.t_final / opts.dt)) + 1
+    t = np.arange(n_t) * opts.dt
+    resp = frozen_step(CL, rho_plot, t)
+    y_step, u_step = resp[:, 0, 0, :], resp[:, 1, 0, :]
+    ones = np.ones_like(t)
+    frozen_metrics = tuple(step_metrics(t, y_step[i], ones, u_step[i], step_time=0.0, step_amplitude=1.0)
+                           for i in range(len(rho_plot)))
+    timings["frozen_steps"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    runs = []
+    n_steps = int(round(opts.t_final / opts.sample_time)) + 1
+    reference = StepProfile(initial=1.0, times=(0.0,), levels=(1.0,))
+    for name, spec in opts.profiles:
+        sched = scheduling_from_spec(G.parameters, spec)
+        trace = simulate_sampled_loop(G, K, sample_time=opts.sample_time, n_steps=n_steps, scheduling=sched,
+                                      reference=reference)
+        m = step_metrics(trace.t, trace.y[:, 0], trace.r[:, 0], trace.u[:, 0], step_time=0.0, step_amplitude=1.0)
+        runs.append(TimeVaryingRun(name=name, trace=trace, metrics=m))
+    timings["time_varying"] = time.perf_counter() - t0
+    return ControllerEvaluation(
+        bound=bound, stable=bool(stable), max_real_part=float(worst), worst_rho=np.asarray(where),
+        n_stability_points=int(len(grid)), steady_state_error_max=float(np.max(sse_grid)),
+        rho_plot=rho_plot, steady_state_error=steady_state_errors(CL, rho_plot), omega=omega,
+        sigma_T=sigma_T, sigma_S=sigma_S, sigma_K=sigma_K, t=t, y_step=y_step, u_step=u_step,
+        frozen_metrics=frozen_metrics, time_varying=tuple(runs), timings=timings,
+    )
+
+
+def _siso_response(sys: LFTSystem, rho_grid: np.ndarray, omega: np.ndarray, *, out: int) -> np.ndarray:
+    """Complex frequency response of input 0 -> output ``out`` at frozen rho, shape (n_rho, n_omega)."""
+    res = np.empty((len(rho_grid), len(omega)), dtype=complex)
+    for i, rho in enumerate(rho_grid):
+        A, B, C, D = sys.frozen_matrices(rho)
+        eye = np.eye(A.shape[0])
+        for k, w in enumerate(omega):
+            res[i, k] = D[out, 0] + C[out] @ np.linalg.solve(1j * w * eye - A, B[:, 0])
+    return res
