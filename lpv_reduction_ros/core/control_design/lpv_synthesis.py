@@ -184,7 +184,8 @@ def _solve(prob, *, solver: str, fallback: bool, options: dict, what: str) -> So
         if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             infeasible.append(name)
         failures.append(f"{name}: status {prob.status}")
-    if infeasible and len(infeasible) == len(failures):
+    # one solver's infeasibility certificate, with no solver finding a solution, is taken as proof
+    if infeasible:
         raise InfeasibleError(f"{what}: the LMIs are infeasible ({'; '.join(failures)})")
     raise SolverError(f"{what}: no optimal solution ({'; '.join(failures)})")
 
