@@ -47,7 +47,7 @@ def observer_controller(plant: LFTSystem, *, rho_nominal, order: int = 4, q: flo
     # Augment with the integral of e = r - y (state xi' = -C x for r = 0 design).
     Aa = np.block([[A, np.zeros((n, 1))], [-C, np.zeros((1, 1))]])
     Ba = np.vstack([B, [[0.0]]])
-    Qa = np.diag([q] * n + [0.2])
+    Qa = np.diag([q] * n + [2.0])
     P = scipy.linalg.solve_continuous_are(Aa, Ba, Qa, np.eye(1))
     F = Ba.T @ P  # u = -F [x; xi]
     Lt = scipy.linalg.solve_continuous_are(A.T, C.T, np.eye(n), np.eye(1))
