@@ -183,3 +183,24 @@ class Probe:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def node_module(name: str) -> str:
+    return f"lpv_reduction_ros.nodes.{name}"
+
+
+def loop_reference(plant: LFTSystem, controller: LFTSystem, n: int, *, scheduling_file: Path = CONFIG / "scheduling.yaml",
+                   **kw):
+    """The offline simulation of the loop configured by ``scheduling_file`` (Ts from the file)."""
+    from lpv_reduction_ros.core.simulation import simulate_sampled_loop
+
+    rho, ref, params = profiles_from_config(scheduling_file, plant.parameters)
+    return simulate_sampled_loop(plant, controller, sample_time=params["sample_time"], n_steps=n,
+                                 scheduling=rho, reference=ref, **kw)
+
+
+def assert_matches(measured: np.ndarray, reference: np.ndarray, *, rtol: float = 1e-9, what: str = "") -> None:
+    """Equality within ``rtol`` relative to the signal's scale (max |reference|)."""
+    scale = max(float(np.max(np.abs(reference))), 1e-300)
+    err = float(np.max(np.abs(measured - reference)))
+    assert err <= rtol * scale, f"{what}: max deviation {err:.3e} exceeds {rtol:g} x scale {scale:.3e}"

@@ -1,0 +1,65 @@
+"""Lockstep closed loop over DDS (real processes) equals the offline sampled-data simulation.
+
+For each design-model parameter file (full, reduced, modal) the reduction node publishes a
+controller document given through ``controller_file`` (generated here until the synthesis code
+computes them), a controller node started *after* that publication receives it through the latched
+topic, and plant + scheduling nodes close the loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import rosproc
+from lpv_reduction_ros.core.benchmark import mass_spring_damper
+from nodes_helpers import (CONFIG, Probe, assert_matches, controller_text, loop_reference, node_module,
+                           node_parameters, test_controllers)
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+N_STEPS = 200
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return mass_spring_damper()
+
+
+@pytest.fixture(scope="module")
+def controllers(plant):
+    return test_controllers(plant)
+
+
+@pytest.mark.parametrize("design_model", ["full", "reduced", "modal"])
+def test_lockstep_loop_matches_offline_simulation(design_model, plant, controllers, tmp_path, ros_domain_id,
+                                                  start_node):
+    K = controllers[design_model]
+    doc = tmp_path / f"K_{design_model}.json"
+    doc.write_text(controller_text(K, design_model))
+    cfg = CONFIG / f"{design_model}.yaml"
+    assert node_parameters(cfg, "reduction_node")["design_model"] == design_model
+    ts = node_parameters(CONFIG / "plant.yaml", "plant_node")["sample_time"]
+    with Probe(ros_domain_id, ts) as probe:
+        reduction = start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file",
+                                                      str(cfg), "-p", f"controller_file:={doc}"))
+        scheduling = start_node(rosproc.module_command(node_module("scheduling_node"), "--ros-args",
+                                                       "--params-file", str(CONFIG / "scheduling.yaml")))
+        plant_proc = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
+                                                       str(CONFIG / "plant.yaml"), "-p", f"n_steps:={N_STEPS}"))
+        rosproc.wait_for_output(reduction, "published controller", timeout=30)
+        # Started only now: it must get the document from the latched topic.
+        controller = start_node(rosproc.module_command(node_module("controller_node"), "--ros-args",
+                                                       "--params-file", str(cfg)))
+        rosproc.wait_for_output(controller, "controller accepted", timeout=30)
+        assert plant_proc.wait(timeout=90) == 0, plant_proc.output()
+        probe.wait_until(lambda p: all(k in p.u for k in range(N_STEPS)), 10, "all controls")
+        y, u = probe.arrays(N_STEPS)
+        for proc in (controller, scheduling, reduction):
+            assert proc.stop() == 0, proc.output()
+    sim = loop_reference(plant, K, N_STEPS)
+    assert_matches(y, sim.y[:, 0], what=f"y ({design_model})")
+    assert_matches(u, sim.u[:, 0], what=f"u ({design_model})")
+    assert np.max(np.abs(sim.y)) > 0.1  # the reference step moved the plant: a non-trivial comparison
+    assert "summary: mode=lockstep" in plant_proc.output()
+    assert "samples=200" in plant_proc.output()
