@@ -8,11 +8,13 @@
 """
 
 from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant, tracking_plant
+from .evaluation import ControllerEvaluation, EvaluationOptions, evaluate_controller
 from .lpv_synthesis import SynthesisOptions, SynthesisResult, remove_feedthrough, synthesise_lpv
-from .weights import MixedSensitivityWeights, WeightSpec, weight_from_spec, weights_from_config
+from .weights import PAPER_WEIGHTS, MixedSensitivityWeights, WeightSpec, paper_weights, weight_from_spec, weights_from_config
 
 __all__ = [
-    "WeightSpec", "MixedSensitivityWeights", "weight_from_spec", "weights_from_config",
+    "WeightSpec", "MixedSensitivityWeights", "weight_from_spec", "weights_from_config", "PAPER_WEIGHTS", "paper_weights",
     "mixed_sensitivity_plant", "tracking_plant", "N_MEAS", "N_CTRL",
     "SynthesisOptions", "SynthesisResult", "synthesise_lpv", "remove_feedthrough",
+    "EvaluationOptions", "ControllerEvaluation", "evaluate_controller",
 ]

@@ -97,7 +97,7 @@ def mixed_sensitivity_plant(G: LFTSystem, weights: MixedSensitivityWeights) -> L
 
 
 def tracking_plant(G: LFTSystem) -> LFTSystem:
-    """Unweighted loop plant: inputs ``[w_G, r, u]``, outputs ``[v_G, y, u, e]``.
+    """Unweighted loop plant: inputs ``[w_G, r, u]``, outputs ``[v_G, y, u, e, e]`` (the last is the measurement).
 
     ``lower_lft(tracking_plant(G), K, n_meas=1, n_ctrl=1)`` maps r to ``[y, u, e]``, i.e. the
     complementary sensitivity T, KS and the sensitivity S, with G's and K's delta channels.
@@ -106,8 +106,9 @@ def tracking_plant(G: LFTSystem) -> LFTSystem:
     n, q = G.nx, G.nw
     Bu = np.hstack([np.zeros((n, 1)), G.Bu])
     Dvu = np.hstack([np.zeros((q, 1)), G.Dvu])
-    Cy = np.vstack([G.Cy, np.zeros((1, n)), -G.Cy])
-    Dyw = np.vstack([G.Dyw, np.zeros((1, q)), -G.Dyw])
-    Dyu = np.array([[0.0, G.Dyu[0, 0]], [0.0, 1.0], [1.0, -G.Dyu[0, 0]]])
+    # outputs [y, u, e (performance copy), e (measurement, consumed by lower_lft)]
+    Cy = np.vstack([G.Cy, np.zeros((1, n)), -G.Cy, -G.Cy])
+    Dyw = np.vstack([G.Dyw, np.zeros((1, q)), -G.Dyw, -G.Dyw])
+    Dyu = np.array([[0.0, G.Dyu[0, 0]], [0.0, 1.0], [1.0, -G.Dyu[0, 0]], [1.0, -G.Dyu[0, 0]]])
     return LFTSystem(A=G.A, Bw=G.Bw, Bu=Bu, Cv=G.Cv, Dvw=G.Dvw, Dvu=Dvu, Cy=Cy, Dyw=Dyw, Dyu=Dyu,
                      parameters=G.parameters, blocks=G.blocks)

@@ -31,7 +31,7 @@ import scipy.signal as ssig
 from ..errors import ConfigError
 from ..lft import LFTSystem
 
-__all__ = ["WeightSpec", "MixedSensitivityWeights", "weight_from_spec", "weights_from_config"]
+__all__ = ["WeightSpec", "MixedSensitivityWeights", "weight_from_spec", "weights_from_config", "PAPER_WEIGHTS", "paper_weights"]
 
 
 @dataclass(frozen=True)
@@ -206,3 +206,14 @@ def weights_from_config(config) -> MixedSensitivityWeights:
     spec_KS = _parse_spec(config["W_KS"], "W_KS")
     return MixedSensitivityWeights(W_S=weight_from_spec(spec_S, name="W_S"), W_KS=weight_from_spec(spec_KS, name="W_KS"),
                                    spec_S=spec_S, spec_KS=spec_KS)
+
+
+#: The weights of the paper's case (config/synthesis.yaml): W_S a low-pass with integral-like action
+#: (peak sensitivity 2, crossover about 0.3 rad/s, DC gain 1000 with the pole at -3e-4), W_KS a
+#: constant that limits the control effort and makes the problem regular (D12 of full rank).
+PAPER_WEIGHTS = {"W_S": {"num": [0.5, 0.3], "den": [1.0, 3.0e-4]}, "W_KS": {"gain": 0.1}}
+
+
+def paper_weights() -> MixedSensitivityWeights:
+    """:data:`PAPER_WEIGHTS` as :class:`MixedSensitivityWeights`."""
+    return weights_from_config(PAPER_WEIGHTS)
