@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import array
 import os
+import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -185,59 +186,79 @@ def _make_executor(context):
     return EventsExecutor(context=context)
 
 
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the spin loop polls it (see :func:`run_node`)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __call__(self, signum, _frame) -> None:
+        self.signal = signum
+
+
 def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
     """Create the node with ``factory(context=...)``, spin it, and return the exit code.
 
     - Configuration errors at start (wrong-typed or out-of-range parameters, invalid files or
       profiles) print one clear line ``<node>: configuration error: ...`` to stderr and return 2.
-    - SIGINT and SIGTERM (rclpy's signal handlers shut the context down) return 0 after destroying
-      the node.
-    - A node that finishes on its own (e.g. the plant after ``n_steps``) completes its
-      ``done`` future (attribute, :class:`rclpy.task.Future`) and the function returns
-      ``node.exit_code`` (default 0).
+    - SIGINT and SIGTERM return 0 after the node's ``on_exit`` (summary) and destruction.
+    - A node that finishes on its own (e.g. the plant after ``n_steps``) completes its ``done``
+      future (attribute, :class:`rclpy.task.Future`) and the function returns ``node.exit_code``.
+
+    Signals: rclpy's own handlers are disabled and plain Python handlers only set a flag that the
+    loop polls between ``spin_once`` calls. Measured here (rclpy 7.1.6): with rclpy's handlers, a
+    SIGINT arriving while the EventsExecutor converts a message raised ``RuntimeError: Unable to
+    convert call argument`` out of ``spin_once`` (exit 1) in 2 of 8 stops; with the flag, no
+    callback is ever interrupted half-way. ``spin_once(timeout)`` in a loop rather than ``spin()``:
+    ``EventsExecutor.spin()`` ran no timers and did not return on SIGINT.
 
     The events executor is used for its speed (ros2-here.md: about twice the lockstep rate of the
-    single-threaded executor), driven by ``spin_once`` (see the comment in the code).
+    single-threaded executor).
     """
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = _StopFlag()
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
     try:
-        rclpy.init(args=list(sys.argv if args is None else args), context=context)
-    except Exception as exc:  # bad --ros-args, missing params file
-        print(f"{node_name}: cannot start ROS: {exc}", file=sys.stderr)
-        return 1
-    node = None
-    try:
         try:
-            executor = _make_executor(context)
-            node = factory(context=context)
-        except KeyboardInterrupt:  # SIGINT while starting (e.g. loading a large model)
-            return 0
-        except Exception as exc:
-            if _is_parameter_error(exc):
-                print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
-                return 2
-            print(f"{node_name}: failed to start: {exc}", file=sys.stderr)
-            traceback.print_exc()
+            rclpy.init(args=list(sys.argv if args is None else args), context=context,
+                       signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # bad --ros-args, missing params file
+            print(f"{node_name}: cannot start ROS: {exc}", file=sys.stderr)
             return 1
-        executor.add_node(node)
-        done = getattr(node, "done", None)
+        node = None
         try:
-            # spin_once in a loop, not spin(): measured here (rclpy 7.1.6), EventsExecutor.spin()
-            # neither runs timers nor returns on SIGINT, while spin_once(timeout) does both.
-            while context.ok() and not (done is not None and done.done()):
-                executor.spin_once(timeout_sec=0.1)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
+            try:
+                executor = _make_executor(context)
+                node = factory(context=context)
+            except Exception as exc:
+                if _is_parameter_error(exc):
+                    print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
+                    return 2
+                print(f"{node_name}: failed to start: {exc}", file=sys.stderr)
+                traceback.print_exc()
+                return 1
+            executor.add_node(node)
+            done = getattr(node, "done", None)
+            try:
+                while stop.signal is None and context.ok() and not (done is not None and done.done()):
+                    executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                pass
+            finally:
+                executor.shutdown()
+            return int(getattr(node, "exit_code", 0))
         finally:
-            executor.shutdown()
-        return int(getattr(node, "exit_code", 0))
+            if node is not None:
+                on_exit = getattr(node, "on_exit", None)
+                if on_exit is not None:
+                    on_exit()
+                node.destroy_node()
+            rclpy.try_shutdown(context=context)
     finally:
-        if node is not None:
-            on_exit = getattr(node, "on_exit", None)
-            if on_exit is not None:
-                on_exit()
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------- plant source (shared)
