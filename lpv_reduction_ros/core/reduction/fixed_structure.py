@@ -268,6 +268,7 @@ class FixedStructureSynthesis:
         else:
             theta, cert_gamma, history, n_eval, notes, converged = self._hybrid(theta0, b0, tol=tol, maxit=maxit, progress=progress, t0=t0)
             n_sdp = n_eval
+        notes = tuple(notes)
         K = self.controller(theta)
         cl = self.map.closed_loop_system(theta)
         final = certified_l2_bound(cl)
@@ -564,7 +565,8 @@ def _sym_pairs_tensor(T: np.ndarray, iu) -> np.ndarray:
     return S + np.swapaxes(S, 1, 2)
 
 
-def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float, gamma_scale: float):
+def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float, gamma_scale: float, *,
+                   exact_hessian: bool = True):
     """Value, gradient and Gauss-Newton Hessian of ``gamma/gamma_scale + mu * phi``.
 
     ``phi = -log det(-F) - log det X - sum log det D_j``. Every partial derivative of ``F`` is
@@ -655,10 +657,63 @@ def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float
         sl = slice(o[2 + j], o[3 + j])
         grad[sl] -= Vd.reshape(-1, r, r).trace(axis1=1, axis2=2)
         H[sl, sl] += Vd @ Vd.T
+    if exact_hessian:
+        H += _bilinear_curvature(m, packer, theta, Dm, C @ C.T, Lmap, Rmap, Mv)
     grad *= mu
     H *= mu
     grad[-1] += 1.0 / gamma_scale
     return f, grad, H
+
+
+def _bilinear_curvature(m, packer, theta, Dm, W, Lmap, Rmap, Mv) -> np.ndarray:
+    """``tr(W F_ij)``: the second-derivative part of the Hessian of ``-log det(-F)``.
+
+    ``F`` is bilinear in (Theta, X), (Theta, D), (Theta, G) and quadratic in Theta through
+    ``Mv' D Mv``; these terms are what the Gauss-Newton Hessian leaves out, and they carry the
+    coupling between the controller and the multipliers.
+    """
+    nx, q, nd = m.nx, m.q, m.nd
+    n = nx + q + nd
+    o = packer.offsets
+    nvar = o[-1]
+    C = np.zeros((nvar, nvar))
+    k_idx, l_idx = np.nonzero(packer.structure.free)
+    Wn = W[:n, :n]
+    Lx = Lmap[:nx]
+    Rho = Rmap @ W[:n, :nx]            # (tc, nx): rho_l
+    # theta - X
+    a, b = packer.iu_x
+    lam = Lx[:, k_idx]                  # (nx, nfree)
+    rho = Rho[l_idx]                    # (nfree, nx)
+    blk = rho[:, a] * lam[b].T + rho[:, b] * lam[a].T
+    blk[:, a == b] *= 0.5
+    C[o[0]:o[1], o[1]:o[2]] = 2.0 * blk
+    if q:
+        Lv = Lmap[nx:nx + q]
+        lamv = Lv[:, k_idx]             # (q, nfree)
+        Sigma = Mv @ Wn @ Rmap.T        # (q, tc)
+        sig = Sigma[:, l_idx]           # (q, nfree)
+        Tau = Rmap @ W[:n, nx:nx + q]   # (tc, q)
+        tau = Tau[l_idx].T              # (q, nfree)
+        off = 0
+        for j, (r, iu_d, iu_g) in enumerate(zip(packer.sizes, packer.iu_d, packer.iu_g)):
+            sl = slice(off, off + r)
+            lv, sg, ta = lamv[sl], sig[sl], tau[sl]
+            a, b = iu_d
+            bd = lv[a] * sg[b] + lv[b] * sg[a]
+            bd[a == b] *= 0.5
+            C[o[0]:o[1], o[2 + j]:o[3 + j]] = 2.0 * bd.T
+            a, b = iu_g
+            bg = ta[a] * lv[b] - ta[b] * lv[a]
+            jg = 2 + len(packer.sizes) + j
+            C[o[0]:o[1], o[jg]:o[jg + 1]] = 2.0 * bg.T
+            off += r
+        # theta - theta: 2 (Lv' D Lv)[k1, k2] (R Wn R')[l2, l1]
+        LDL = Lv.T @ Dm @ Lv
+        RWR = Rmap @ Wn @ Rmap.T
+        C[o[0]:o[1], o[0]:o[1]] = 2.0 * LDL[np.ix_(k_idx, k_idx)] * RWR[np.ix_(l_idx, l_idx)].T
+    C = np.triu(C, 1) + np.triu(C, 1).T + np.diag(np.diag(C))
+    return C
 
 
 def _newton_stage(m, packer, z, mu, gamma_scale, *, maxit: int, fval):
@@ -670,13 +725,17 @@ def _newton_stage(m, packer, z, mu, gamma_scale, *, maxit: int, fval):
         f, g, H = _barrier_parts(m, packer, z, mu, gamma_scale)
         if not np.isfinite(f):
             raise VerificationError("barrier iterate left the feasible set")
-        scale = float(np.mean(np.diag(H))) or 1.0
+        scale = float(np.mean(np.abs(np.diag(H)))) or 1.0
+        # The exact Hessian of the bilinear problem is indefinite: shift it to positive
+        # definiteness (Levenberg-Marquardt with the smallest eigenvalue as floor).
+        ev_min = float(sla.eigh(H, eigvals_only=True, subset_by_index=[0, 0])[0])
+        shift = max(0.0, -ev_min) * 1.01 + lam * scale
         while True:
             try:
-                Lh = np.linalg.cholesky(H + lam * scale * np.eye(len(g)))
+                Lh = np.linalg.cholesky(H + shift * np.eye(len(g)))
                 break
             except np.linalg.LinAlgError:
-                lam *= 10.0
+                shift = 10.0 * shift + 1e-12 * scale
         dz = -sla.cho_solve((Lh, True), g)
         decrement = float(-g @ dz)
         step = 1.0
