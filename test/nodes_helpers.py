@@ -204,3 +204,27 @@ def assert_matches(measured: np.ndarray, reference: np.ndarray, *, rtol: float =
     scale = max(float(np.max(np.abs(reference))), 1e-300)
     err = float(np.max(np.abs(measured - reference)))
     assert err <= rtol * scale, f"{what}: max deviation {err:.3e} exceeds {rtol:g} x scale {scale:.3e}"
+
+
+def receive_latched(domain_id: int, topics: list[str], timeout: float = 20.0) -> dict[str, str]:
+    """Text of the latched std_msgs/String on each topic, read by a subscriber joining now."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.wait_for_message import wait_for_message
+    from std_msgs.msg import String
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    try:
+        node = rclpy.create_node("test_latched_reader", context=ctx)
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        out = {}
+        for topic in topics:
+            ok, msg = wait_for_message(String, node, topic, qos_profile=qos, time_to_wait=timeout)
+            if not ok:
+                raise AssertionError(f"no latched message on {topic} within {timeout} s")
+            out[topic] = msg.data
+        node.destroy_node()
+        return out
+    finally:
+        ctx.try_shutdown()

@@ -1,0 +1,66 @@
+"""Every node: bad parameters stop it at start (clear message, non-zero exit); SIGINT/SIGTERM exit 0."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+import rosproc
+from nodes_helpers import CONFIG, node_module
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
+
+BAD = [
+    ("plant_node", ["-p", "sample_time:=fast"], "expecting type 'DOUBLE'"),
+    ("plant_node", ["-p", "sample_time:=-0.01"], "sample_time out of range"),
+    ("plant_node", ["-p", "mode:=turbo"], "parameter mode: must be one of"),
+    ("plant_node", ["-p", "initial_state:=[1.0, 2.0]"], "initial_state: expected 20 finite values"),
+    ("plant_node", ["-p", "model_file:=/nonexistent/plant.json"], "document file not found"),
+    ("scheduling_node", ["-p", "rho.kind:=sine", "-p", "rho.amplitude:=1.5"], "outside the parameter range"),
+    ("scheduling_node", ["-p", "rho.kind:=zigzag"], "profile kind: must be one of"),
+    ("scheduling_node", ["-p", "lookahead:=-1"], "lookahead out of range"),
+    ("controller_node", ["-p", "parameter_names:=[1, 2]"], "expecting type 'STRING_ARRAY'"),
+    ("controller_node", ["-p", "saturate:=true", "-p", "u_min:=2.0", "-p", "u_max:=1.0"], "need finite u_min < u_max"),
+    ("reduction_node", ["-p", "design_model:=huge"], "parameter design_model: must be one of"),
+    ("reduction_node", ["-p", "order:=2.5"], "expecting type 'INTEGER'"),
+    ("reduction_node", ["-p", "controller_file:=/nonexistent/K.json"], "document file not found"),
+]
+
+
+def test_bad_parameters_stop_each_node_with_a_clear_message(ros_env, start_node):
+    # All started at once (they exit at start), then checked one by one.
+    procs = [(name, args, needle, start_node(rosproc.module_command(node_module(name), "--ros-args", *args)))
+             for name, args, needle in BAD]
+    for name, args, needle, proc in procs:
+        rc = proc.wait(timeout=60)
+        out = proc.output()
+        assert rc == 2, f"{name} {args}: exit {rc}\n{out}"
+        assert f"{name}: configuration error:" in out and needle in out, f"{name} {args}:\n{out}"
+        assert "Traceback" not in out, out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_every_node_exits_0_on_signal(sig, tmp_path, start_node):
+    started = {
+        "plant_node": ["--params-file", str(CONFIG / "plant.yaml")],
+        "scheduling_node": ["--params-file", str(CONFIG / "scheduling.yaml")],
+        "controller_node": ["--params-file", str(CONFIG / "full.yaml")],
+        "reduction_node": ["--params-file", str(CONFIG / "full.yaml"), "-p",
+                           f"controller_file:={tmp_path / 'K.json'}"],
+    }
+    from lpv_reduction_ros.core.benchmark import mass_spring_damper
+    from nodes_helpers import controller_text, test_controllers
+
+    (tmp_path / "K.json").write_text(controller_text(test_controllers(mass_spring_damper())["full"], "full"))
+    procs = {name: start_node(rosproc.module_command(node_module(name), "--ros-args", *args))
+             for name, args in started.items()}
+    ready = {"plant_node": "plant nx=20", "scheduling_node": "scheduling ['rho_1']",
+             "controller_node": "controller accepted", "reduction_node": "published controller"}
+    for name, proc in procs.items():
+        rosproc.wait_for_output(proc, ready[name], timeout=30)
+    for name, proc in procs.items():
+        proc.send_signal(sig)
+    for name, proc in procs.items():
+        assert proc.wait(timeout=20) == 0, f"{name}:\n{proc.output()}"
+        assert "summary" in proc.output() or name == "reduction_node", proc.output()
