@@ -7,5 +7,5 @@ reduction:
   structure: affine
   method: barrier
   tol: 1.0e-4
-  maxit: 25
+  maxit: 40
   frozen_points: 41

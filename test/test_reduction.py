@@ -18,6 +18,7 @@ from lpv_reduction_ros.core.lft import difference, lower_lft
 from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, balanced_truncation,
                                               modal, reduction_generalized_plant, structure_from_mapping, to_structure, unstructured)
 from lpv_reduction_ros.core.reduction import fixed_structure as fs
+from lpv_reduction_ros.core.reduction.reductor import _refactor_affine
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +95,7 @@ def test_barrier_gradient_matches_finite_differences():
     G = mass_spring_damper(n_masses=3)
     red = FixedStructureReductor(G)
     st = to_structure(red.G, 2, "affine")
-    K0 = red._start(red.baseline(2).reduced, st)
+    K0 = red._start(_refactor_affine(red.baseline(2).reduced), st)
     eng = FixedStructureSynthesis(red.plant, st)
     m = eng.map
     th = eng._theta_of(K0)
@@ -115,7 +116,15 @@ def test_barrier_gradient_matches_finite_differences():
     fp = fs._barrier_parts(m, pk, z + h * d, 1e-2, b.gamma)[0]
     fm = fs._barrier_parts(m, pk, z - h * d, 1e-2, b.gamma)[0]
     assert (fp - fm) / (2 * h) == pytest.approx(float(g @ d), rel=1e-3)
-    assert np.linalg.eigvalsh(H)[0] > -1e-8 * np.abs(np.diag(H)).max()
+    # exact Hessian (Gauss-Newton part plus the bilinear curvature) against differences of the gradient
+    hg = 1e-8
+    gp = fs._barrier_parts(m, pk, z + hg * d, 1e-2, b.gamma)[1]
+    gm = fs._barrier_parts(m, pk, z - hg * d, 1e-2, b.gamma)[1]
+    hd = (gp - gm) / (2 * hg)
+    assert np.linalg.norm(hd - H @ d) <= 1e-4 * np.linalg.norm(hd)
+    # the Gauss-Newton part alone is positive semidefinite
+    Hgn = fs._barrier_parts(m, pk, z, 1e-2, b.gamma, exact_hessian=False)[2]
+    assert np.linalg.eigvalsh(Hgn)[0] > -1e-8 * np.abs(np.diag(Hgn)).max()
 
 
 def test_reduction_improves_on_baseline_and_is_certified(small_result):

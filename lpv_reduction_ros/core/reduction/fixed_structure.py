@@ -191,9 +191,6 @@ class FixedStructureSynthesis:
     generalized plant of model reduction and calls this engine.
     """
 
-    #: Steps of the barrier method: "newton" (Gauss-Newton with closed-form Hessian) or "lbfgs".
-    barrier_steps = "newton"
-
     def __init__(self, plant: LFTSystem, structure: Structure):
         self.plant = plant
         self.structure = structure
@@ -226,7 +223,7 @@ class FixedStructureSynthesis:
 
     # -------------------------------------------------------------- public optimiser
     def optimise(self, initial: LFTSystem, *, method: str = "barrier", tol: float = 1e-4, maxit: int = 400,
-                 progress: Callable[[IterationRecord], None] | None = None,
+                 steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
                  initial_bound: L2Bound | None = None) -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
@@ -239,6 +236,10 @@ class FixedStructureSynthesis:
             Relative decrease of gamma below which the optimiser stops.
         maxit : int
             Iteration limit (barrier: L-BFGS iterations per barrier stage; hybrid: gradient steps).
+        steps : {"auto", "newton", "lbfgs"}
+            Inner steps of the barrier method: exact Newton (closed-form Hessian including the
+            bilinear curvature; cost grows with the square of the number of variables) or L-BFGS
+            (cheap steps, slow convergence). ``"auto"`` takes Newton up to 2000 variables.
         progress : callable, optional
             Called with each :class:`IterationRecord`.
         initial_bound : L2Bound, optional
@@ -251,6 +252,8 @@ class FixedStructureSynthesis:
         """
         if method not in METHODS:
             raise ModelValidationError(f"method: must be one of {METHODS}, got {method!r}")
+        if steps not in ("auto", "newton", "lbfgs"):
+            raise ModelValidationError(f"steps: must be 'auto', 'newton' or 'lbfgs', got {steps!r}")
         if not (isinstance(tol, (int, float)) and tol > 0):
             raise ModelValidationError(f"tol: must be a positive number, got {tol!r}")
         if isinstance(maxit, bool) or not isinstance(maxit, int) or maxit < 1:
@@ -263,7 +266,7 @@ class FixedStructureSynthesis:
             # only adds synchronisation cost there (10x slower on a loaded 2-core machine).
             with threadpool_limits(limits=1, user_api="blas"):
                 theta, cert_gamma, history, n_eval, notes, converged = self._barrier(theta0, b0, tol=tol, maxit=maxit,
-                                                                                     progress=progress, t0=t0)
+                                                                                     steps=steps, progress=progress, t0=t0)
             n_sdp = 1
         else:
             theta, cert_gamma, history, n_eval, notes, converged = self._hybrid(theta0, b0, tol=tol, maxit=maxit, progress=progress, t0=t0)
@@ -286,7 +289,7 @@ class FixedStructureSynthesis:
                                converged=converged, notes=tuple(notes))
 
     # -------------------------------------------------------------- barrier method
-    def _barrier(self, theta0, b0: L2Bound, *, tol, maxit, progress, t0):
+    def _barrier(self, theta0, b0: L2Bound, *, tol, maxit, steps, progress, t0):
         m = self.map
         cert = b0.certificate
         # precondition: starting certificate becomes X = I, D = I
@@ -349,9 +352,10 @@ class FixedStructureSynthesis:
         mus = [1e-3 * (0.25 ** k) for k in range(10)]
         last_gamma = z[-1]
         fval = lambda zz: fg(zz)[0]  # noqa: E731
+        use_newton = steps == "newton" or (steps == "auto" and packer.offsets[-1] <= 2000)
         for stage, mu in enumerate(mus):
             mu_box[0] = mu
-            if self.barrier_steps == "newton":
+            if use_newton:
                 z, info = _newton_stage(m, packer, z, mu, gamma_scale, maxit=min(maxit, 60), fval=fval)
             else:
                 z, info = _lbfgs(fg, z, maxit=maxit, ftol=1e-10, on_iter=None)

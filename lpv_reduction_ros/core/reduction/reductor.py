@@ -192,7 +192,8 @@ class FixedStructureReductor:
 
     def reduce(self, order: int, *, structure: str | Structure = "affine", channels: int | None = None,
                fixed_feedthrough: bool = False, method: str = "barrier", tol: float = 1e-4, maxit: int = 400,
-               frozen_points: int = 41, progress: Callable[[IterationRecord], None] | None = None) -> ReductionResult:
+               steps: str = "auto", frozen_points: int = 41,
+               progress: Callable[[IterationRecord], None] | None = None) -> ReductionResult:
         """Reduce to ``order`` states, minimising the certified bound of ``G - G_r``.
 
         Parameters
@@ -205,6 +206,8 @@ class FixedStructureReductor:
             ``order`` lft/modal).
         method : {"barrier", "hybrid"}
         tol, maxit : optimiser stopping rules.
+        steps : {"auto", "newton", "lbfgs"}
+            Inner steps of the barrier method (see :meth:`FixedStructureSynthesis.optimise`).
         progress : callable, optional
             Receives every :class:`IterationRecord` (iteration, current bound, step).
         """
@@ -222,13 +225,19 @@ class FixedStructureReductor:
         t = time.perf_counter()
         bt = self.baseline(int(order))
         timings["gramians_and_truncation"] = time.perf_counter() - t
+        # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
+        # channels per parameter) is the same system with a smaller LMI, so certify that one.
+        affine_bt = _refactor_affine(bt.reduced)
         t = time.perf_counter()
-        bt_bound = certified_l2_bound(difference(G, bt.reduced))
+        bt_bound = certified_l2_bound(difference(G, affine_bt))
         timings["baseline_certification"] = time.perf_counter() - t
-        start = self._start(bt.reduced, struct)
+        start = self._start(affine_bt, struct)
+        # when the start is exactly the baseline, its certificate is reused (one SDP less)
+        start_equals_bt = start.equals(affine_bt)
         engine = FixedStructureSynthesis(self.plant, struct)
         t = time.perf_counter()
-        syn = engine.optimise(start, method=method, tol=tol, maxit=maxit, progress=progress)
+        syn = engine.optimise(start, method=method, tol=tol, maxit=maxit, steps=steps, progress=progress,
+                              initial_bound=bt_bound if start_equals_bt else None)
         timings["optimisation"] = time.perf_counter() - t
         t = time.perf_counter()
         frozen = frozen_hinf_grid(difference(G, syn.controller), points_per_parameter=frozen_points)
@@ -239,11 +248,10 @@ class FixedStructureReductor:
         return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
                                synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings)
 
-    def _start(self, bt_model: LFTSystem, struct: Structure) -> LFTSystem:
-        """A structured starting model from the balanced-truncation model."""
+    def _start(self, affine: LFTSystem, struct: Structure) -> LFTSystem:
+        """A structured starting model from the (minimally re-factored) balanced-truncation model."""
         from .closed_loop import system_from_theta
 
-        affine = _refactor_affine(bt_model)
         if struct.name.startswith("modal"):
             return _modal_start(affine, struct)
         # pad or truncate the minimal affine factorisation to the structure's channels
