@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 #: Default relative verification margin: the LMI's largest eigenvalue must be below
-#: ``-VERIFY_MARGIN * scale`` with ``scale = max(1, ||LMI||_2)``; X and each D_j must have smallest
+#: ``-VERIFY_MARGIN * scale`` with ``scale = max(1, ||F0||_2)`` (F0: the gamma-independent part); X and each D_j must have smallest
 #: eigenvalue above ``VERIFY_MARGIN * ||.||_2``. It does not depend on the solver's tolerances.
 VERIFY_MARGIN = 1e-9
 
@@ -183,8 +183,9 @@ def _lmi_parts(sys: LFTSystem, X, D, G) -> tuple[np.ndarray, np.ndarray]:
     return F0, E
 
 
-def _lmi_scale(F0: np.ndarray, E: np.ndarray, gamma: float) -> float:
-    return max(1.0, float(np.linalg.norm(F0 - gamma * E, 2)))
+def _lmi_scale(F0: np.ndarray) -> float:
+    # The gamma-independent part sets the scale, so raising gamma never makes the test harder.
+    return max(1.0, float(np.linalg.norm(F0, 2)))
 
 
 def verify_certificate(sys: LFTSystem, certificate: BoundCertificate, *, gamma_hint: float | None = None,
@@ -208,9 +209,11 @@ def verify_certificate(sys: LFTSystem, certificate: BoundCertificate, *, gamma_h
     Gm = 0.5 * (Gm - Gm.T)
     F0, E = _lmi_parts(sys, X, 0.5 * (Dm + Dm.T), Gm)
 
+    scale = _lmi_scale(F0)
+
     def ok(g: float) -> tuple[bool, float]:
         lam = float(np.linalg.eigvalsh(F0 - g * E)[-1])
-        return lam <= -margin * _lmi_scale(F0, E, g), lam
+        return lam <= -margin * scale, lam
 
     hi = gamma_hint if gamma_hint and gamma_hint > 0 else 1.0
     good, lam_hi = ok(hi)
@@ -407,7 +410,10 @@ def certified_l2_bound(sys: LFTSystem, *, solver: str = "clarabel", eps: float =
     errors: list[str] = []
     passes = 0
     proved_infeasible = False
+    best = None  # (gamma, certificate, max_eigenvalue, stats) of the lowest verified optimal pass
     for name in solvers:
+        if best is not None and best[0] <= 1.001 * max(best[3].objective, 0.0) + 1e-12:
+            break
         sc = scaling
         eps_pass = eps
         for _ in range(max_passes):
@@ -427,11 +433,17 @@ def certified_l2_bound(sys: LFTSystem, *, solver: str = "clarabel", eps: float =
                 errors.append(f"{name} pass {passes}: {exc}")
                 optimal, gamma = False, None
             if gamma is not None and optimal:
-                cert = _unscale_certificate(cert_s, sc)
-                stats = SolverStats(**{**stats.__dict__, "passes": passes})
-                return L2Bound(gamma=float(gamma), certificate=cert, max_eigenvalue=float(lam), margin=margin,
-                               solver=stats, wall_time=time.perf_counter() - t0)
-            if gamma is None:
+                candidate = (float(gamma), _unscale_certificate(cert_s, sc), float(lam),
+                             SolverStats(**{**stats.__dict__, "passes": passes}))
+                if best is None or candidate[0] < best[0]:
+                    best = candidate
+                # A certificate from badly scaled coordinates can verify only at a much larger
+                # gamma than the solver's optimum (the margin is relative to ||F0||): that bound
+                # is valid but loose, so solve again in the coordinates it suggests.
+                if gamma <= 1.001 * max(stats.objective, 0.0) + 1e-12:
+                    break
+                errors.append(f"{name} pass {passes}: verified only at {gamma:.6g} (solver optimum {stats.objective:.6g})")
+            elif gamma is None:
                 errors.append(f"{name} pass {passes}: status {stats.status}, certificate did not verify")
             else:
                 errors.append(f"{name} pass {passes}: status {stats.status} (not optimal)")
@@ -439,13 +451,17 @@ def certified_l2_bound(sys: LFTSystem, *, solver: str = "clarabel", eps: float =
             # relative to ||LMI||; when ||LMI|| >> 1 an optimum that is tight in gamma-independent
             # directions (several parameter blocks) can never verify. Ask for more strictness next
             # pass (the bound grows by O(eps) only).
-            F0_f, E_f = _lmi_parts(work, 0.5 * (cert_s.X + cert_s.X.T), cert_s.D_matrix(), cert_s.G_matrix())
-            eps_pass = max(10.0 * eps_pass, 10.0 * margin * _lmi_scale(F0_f, E_f, max(stats.objective, 0.0)))
+            F0_f, _ = _lmi_parts(work, 0.5 * (cert_s.X + cert_s.X.T), cert_s.D_matrix(), cert_s.G_matrix())
+            eps_pass = max(10.0 * eps_pass, 10.0 * margin * _lmi_scale(F0_f))
             # rescale with the (possibly inaccurate) solution and solve again
             Xw = cert_s.X
             Tw = np.linalg.inv(_psd_sqrt(Xw))
             Sw = [_psd_sqrt(Dj) for Dj in cert_s.D]
             sc = _Scaling(T=sc.T @ Tw, S=[Sj_new @ Sj for Sj_new, Sj in zip(Sw, sc.S)])
+    if best is not None:
+        gamma, cert, lam, stats = best
+        return L2Bound(gamma=gamma, certificate=cert, max_eigenvalue=lam, margin=margin, solver=stats,
+                       wall_time=time.perf_counter() - t0)
     if proved_infeasible:
         # a solver's proof of infeasibility stands even if the fallback solver merely failed
         raise InfeasibleError("certified bound: " + "; ".join(errors))
