@@ -211,9 +211,14 @@ def verify_certificate(sys: LFTSystem, certificate: BoundCertificate, *, gamma_h
 
     scale = _lmi_scale(F0)
 
+    n_lmi = F0.shape[0]
+
     def ok(g: float) -> tuple[bool, float]:
         lam = float(np.linalg.eigvalsh(F0 - g * E)[-1])
-        return lam <= -margin * scale, lam
+        # Also beat the rounding error of the eigenvalue computation, which grows with
+        # ||F0 - g E|| <= ||F0|| + g: a large gamma must not pass on rounding noise.
+        rounding = 100.0 * n_lmi * np.finfo(float).eps * (scale + g)
+        return lam <= -max(margin * scale, rounding), lam
 
     hi = gamma_hint if gamma_hint and gamma_hint > 0 else 1.0
     good, lam_hi = ok(hi)
