@@ -8,6 +8,8 @@ topic, and plant + scheduling nodes close the loop.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -63,3 +65,33 @@ def test_lockstep_loop_matches_offline_simulation(design_model, plant, controlle
     assert np.max(np.abs(sim.y)) > 0.1  # the reference step moved the plant: a non-trivial comparison
     assert "summary: mode=lockstep" in plant_proc.output()
     assert "samples=200" in plant_proc.output()
+
+
+def test_free_running_loop_reports_deadlines(plant, controllers, tmp_path, ros_domain_id, start_node):
+    """Free running at 200 Hz wall clock: the loop runs, closes (forces arrive), and the plant writes
+    its deadline/period summary. Timing values are reported, not asserted (machine-dependent)."""
+    stats = tmp_path / "stats.json"
+    mode = ["-p", "mode:=free_running", "-p", "sample_time:=0.005"]
+    with Probe(ros_domain_id, 0.005) as probe:
+        probe.publish_document(controller_text(controllers["full"], "full"))
+        controller = start_node(rosproc.module_command(node_module("controller_node"), "--ros-args",
+                                                       "--params-file", str(CONFIG / "full.yaml"), *mode))
+        scheduling = start_node(rosproc.module_command(node_module("scheduling_node"), "--ros-args",
+                                                       "--params-file", str(CONFIG / "scheduling.yaml"), *mode))
+        rosproc.wait_for_output(controller, "controller accepted", timeout=30)
+        plant_proc = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
+                                                       str(CONFIG / "plant.yaml"), *mode, "-p", "n_steps:=400",
+                                                       "-p", f"stats_file:={stats}"))
+        assert plant_proc.wait(timeout=60) == 0, plant_proc.output()
+        with probe.lock:
+            n_u = len(probe.u)
+            y_max = max(abs(v) for v in probe.y.values())
+        for proc in (controller, scheduling):
+            assert proc.stop() == 0
+    summary = json.loads(stats.read_text())
+    assert summary["mode"] == "free_running" and summary["samples"] == 400
+    assert {"missed_deadlines", "period_p50", "period_p99", "stale_control"} <= set(summary)
+    assert summary["period_p50"] > 0
+    assert n_u > 100  # the controller answered
+    assert y_max > 0.05  # and the forces moved the plant
+    assert "summary: mode=free_running" in plant_proc.output()

@@ -216,7 +216,13 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
     single-threaded executor).
     """
     from rclpy.signals import SignalHandlerOptions
+    from threadpoolctl import threadpool_limits
 
+    # One BLAS thread per node: the loop's matrices are small (order 20), and measured here
+    # (bench_ros_loop.py, sine rho) multi-threaded OpenBLAS in several node processes on 2 cores
+    # cut the lockstep rate from about 400 to 58 steps/s (idle BLAS threads spin and steal the CPU
+    # the next node in the loop needs).
+    threadpool_limits(limits=1, user_api="blas")
     stop = _StopFlag()
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()

@@ -103,6 +103,8 @@ class PlantNode(Node):
         self.counts = {"samples": 0, "malformed": 0, "stale": 0, "retransmits": 0, "missed_deadlines": 0,
                        "stale_control": 0}
         self.periods: list[float] = []
+        self.t_first_sample: float | None = None
+        self.t_last_sample: float | None = None
         if source.model_file or plant.nx % 2:
             self.state_names = [f"x_{i + 1}" for i in range(plant.nx)]
             self.split_state = False
@@ -221,6 +223,7 @@ class PlantNode(Node):
         self.x = self.stepper.advance(self.x, u, self.rho)
         self.k += 1
         self.counts["samples"] += 1
+        self._mark_sample_time()
         self.rho = None
         self.y = None
         self.last_progress = time.monotonic()
@@ -271,8 +274,15 @@ class PlantNode(Node):
         self.x = self.stepper.advance(self.x, self.u_latest, rho)
         self.k += 1
         self.counts["samples"] += 1
+        self._mark_sample_time()
         if self.cfg.n_steps and self.k >= self.cfg.n_steps:
             self._finish()
+
+    def _mark_sample_time(self) -> None:
+        now = time.monotonic()
+        if self.t_first_sample is None:
+            self.t_first_sample = now
+        self.t_last_sample = now
 
     # ------------------------------------------------------------------ end
     def _finish(self) -> None:
@@ -283,6 +293,10 @@ class PlantNode(Node):
         wall = time.monotonic() - self.t_start
         out = {"mode": self.cfg.mode, "sample_time": self.cfg.sample_time, "wall_time": wall, **self.counts,
                "final_step": self.k, "final_state": self.x.tolist()}
+        if self.t_first_sample is not None and self.counts["samples"] > 1:
+            # Rate of the running loop (first to last completed sample), without start-up/discovery.
+            loop = self.t_last_sample - self.t_first_sample
+            out.update(loop_seconds=loop, steps_per_second=(self.counts["samples"] - 1) / loop if loop > 0 else 0.0)
         if self.periods:
             p = np.array(self.periods)
             out.update(period_p50=float(np.percentile(p, 50)), period_p99=float(np.percentile(p, 99)),
