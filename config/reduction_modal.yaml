@@ -7,5 +7,5 @@ reduction:
   structure: modal
   method: barrier
   tol: 1.0e-4
-  maxit: 40
+  maxit: 60
   frozen_points: 41
