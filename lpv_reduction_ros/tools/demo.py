@@ -26,9 +26,12 @@ CI and tests; its numbers are not the paper's.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -57,7 +60,39 @@ EXIT_STAGE_FAILED = 1
 # The paper's Table I (certified bounds of the error systems), typed as the published reference.
 PAPER_TABLE_I = {"unstructured": 0.3056, "modal": 7.6012}
 REDUCTION_NAMES = ("unstructured", "modal")
-_VARIANT_KEYS = {"benchmark", "frozen_points", "reductions", "figures"}
+_VARIANT_KEYS = {"benchmark", "frozen_points", "reductions", "figures", "synthesis", "ros_loops"}
+# controller -> (reduction it is designed on (None: the full G), design_model name of the node parameter files)
+CONTROLLERS = {"K": (None, "full"), "K_red": ("unstructured", "reduced"), "K_red_modal": ("modal", "modal")}
+CONTROLLER_CACHE_FORMAT = "lpv-demo-controller-cache"
+
+
+@dataclass(frozen=True)
+class SynthesisSettings:
+    """Weights, synthesis and evaluation options of the controller stage (from an lpv-synthesise config)."""
+
+    source: str
+    weights: Any
+    synthesis: Any
+    evaluation: Any
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "weights": self.weights.to_dict(), "synthesis": self.synthesis.to_dict(),
+                "evaluation": self.evaluation.to_dict()}
+
+
+@dataclass(frozen=True)
+class RosLoopSettings:
+    """The ROS closed-loop stage: parameter files of the nodes and the run length."""
+
+    n_steps: int
+    plant_file: Path
+    scheduling_file: Path
+    controller_files: dict
+    timeout: float
+
+    def to_dict(self) -> dict:
+        return {"n_steps": self.n_steps, "plant_file": str(self.plant_file), "scheduling_file": str(self.scheduling_file),
+                "controller_files": {k: str(v) for k, v in self.controller_files.items()}, "timeout": self.timeout}
 
 
 @dataclass(frozen=True)
@@ -71,11 +106,72 @@ class DemoConfig:
     omega: tuple[float, float, int]
     step_time: float
     step_points: int
+    synthesis: SynthesisSettings
+    ros_loops: RosLoopSettings
 
     def to_dict(self) -> dict:
         return {"variant": self.variant, "benchmark": self.benchmark.to_dict(), "frozen_points": self.frozen_points,
                 "reductions": {k: v.settings_dict() for k, v in self.reductions.items()},
-                "figures": {"omega": list(self.omega), "step_time": self.step_time, "step_points": self.step_points}}
+                "figures": {"omega": list(self.omega), "step_time": self.step_time, "step_points": self.step_points},
+                "synthesis": self.synthesis.to_dict(), "ros_loops": self.ros_loops.to_dict()}
+
+
+def _resolve(base: Path, value, where: str) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where}: expected a file path, got {value!r}")
+    p = Path(value)
+    p = p if p.is_absolute() else base / p
+    if not p.is_file():
+        raise ConfigError(f"{where}: file {p} does not exist")
+    return p
+
+
+def _synthesis_settings(sec, base: Path, where: str) -> SynthesisSettings:
+    """Weights and options from the lpv-synthesise config named by ``config``, with ``evaluation`` overrides.
+
+    The config's ``controllers`` and ``plant`` sections are not used: the demo designs on its own
+    benchmark and reductions.
+    """
+    # The parsing of lpv-synthesise is reused (one definition of the options' YAML form).
+    from ..core.control_design import weights_from_config
+    from .synthesise import _evaluation_options, _synthesis_options, load_config
+
+    if not isinstance(sec, dict) or set(sec) - {"config", "evaluation", "synthesis"}:
+        raise ConfigError(f"{where}: expected a mapping with 'config' and optional 'evaluation', 'synthesis' overrides")
+    path = _resolve(base, sec.get("config"), f"{where}.config")
+    cfg = load_config(path)
+    for key in ("evaluation", "synthesis"):
+        over = sec.get(key) or {}
+        if not isinstance(over, dict):
+            raise ConfigError(f"{where}.{key}: expected a mapping of overrides")
+        cfg[key] = {**(cfg.get(key) or {}), **over}
+    try:
+        weights = weights_from_config(cfg["weights"])
+        return SynthesisSettings(source=str(path), weights=weights, synthesis=_synthesis_options(cfg),
+                                 evaluation=_evaluation_options(cfg))
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    except (TypeError, ValueError, LPVError) as exc:
+        raise ConfigError(f"{where}: {type(exc).__name__}: {exc}") from exc
+
+
+def _ros_settings(sec, base: Path, where: str) -> RosLoopSettings:
+    known = {"n_steps", "plant", "scheduling", "controllers", "timeout"}
+    if not isinstance(sec, dict) or set(sec) - known:
+        raise ConfigError(f"{where}: expected a mapping with keys among {sorted(known)}")
+    n = sec.get("n_steps", 2000)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 10:
+        raise ConfigError(f"{where}.n_steps: expected an integer >= 10, got {n!r}")
+    timeout = sec.get("timeout", 120.0)
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not timeout > 0:
+        raise ConfigError(f"{where}.timeout: expected a positive number of seconds, got {timeout!r}")
+    ctrl = sec.get("controllers") or {k: f"{v[1]}.yaml" for k, v in CONTROLLERS.items()}
+    if not isinstance(ctrl, dict) or set(ctrl) != set(CONTROLLERS):
+        raise ConfigError(f"{where}.controllers: expected exactly the keys {list(CONTROLLERS)}")
+    return RosLoopSettings(n_steps=n, plant_file=_resolve(base, sec.get("plant", "plant.yaml"), f"{where}.plant"),
+                           scheduling_file=_resolve(base, sec.get("scheduling", "scheduling.yaml"), f"{where}.scheduling"),
+                           controller_files={k: _resolve(base, v, f"{where}.controllers.{k}") for k, v in ctrl.items()},
+                           timeout=float(timeout))
 
 
 def load_demo_config(path: str | os.PathLike, *, variant: str) -> DemoConfig:
@@ -126,8 +222,10 @@ def load_demo_config(path: str | os.PathLike, *, variant: str) -> DemoConfig:
         raise ConfigError(f"{variant}.figures: expected omega [lo, hi, n], step_time, step_points ({exc})") from exc
     if not (0 < omega[0] < omega[1] and omega[2] >= 2 and step_time > 0 and step_points >= 2):
         raise ConfigError(f"{variant}.figures: need 0 < omega lo < hi, n >= 2, step_time > 0, step_points >= 2")
+    synthesis = _synthesis_settings(sec.get("synthesis"), path.parent, f"{variant}.synthesis")
+    ros_loops = _ros_settings(sec.get("ros_loops") or {}, path.parent, f"{variant}.ros_loops")
     return DemoConfig(variant=variant, benchmark=bench, frozen_points=fp, reductions=reductions, omega=omega,
-                      step_time=step_time, step_points=step_points)
+                      step_time=step_time, step_points=step_points, synthesis=synthesis, ros_loops=ros_loops)
 
 
 # ---------------------------------------------------------------------- stages
@@ -303,20 +401,330 @@ def _figures_stage(cfg: DemoConfig, G, reductions: dict, report_dir: Path) -> li
     return files
 
 
-def _synthesis_available() -> str:
-    """Empty string when the controller synthesis tool can be used, else the reason it cannot."""
-    try:
-        import importlib
+def controller_cache_key(design_model_text: str, settings: SynthesisSettings) -> tuple[str, str]:
+    """The canonical JSON of what determines a controller, and its sha256 (the cache key).
 
-        importlib.import_module("lpv_reduction_ros.tools.synthesise")
-        importlib.import_module("lpv_reduction_ros.core.control_design.evaluation")
-    except Exception as exc:  # noqa: BLE001 - an import failure of an optional stage is its reason
-        return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-    # The modules exist, but no public design/evaluation API is committed to call yet.
-    return "the synthesis modules import, but lpv-demo does not yet call their (uncommitted) public API"
+    The design model enters as its document text, the weights and synthesis options as their
+    dictionaries; the evaluation options do not change the controller and are not part of it.
+    """
+    canon = json.dumps({"format": CONTROLLER_CACHE_FORMAT, "version": 1, "design_model_document": design_model_text,
+                        "weights": settings.weights.to_dict(), "synthesis": settings.synthesis.to_dict()},
+                       sort_keys=True, separators=(",", ":"), default=float)
+    return canon, hashlib.sha256(canon.encode("utf-8")).hexdigest()
+
+
+def obtain_controller(name: str, design_model_text: str, *, design_model: str, settings: SynthesisSettings,
+                      cache_dir: Path | None) -> tuple[Any, dict, bool]:
+    """The controller document designed on ``design_model_text``: from the cache on an exact key match, else synthesised.
+
+    Parameters
+    ----------
+    name : str
+        Controller name (``K``, ``K_red``, ``K_red_modal``), used in the document and progress lines.
+    design_model_text : str
+        The design model's document text (JSON); its exact text is part of the cache key.
+    design_model : str
+        ``full``, ``reduced`` or ``modal`` (recorded in the provenance; the reduction node checks it).
+    settings : SynthesisSettings
+    cache_dir : Path or None
+        Cache root; the entry is ``<cache_dir>/controllers/<sha256>/``. ``None`` disables the cache.
+
+    Returns
+    -------
+    (SystemDocument, dict, bool)
+        The controller document, the synthesis summary (``SynthesisResult.to_dict()`` plus
+        ``synthesis_time``) and whether it came from the cache.
+    """
+    from ..core.control_design import mixed_sensitivity_plant, synthesise_lpv
+    from ..core.document import dumps_system, loads_system
+
+    canon, key = controller_cache_key(design_model_text, settings)
+    entry = None if cache_dir is None else cache_dir / "controllers" / key
+    if entry is not None:
+        try:
+            if (entry / "key.json").read_text(encoding="utf-8") == canon:
+                doc = loads_system((entry / "controller.json").read_text(encoding="utf-8"))
+                if doc.kind == "controller" and doc.provenance.get("cache_key") == key:
+                    _say(f"  {name}: reusing cached controller {entry} (key matches)")
+                    return doc, doc.provenance["synthesis"], True
+        except (OSError, LPVError, KeyError):
+            pass  # missing or damaged entry: synthesise again and replace it
+        _say(f"  {name}: no valid cached controller at {entry}; synthesising")
+    model = loads_system(design_model_text).system
+    _say(f"  {name}: synthesising on a design model of order {model.nx} "
+         f"({'about 1-3 minutes' if model.nx > 8 else 'seconds'})")
+    t0 = time.perf_counter()
+    res = synthesise_lpv(mixed_sensitivity_plant(model, settings.weights), n_meas=1, n_ctrl=1, options=settings.synthesis)
+    info = {**res.to_dict(), "synthesis_time": time.perf_counter() - t0}
+    _say(f"  {name}: gamma_opt {res.gamma_opt:.4g}, certified bound on the design model {res.bound.gamma:.4g} "
+         f"({info['synthesis_time']:.1f} s)")
+    prov = {"tool": "lpv-demo", "design_model": design_model, "cache_key": key, "synthesis": info,
+            "weights": settings.weights.to_dict(), "bounds": {"certified_bound_design_model": res.bound.gamma}}
+    text = dumps_system(res.controller, kind="controller", name=name, provenance=prov, indent=1) + "\n"
+    doc = loads_system(text)
+    if entry is not None:
+        with atomic_result_folder(entry, overwrite=True) as tmp:
+            atomic_write_text(tmp / "key.json", canon)
+            atomic_write_text(tmp / "controller.json", text)
+    return doc, info, False
+
+
+def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | None, report_dir: Path) -> dict:
+    """K, K_red, K_red_modal designed (or reused), evaluated with the full G; Figs. 6-8 and the metrics table."""
+    from ..core.control_design import evaluate_controller
+    from ..core.document import dumps_system, save_system
+    from .synthesise import _comparison, _figures, _markdown
+
+    settings = cfg.synthesis
+    out_dir = report_dir / "synthesis"
+    for sub in ("controllers", "figures"):
+        (out_dir / sub).mkdir(parents=True)
+    g_text = dumps_system(G, kind="plant", name="G (full benchmark)",
+                          provenance={"benchmark": cfg.benchmark.to_dict()}, indent=1) + "\n"
+    atomic_write_text(report_dir / "G.json", g_text)
+    design_texts = {"K": g_text}
+    for cname, (red, _) in CONTROLLERS.items():
+        if red is not None:
+            design_texts[cname] = (report_dir / "reductions" / red / "reduced_model.json").read_text(encoding="utf-8")
+    docs, rows, evals, models, timings = {}, {}, {}, {}, {}
+    for i, (cname, (red, dm)) in enumerate(CONTROLLERS.items(), start=1):
+        _say(f"  [{i}/3] {cname} (design model {'G' if red is None else 'G_red ' + red})")
+        t0 = time.perf_counter()
+        doc, info, cached = obtain_controller(cname, design_texts[cname], design_model=dm, settings=settings,
+                                              cache_dir=cache_dir)
+        t_syn = time.perf_counter() - t0
+        model = G if red is None else reductions[red]["model"]
+        _say(f"  [{i}/3] {cname}: evaluating with the full G")
+        t0 = time.perf_counter()
+        ev = evaluate_controller(G, doc.system, weights=settings.weights, options=settings.evaluation)
+        timings[cname] = {"synthesis_or_cache": t_syn, "evaluation": time.perf_counter() - t0}
+        save_system(out_dir / "controllers" / f"{cname}.json", doc.system, kind="controller", name=cname,
+                    provenance={**doc.provenance, "evaluation_full_G": ev.to_dict()})
+        row = {"design_order": model.nx, "design_blocks": sum(b.size for b in model.blocks),
+               "controller_order": doc.system.nx, "gamma_opt": info["gamma_opt"], "gamma_design": info["gamma_design"],
+               "certified_bound_design": info["certified_bound"]["gamma"], "synthesis_time": info["synthesis_time"],
+               "cached": cached}
+        row.update(ev.summary())
+        _say(f"  [{i}/3] {cname}: stable on grid {row['stable_on_grid']}, certified bound with full G "
+             f"{_fmt(row['certified_bound_full_G'])}, rise {row['rise_time_mean']:.3g} s, "
+             f"settling {row['settling_time_mean']:.3g} s ({sum(timings[cname].values()):.1f} s)")
+        docs[cname], rows[cname], evals[cname], models[cname] = doc, row, ev, model
+    comparison = _comparison(rows)
+    figs = _figures(out_dir, G, models, evals, settings.evaluation)
+    atomic_write_text(out_dir / "README.md", _markdown(rows, comparison, figs, "lpv-demo", {"benchmark": cfg.benchmark.to_dict()}))
+    write_json(out_dir / "metrics.json", _json_ready({"controllers": rows, "comparison": comparison, "settings": settings.to_dict(),
+                                         "timings": timings}))
+    files = []
+    for fname in ("fig6_closed_loop_sigma.png", "fig7_closed_loop_step.png", "fig8_controller_sigma.png"):
+        shutil.copyfile(out_dir / "figures" / fname, report_dir / fname)
+        files.append(fname)
+    return {"docs": docs, "rows": rows, "comparison": comparison, "figures": files, "timings": timings,
+            "controller_files": {c: out_dir / "controllers" / f"{c}.json" for c in CONTROLLERS}}
+
+
+class RosLoopError(LPVError, RuntimeError):
+    """A node of the ROS closed loop did not start, did not finish in time, or exited with an error."""
+
+
+_DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "lpv_reduction_ros-ros-domains"
+
+
+def _lease_domain_id() -> tuple[int, int]:
+    """An exclusively held ROS_DOMAIN_ID in 1..100 and its lock fd.
+
+    The same per-id lock files as test/rosproc.py, so a demo run beside the ROS tests never shares
+    their domain.
+    """
+    import fcntl
+
+    _DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    base = os.getpid() * 11
+    for offset in range(100):
+        domain_id = 1 + (base + offset) % 100
+        fd = os.open(_DOMAIN_LOCK_DIR / f"{domain_id}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        return domain_id, fd
+    raise RosLoopError("all ROS domain ids 1..100 are in use on this machine")
+
+
+class _Node:
+    """One node as a child process (``python -m lpv_reduction_ros.nodes.<module>``), output to a log file."""
+
+    def __init__(self, module: str, ros_args: list[str], *, env: dict, log_path: Path) -> None:
+        self.module = module
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen([sys.executable, "-m", f"lpv_reduction_ros.nodes.{module}", "--ros-args", *ros_args],
+                                     env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+    def output(self) -> str:
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    def _tail(self) -> str:
+        return " | ".join(self.output().strip().splitlines()[-5:])
+
+    def wait_for(self, needle: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if needle in self.output():
+                return
+            if self.proc.poll() is not None:
+                raise RosLoopError(f"{self.module} exited with {self.proc.returncode} before logging {needle!r}: {self._tail()}")
+            time.sleep(0.05)
+        raise RosLoopError(f"{self.module} did not log {needle!r} within {timeout:g} s: {self._tail()}")
+
+    def wait_exit(self, timeout: float) -> int:
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RosLoopError(f"{self.module} did not finish within {timeout:g} s: {self._tail()}") from None
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGINT (the nodes exit 0 on it), then SIGKILL after ``timeout``; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5.0)
+        self._log.close()
+        return self.proc.returncode
+
+
+def _node_params(path: Path, node: str) -> dict:
+    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        return dict(data[node]["ros__parameters"])
+    except (KeyError, TypeError) as exc:
+        raise ConfigError(f"{path}: no {node}.ros__parameters section") from exc
+
+
+def _run_ros_loop(cname: str, *, settings: RosLoopSettings, controller_file: Path, design_model_file: Path,
+                  model_file: Path, bag: Path, env: dict, log_dir: Path) -> dict:
+    """One lockstep loop: reduction node publishes the controller, the full plant runs n_steps; one bag."""
+    log_dir.mkdir(parents=True)
+    model = ["-p", f"model_file:={model_file}"]
+    cfile = str(settings.controller_files[cname])
+    nodes: list[_Node] = []
+
+    def start(module, *args):
+        node = _Node(module, list(args), env=env, log_path=log_dir / f"{module}.log")
+        nodes.append(node)
+        return node
+
+    t0 = time.perf_counter()
+    codes = {}
+    try:
+        # The recorder first, so its subscriptions exist before any loop message is published.
+        rec = start("recorder_node", "-p", f"output:={bag}", "-p", "status_period:=0.0")
+        red = start("reduction_node", "--params-file", cfile, *model, "-p", f"controller_file:={controller_file}",
+                    "-p", f"design_model_file:={design_model_file}")
+        sched = start("scheduling_node", "--params-file", str(settings.scheduling_file), *model)
+        ctrl = start("controller_node", "--params-file", cfile)
+        rec.wait_for("recording", settings.timeout)
+        red.wait_for("published controller", settings.timeout)
+        ctrl.wait_for("controller accepted", settings.timeout)
+        t_loop = time.perf_counter()
+        plant = start("plant_node", "--params-file", str(settings.plant_file), *model, "-p", f"n_steps:={settings.n_steps}")
+        code = plant.wait_exit(settings.timeout)
+        loop_time = time.perf_counter() - t_loop
+        if code != 0:
+            raise RosLoopError(f"plant_node exited with {code}: {plant._tail()}")
+        summary = [ln for ln in plant.output().splitlines() if "summary:" in ln]
+    finally:
+        # The recorder last: it drains its queue and closes the bag on SIGINT.
+        for node in sorted(nodes, key=lambda n: n.module == "recorder_node"):
+            codes[node.module] = node.stop()
+    bad = {m: c for m, c in codes.items() if c != 0}
+    if bad:
+        raise RosLoopError(f"{cname}: nodes exited with non-zero codes {bad} (logs in {log_dir})")
+    return {"bag": str(bag), "wall_time": time.perf_counter() - t0, "loop_wall_time": loop_time,
+            "steps_per_second": settings.n_steps / loop_time, "plant_summary": summary[-1].split("summary:", 1)[1].strip()
+            if summary else "", "exit_codes": codes}
+
+
+def _offline_loop(G, K, settings: RosLoopSettings, cname: str):
+    """The offline sampled-data simulation of the same loop (profiles from the scheduling file)."""
+    from ..core.scheduling import profile_from_spec, profile_spec_from_mapping, scheduling_from_spec
+    from ..core.simulation import simulate_sampled_loop
+
+    sp = _node_params(settings.scheduling_file, "scheduling_node")
+    pp = _node_params(settings.plant_file, "plant_node")
+    cp = _node_params(settings.controller_files[cname], "controller_node")
+    rho = scheduling_from_spec(G.parameters, profile_spec_from_mapping(sp.get("rho", {}), where="rho"))
+    ref = profile_from_spec(profile_spec_from_mapping(sp.get("reference", {}), where="reference"))
+    limits = (float(cp["u_min"]), float(cp["u_max"])) if cp.get("saturate") else None
+    return simulate_sampled_loop(G, K, sample_time=float(pp.get("sample_time", 0.01)), n_steps=settings.n_steps,
+                                 scheduling=rho, reference=ref, u_limits=limits)
+
+
+def _ros_stage(cfg: DemoConfig, G, synthesis: dict, *, report_dir: Path) -> dict:
+    """The three lockstep loops over DDS with the full plant node, their bags, and the comparisons."""
+    from ..core.bags import load_loop_run
+    from ..core.metrics import run_difference
+    from .compare_bags import compare_runs, write_results
+
+    settings = cfg.ros_loops
+    ts = {float(_node_params(f, n).get("sample_time", 0.01)) for f, n in
+          [(settings.plant_file, "plant_node"), (settings.scheduling_file, "scheduling_node")]
+          + [(f, "controller_node") for f in settings.controller_files.values()]}
+    if len(ts) != 1:
+        raise ConfigError(f"ros_loops: the parameter files disagree on sample_time ({sorted(ts)})")
+    log_root = report_dir / "ros_logs"
+    (report_dir / "bags").mkdir()
+    domain_id, lock_fd = _lease_domain_id()
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "ROS_LOG_DIR": str(log_root), "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])}
+    loops, runs, offline = {}, [], {}
+    try:
+        for i, cname in enumerate(CONTROLLERS, start=1):
+            _say(f"  [{i}/3] {cname}: lockstep loop over ROS, {settings.n_steps} steps (ROS_DOMAIN_ID {domain_id})")
+            bag = report_dir / "bags" / cname
+            loops[cname] = _run_ros_loop(cname, settings=settings, controller_file=synthesis["controller_files"][cname],
+                                         design_model_file=report_dir / ("G.json" if cname == "K" else
+                                                                         f"reductions/{CONTROLLERS[cname][0]}/reduced_model.json"),
+                                         model_file=report_dir / "G.json", bag=bag, env=env, log_dir=log_root / cname)
+            run = load_loop_run(bag, label=cname)
+            runs.append((run, "bag"))
+            sim = _offline_loop(G, synthesis["docs"][cname].system, settings, cname)
+            d = run_difference(sim.t, sim.y[:, 0], sim.u[:, 0], run.t, run.y, run.u)
+            offline[cname] = {"n_bag": int(run.t.size), "n_offline": int(sim.t.size), **d.to_dict(),
+                              "max_abs_y_offline": float(np.max(np.abs(sim.y))),
+                              "max_abs_u_offline": float(np.max(np.abs(sim.u)))}
+            _say(f"  [{i}/3] {cname}: {run.t.size} samples in the bag, {loops[cname]['steps_per_second']:.0f} steps/s; "
+                 f"vs offline max |dy| {d.max_y:.3g}, max |du| {d.max_u:.3g}")
+    finally:
+        os.close(lock_fd)
+    comparison = compare_runs(runs)
+    write_results(comparison, report_dir / "bag_comparison")
+    files = []
+    for src, dst in (("y.png", "bag_overlay_y.png"), ("u.png", "bag_overlay_u.png")):
+        if (report_dir / "bag_comparison" / src).is_file():
+            shutil.copyfile(report_dir / "bag_comparison" / src, report_dir / dst)
+            files.append(dst)
+    return {"loops": loops, "comparison": comparison.to_dict(), "offline": offline, "figures": files,
+            "domain_id": domain_id}
 
 
 # ---------------------------------------------------------------------- report
+def _json_ready(obj):
+    """``obj`` with non-finite floats as the strings "nan", "inf", "-inf" (strict JSON has no such numbers;
+    they occur in option dictionaries, e.g. ``gamma_max = inf`` or an unset profile bound)."""
+    if isinstance(obj, dict):
+        return {k: _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_ready(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return str(obj)
+    return obj
+
+
 def _fmt(v, digits: int = 6) -> str:
     return "n/a" if v is None else f"{v:.{digits}g}"
 
@@ -338,7 +746,71 @@ def _bound_table(bench: dict | None, reductions: dict | None) -> list[dict]:
     return rows
 
 
-def _report_md(cfg: DemoConfig, stages: _Stages, table: list[dict], figures: list[str], total: float) -> str:
+_METRIC_ROWS = ("design_order", "controller_order", "gamma_opt", "certified_bound_design", "certified_bound_full_G",
+                "stable_on_grid", "steady_state_error_max", "rise_time_mean", "settling_time_mean",
+                "overshoot_percent_max", "iae_mean", "peak_control_max", "synthesis_time", "cached")
+
+
+def _cell(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "n/a" if v is None else str(v)
+
+
+def _synthesis_md(syn: dict) -> list[str]:
+    rows, comp = syn["rows"], syn["comparison"]
+    lines = ["", "## Controllers K, K_red, K_red_modal with the full G (paper Section IV-B)", "",
+             "Designed on G, G_red (unstructured) and G_red-modal; every number is of the closed loop with the full G. "
+             "Step metrics at frozen rho are averaged (rise, settling, IAE) or maximised (overshoot, control) over "
+             "the plot grid. `cached`: controller reused from the cache (exact key match).", "",
+             "| metric | " + " | ".join(rows) + " |", "|---|" + "---|" * len(rows)]
+    for k in _METRIC_ROWS:
+        lines.append(f"| {k} | " + " | ".join(_cell(r.get(k)) for r in rows.values()) + " |")
+    lines += ["", "### The paper's qualitative check", ""]
+    if "K_vs_K_red" in comp:
+        c = comp["K_vs_K_red"]
+        lines.append(f"- K vs K_red: rise time differs by {100 * c['rise_time_rel_diff']:.2f} %, settling time by "
+                     f"{100 * c['settling_time_rel_diff']:.2f} %: "
+                     + ("**match within 10 %** (as in the paper)." if c["match_within_10_percent"]
+                        else "**NOT within 10 %** (the paper reports matching transients)."))
+    if "K_vs_K_red_modal" in comp:
+        c = comp["K_vs_K_red_modal"]
+        lines.append(f"- K_red_modal vs K (as measured): rise time {100 * c['rise_time_rel_diff']:+.2f} %, settling time "
+                     f"{100 * c['settling_time_rel_diff']:+.2f} %, overshoot {c['overshoot_diff_percent_points']:+.2f} points.")
+    lines += ["", "Controller documents, metrics.json and all synthesis figures: `synthesis/`."]
+    return lines
+
+
+def _ros_md(ros: dict) -> list[str]:
+    cmp_ = ros["comparison"]
+    lines = ["", "## Closed loops over ROS topics (lockstep, full plant node)", "",
+             f"One bag per controller in `bags/` (MCAP, recorder_node), ROS_DOMAIN_ID {ros['domain_id']}; "
+             "node logs in `ros_logs/`; comparison folder `bag_comparison/` (lpv-compare-bags).", "",
+             "| run | samples | rise time (s) | settling time (s) | overshoot (%) | steady-state error | IAE | peak control | loop steps/s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in cmp_["runs"]:
+        m = r["metrics"]
+        lines.append(f"| {r['label']} | {r['n_samples']} | {_cell(m.get('rise_time'))} | {_cell(m.get('settling_time'))} | "
+                     f"{_cell(m.get('overshoot_percent'))} | {_cell(m.get('steady_state_error'))} | {_cell(m.get('iae'))} | "
+                     f"{_cell(m.get('peak_control'))} | {ros['loops'][r['label']]['steps_per_second']:.0f} |")
+    lines += ["", "Differences between runs (b - a, on common stamps):", "",
+              "| a | b | common samples | RMS y | max y | RMS u | max u |", "|---|---|---|---|---|---|---|"]
+    for d in cmp_["differences"]:
+        lines.append(f"| {d['a']} | {d['b']} | {d['n_common']} | {_cell(d['rms_y'])} | {_cell(d['max_y'])} | "
+                     f"{_cell(d['rms_u'])} | {_cell(d['max_u'])} |")
+    lines += ["", "ROS bag vs the offline sampled-data simulation of the same loop (`simulate_sampled_loop`):", "",
+              "| controller | bag samples | offline samples | common | max abs y difference | max abs u difference | max abs y | max abs u |",
+              "|---|---|---|---|---|---|---|---|"]
+    for c, o in ros["offline"].items():
+        lines.append(f"| {c} | {o['n_bag']} | {o['n_offline']} | {o['n_common']} | {o['max_y']:.3e} | {o['max_u']:.3e} | "
+                     f"{o['max_abs_y_offline']:.4g} | {o['max_abs_u_offline']:.4g} |")
+    return lines
+
+
+def _report_md(cfg: DemoConfig, stages: _Stages, table: list[dict], figures: list[str], total: float,
+               synthesis: dict | None = None, ros: dict | None = None) -> str:
     b = cfg.benchmark
     lines = ["# lpv-demo report", "",
              f"Variant: `{cfg.variant}`" + (" (smaller CI variant: the numbers are not the paper's)" if cfg.variant != "default" else ""),
@@ -355,10 +827,15 @@ def _report_md(cfg: DemoConfig, stages: _Stages, table: list[dict], figures: lis
         lines.append(f"| {r['system']} | {r.get('order', '')} | {r.get('structure', '')} | {_fmt(r['certified_bound'])} | "
                      f"{_fmt(r['frozen_lower_bound'])} | {_fmt(r.get('baseline_bound'))} | {_fmt(r['paper_table_I'], 5)} | "
                      f"{'yes' if r['consistent'] else 'NO'} | {'yes' if r.get('cached') else ('no' if 'cached' in r else '')} |")
+    if synthesis is not None:
+        lines += _synthesis_md(synthesis)
+    if ros is not None:
+        lines += _ros_md(ros)
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{f}]({f})" for f in figures]
-    lines += ["", "Files: `summary.json` (all numbers), `timings.json` (every stage), `reductions/<name>/` (lpv-reduce result folders).", ""]
+    lines += ["", "Files: `summary.json` (all numbers), `timings.json` (every stage), `reductions/<name>/` (lpv-reduce result "
+              "folders), `synthesis/` (controllers, metrics, Figs. 3-8), `bags/`, `bag_comparison/`, `ros_logs/`.", ""]
     return "\n".join(lines)
 
 
@@ -405,13 +882,22 @@ def _main(argv=None) -> int:
             figures = figs if ok else []
         else:
             stages.skip("figures", "not run", "needs the benchmark and both reductions (failed above)")
-        reason = _synthesis_available()
-        if reductions is None:
-            stages.skip("controller synthesis", "not run", "needs both reductions (failed above)")
+        synthesis = None
+        if bench is None or reductions is None:
+            stages.skip("controller synthesis", "not run", "needs the benchmark and both reductions (failed above)")
         else:
-            stages.skip("controller synthesis", "not available", reason)
-        stages.skip("ros closed loops", "not run",
-                    "needs the three controllers K, K_red, K_red_modal of stage 'controller synthesis' (not available)")
+            ok, synthesis = stages.run("controller synthesis", _synthesis_stage, cfg, bench["G"], reductions,
+                                       cache_dir=cache_dir, report_dir=tmp)
+            if ok:
+                figures += synthesis["figures"]
+        ros = None
+        if synthesis is None:
+            stages.skip("ros closed loops", "not run",
+                        "needs the three controllers K, K_red, K_red_modal of stage 'controller synthesis' (failed above)")
+        else:
+            ok, ros = stages.run("ros closed loops", _ros_stage, cfg, bench["G"], synthesis, report_dir=tmp)
+            if ok:
+                figures += ros["figures"]
         total = time.perf_counter() - t_start
         table = _bound_table(bench, reductions)
         summary = {"variant": cfg.variant, "config": cfg.to_dict(), "paper_table_I": PAPER_TABLE_I,
@@ -420,10 +906,21 @@ def _main(argv=None) -> int:
                    "reductions": None if reductions is None else {
                        n: {"summary": r["summary"], "settings_sha256": r["settings_sha256"], "cached": r["cached"]}
                        for n, r in reductions.items()},
-                   "figures": figures, "exit_code": EXIT_STAGE_FAILED if failed else EXIT_OK}
-        write_json(tmp / "summary.json", summary)
-        write_json(tmp / "timings.json", {"stages": stages.timings, "total": total})
-        atomic_write_text(tmp / "report.md", _report_md(cfg, stages, table, figures, total))
+                   "synthesis": None if synthesis is None else {
+                       "controllers": synthesis["rows"], "comparison": synthesis["comparison"],
+                       "timings": synthesis["timings"]},
+                   "ros_loops": None if ros is None else {
+                       "loops": ros["loops"], "bag_comparison": ros["comparison"], "ros_vs_offline": ros["offline"],
+                       "domain_id": ros["domain_id"]},
+                   "figures": figures, "timings": {"stages": stages.timings, "total": total},
+                   "exit_code": EXIT_STAGE_FAILED if failed else EXIT_OK}
+        write_json(tmp / "summary.json", _json_ready(summary))
+        write_json(tmp / "timings.json", {"stages": stages.timings, "total": total,
+                                          "synthesis": None if synthesis is None else synthesis["timings"],
+                                          "ros_loops": None if ros is None else {
+                                              c: {k: v for k, v in lp.items() if k.endswith("time")}
+                                              for c, lp in ros["loops"].items()}})
+        atomic_write_text(tmp / "report.md", _report_md(cfg, stages, table, figures, total, synthesis, ros))
     _say(f"report written to {out} ({time.perf_counter() - t_start:.1f} s)")
     print(f"lpv-demo ({cfg.variant}): report {out / 'report.md'}" + ("; a required stage FAILED" if failed else ""))
     return EXIT_STAGE_FAILED if failed else EXIT_OK
