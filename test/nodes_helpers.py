@@ -118,9 +118,11 @@ class Probe:
         self.u: dict[int, float] = {}
         self.x: dict[int, np.ndarray] = {}
         self.u_count = 0
-        self.node.create_subscription(JointState, "/lpv/measurement", self._on_y, deep)
-        self.node.create_subscription(JointState, "/lpv/control", self._on_u, deep)
-        self.node.create_subscription(JointState, "/lpv/state", self._on_x, deep)
+        self.subs = {
+            "/lpv/measurement": self.node.create_subscription(JointState, "/lpv/measurement", self._on_y, deep),
+            "/lpv/control": self.node.create_subscription(JointState, "/lpv/control", self._on_u, deep),
+            "/lpv/state": self.node.create_subscription(JointState, "/lpv/state", self._on_x, deep),
+        }
         self.String = String
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
@@ -164,6 +166,16 @@ class Probe:
             time.sleep(0.02)
         raise AssertionError(f"timed out after {timeout} s waiting for {what} "
                              f"(have {len(self.y)} y, {len(self.u)} u samples)")
+
+    def wait_matched(self, topic: str, timeout: float = 20.0) -> None:
+        """Wait until the probe's subscription to ``topic`` is matched with a publisher (DDS
+        discovery is per endpoint: messages sent before the match are not received)."""
+        sub = self.subs[topic]
+        deadline = time.monotonic() + timeout
+        while sub.get_publisher_count() < 1:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no publisher matched the probe's {topic} within {timeout} s")
+            time.sleep(0.02)
 
     def arrays(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         with self.lock:

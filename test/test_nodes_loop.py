@@ -47,13 +47,16 @@ def test_lockstep_loop_matches_offline_simulation(design_model, plant, controlle
                                                       str(cfg), "-p", f"controller_file:={doc}"))
         scheduling = start_node(rosproc.module_command(node_module("scheduling_node"), "--ros-args",
                                                        "--params-file", str(CONFIG / "scheduling.yaml")))
-        plant_proc = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
-                                                       str(CONFIG / "plant.yaml"), "-p", f"n_steps:={N_STEPS}"))
         rosproc.wait_for_output(reduction, "published controller", timeout=30)
         # Started only now: it must get the document from the latched topic.
         controller = start_node(rosproc.module_command(node_module("controller_node"), "--ros-args",
                                                        "--params-file", str(cfg)))
         rosproc.wait_for_output(controller, "controller accepted", timeout=30)
+        probe.wait_matched("/lpv/control")
+        # The plant starts sample 0 once the controller and the probe subscribe to its measurement.
+        plant_proc = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
+                                                       str(CONFIG / "plant.yaml"), "-p", f"n_steps:={N_STEPS}",
+                                                       "-p", "wait_for_subscribers:=2"))
         assert plant_proc.wait(timeout=90) == 0, plant_proc.output()
         probe.wait_until(lambda p: all(k in p.u for k in range(N_STEPS)), 10, "all controls")
         y, u = probe.arrays(N_STEPS)
@@ -79,8 +82,10 @@ def test_free_running_loop_reports_deadlines(plant, controllers, tmp_path, ros_d
         scheduling = start_node(rosproc.module_command(node_module("scheduling_node"), "--ros-args",
                                                        "--params-file", str(CONFIG / "scheduling.yaml"), *mode))
         rosproc.wait_for_output(controller, "controller accepted", timeout=30)
+        probe.wait_matched("/lpv/control")
         plant_proc = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
                                                        str(CONFIG / "plant.yaml"), *mode, "-p", "n_steps:=400",
+                                                       "-p", "wait_for_subscribers:=2",
                                                        "-p", f"stats_file:={stats}"))
         assert plant_proc.wait(timeout=60) == 0, plant_proc.output()
         with probe.lock:

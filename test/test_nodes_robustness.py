@@ -30,11 +30,14 @@ def _start_loop(start_node, probe, text):
     procs = {
         "scheduling": start_node(rosproc.module_command(node_module("scheduling_node"), "--ros-args",
                                                         "--params-file", str(CONFIG / "scheduling.yaml"))),
-        "plant": start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
-                                                   str(CONFIG / "plant.yaml"), "-p", "retransmit_period:=0.2")),
         "controller": start_node(rosproc.module_command(node_module("controller_node"), "--ros-args",
                                                         "--params-file", str(CONFIG / "full.yaml"))),
     }
+    rosproc.wait_for_output(procs["controller"], "controller accepted", timeout=30)
+    probe.wait_matched("/lpv/control")
+    procs["plant"] = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
+                                                       str(CONFIG / "plant.yaml"), "-p", "retransmit_period:=0.2",
+                                                       "-p", "wait_for_subscribers:=2"))
     return procs
 
 
@@ -55,18 +58,27 @@ def test_controller_restart_resumes_control_with_zero_state(plant, ros_domain_id
         restarted = start_node(rosproc.module_command(node_module("controller_node"), "--ros-args",
                                                       "--params-file", str(CONFIG / "full.yaml")))
         rosproc.wait_for_output(restarted, "controller accepted", timeout=30)
-        probe.wait_until(lambda p: len(p.u) >= k_restart + 60, 60, "60 controls after the restart")
         n = k_restart + 60
-        y, u = probe.arrays(n)
+        probe.wait_until(lambda p: all(k in p.y for k in range(n + 1)), 60, "60 samples after the restart")
+        with probe.lock:
+            y = np.array([probe.y[k] for k in range(n + 1)])
+            # The probe may miss the first controls of the new process (DDS matches its publisher
+            # with the probe independently of the plant); y_{k+1} depends on u_k, so y covers them.
+            u_rec = {k: v for k, v in probe.u.items() if k < n}
         assert restarted.stop() == 0, restarted.output()
     before = loop_reference(plant, K, k_restart)
-    after = loop_reference(plant, K, n - k_restart, x0=before.x_final, xk0=np.zeros(K.nx), start_step=k_restart)
-    assert_matches(u[:k_restart], before.u[:, 0], what="u before the restart")
-    assert_matches(y[k_restart:], after.y[:, 0], what="y after the restart")
-    assert_matches(u[k_restart:], after.u[:, 0], what="u after the restart (zero controller state)")
+    after = loop_reference(plant, K, n + 1 - k_restart, x0=before.x_final, xk0=np.zeros(K.nx), start_step=k_restart)
+    assert all(k in u_rec for k in range(k_restart))
+    assert sum(1 for k in u_rec if k >= k_restart) >= 50
+    assert_matches(np.array([u_rec[k] for k in range(k_restart)]), before.u[:, 0], what="u before the restart")
+    assert_matches(y[:k_restart], before.y[:, 0], what="y before the restart")
+    assert_matches(y[k_restart:], after.y[:, 0], what="y after the restart (zero controller state)")
+    ks = [k for k in sorted(u_rec) if k >= k_restart]
+    assert_matches(np.array([u_rec[k] for k in ks]), after.u[np.array(ks) - k_restart, 0],
+                   what="u after the restart (zero controller state)")
     # The restart made a difference: continuing with the old state would give other controls.
     cont = loop_reference(plant, K, n)
-    assert np.max(np.abs(cont.u[k_restart:, 0] - u[k_restart:])) > 1e-6
+    assert np.max(np.abs(cont.u[ks, 0] - after.u[np.array(ks) - k_restart, 0])) > 1e-6
 
 
 def _invalid_documents(plant, K):

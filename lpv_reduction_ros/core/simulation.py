@@ -180,9 +180,9 @@ class ControllerStepper:
         self._cache[key] = entry
         return entry
 
-    def step(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        """``(u_k, xk_{k+1}, saturated)`` from ``xk_k``, ``e_k`` and ``rho_k``."""
-        Ad, Bd, C, D = self.matrices(rho)
+    def output(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``(u_k, saturated)``: the (limited) control from ``xk_k``, ``e_k`` and ``rho_k``."""
+        _, _, C, D = self.matrices(rho)
         u = C @ xk + D @ e
         saturated = False
         if self.u_limits is not None:
@@ -190,7 +190,17 @@ class ControllerStepper:
             clipped = np.minimum(np.maximum(u, lo), hi)
             saturated = bool(np.any(clipped != u))
             u = clipped
-        return u, Ad @ xk + Bd @ e, saturated
+        return u, saturated
+
+    def update(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """``xk_{k+1} = Ad(rho_k) xk_k + Bd(rho_k) e_k``."""
+        Ad, Bd, _, _ = self.matrices(rho)
+        return Ad @ xk + Bd @ e
+
+    def step(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``(u_k, xk_{k+1}, saturated)`` from ``xk_k``, ``e_k`` and ``rho_k``."""
+        u, saturated = self.output(xk, e, rho)
+        return u, self.update(xk, e, rho), saturated
 
 
 def _check_limits(u_limits) -> tuple[float, float] | None:

@@ -232,18 +232,20 @@ class ControllerNode(Node):
     def _compute(self, k: int, rho: np.ndarray, r: np.ndarray, y: np.ndarray) -> bool:
         if self.stepper is None:
             return False
+        e = r - y
         try:
-            u, xk_next, saturated = self.stepper.step(self.xk, r - y, rho)
+            u, saturated = self.stepper.output(self.xk, e, rho)
         except LPVError as exc:  # e.g. rho outside the controller's parameter range
             self.counts["malformed"] += 1
             self.get_logger().error(f"cannot evaluate the controller at rho={rho.tolist()} (k={k}): {exc}")
             return False
-        self.xk = xk_next
+        # Publish first (the plant waits for it), then step the state: same arithmetic as step().
+        self.pub_u.publish(joint_state(["F_u"], k * self.ts_ns, effort=u))
+        self.xk = self.stepper.update(self.xk, e, rho)
         self.last_k = k
         self.last_u = u
         self.counts["samples"] += 1
         self.counts["saturated"] += int(saturated)
-        self.pub_u.publish(joint_state(["F_u"], k * self.ts_ns, effort=u))
         return True
 
     def on_exit(self) -> None:

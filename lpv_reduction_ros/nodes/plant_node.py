@@ -52,6 +52,7 @@ class PlantConfig:
     retransmit_period: float
     initial_state: tuple[float, ...] | None
     stats_file: str
+    wait_for_subscribers: int
 
 
 class PlantNode(Node):
@@ -73,6 +74,10 @@ class PlantNode(Node):
                                       min_value=0.01, max_value=60.0),
             initial_state=declare_float_array(self, "initial_state", "initial plant state x(0) (nx values); unset: zero"),
             stats_file=declare(self, "stats_file", "", "write a JSON run summary to this file at exit; empty: none"),
+            wait_for_subscribers=declare(
+                self, "wait_for_subscribers", 0,
+                f"start sample 0 only when {TOPIC_MEASUREMENT} has this many subscribers (e.g. controller + "
+                "recorder, so a recorder misses nothing); 0: start at once", min_value=0, max_value=1000),
         )
         warn_unknown_parameters(self)
         if cfg.mode not in MODES:
@@ -119,10 +124,12 @@ class PlantNode(Node):
         self.create_subscription(JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS)
         self.t_start = time.monotonic()
         self.last_progress = time.monotonic()
+        self.started = False
+        self.said_waiting = False
+        self.start_timer = self.create_timer(0.02, self._check_start)
         if cfg.mode == "lockstep":
             self.u_latest = None
             self.create_timer(cfg.retransmit_period, self._retransmit)
-            self._publish_clock()
         else:
             self.u_latest = np.zeros(plant.nu)
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
@@ -135,6 +142,20 @@ class PlantNode(Node):
             f"n_steps={cfg.n_steps or 'unlimited'}"
         )
 
+    def _check_start(self) -> None:
+        have = self.pub_y.get_subscription_count()
+        if have < self.cfg.wait_for_subscribers:
+            if not self.said_waiting:
+                self.said_waiting = True
+                self.get_logger().info(f"waiting for {self.cfg.wait_for_subscribers} subscribers of "
+                                       f"{TOPIC_MEASUREMENT} (have {have})")
+            return
+        self.start_timer.cancel()
+        self.started = True
+        self.last_progress = time.monotonic()
+        if self.cfg.mode == "lockstep":
+            self._publish_clock()
+
     # ------------------------------------------------------------------ messages
     def _t_ns(self) -> int:
         return self.k * self.ts_ns
@@ -145,9 +166,11 @@ class PlantNode(Node):
             msg.clock = stamp_from_ns(self._t_ns())
             self.pub_clock.publish(msg)
 
-    def _publish_measurement(self) -> None:
+    def _publish_measurement(self, *, then_clock: bool = False) -> None:
         t_ns = self._t_ns()
         self.pub_y.publish(joint_state(["y"], t_ns, position=self.y))
+        if then_clock:
+            self._publish_clock()
         if self.split_state:
             n = self.plant.nx // 2
             self.pub_x.publish(joint_state(self.state_names, t_ns, position=self.x[:n], velocity=self.x[n:]))
@@ -187,15 +210,17 @@ class PlantNode(Node):
             return
         self._start_sample(rho)
 
-    def _start_sample(self, rho: np.ndarray) -> None:
+    def _start_sample(self, rho: np.ndarray, *, then_clock: bool = False) -> None:
         try:
             self.y = self.stepper.output(self.x, rho)
         except ValueError as exc:  # rho outside the plant's range, feedthrough: drop the message
             self.counts["malformed"] += 1
             self.get_logger().error(f"cannot use scheduling value {rho.tolist()} at t_k={self._t_ns()} ns: {exc}")
+            if then_clock:
+                self._publish_clock()
             return
         self.rho = rho
-        self._publish_measurement()
+        self._publish_measurement(then_clock=then_clock)
         u = self.early_u.pop(self.k, None)
         if u is not None:
             self._finish_sample(u)
@@ -233,13 +258,15 @@ class PlantNode(Node):
         if self.cfg.n_steps and self.k >= self.cfg.n_steps:
             self._finish()
             return
-        self._publish_clock()
         rho = self.early_rho.pop(self.k, None)
         if rho is not None:
-            self._start_sample(rho)
+            # y_{k+1} first: it is on the critical path (controller), the tick is not (lookahead).
+            self._start_sample(rho, then_clock=True)
+        else:
+            self._publish_clock()
 
     def _retransmit(self) -> None:
-        if self.done.done() or time.monotonic() - self.last_progress < self.cfg.retransmit_period:
+        if not self.started or self.done.done() or time.monotonic() - self.last_progress < self.cfg.retransmit_period:
             return
         self.counts["retransmits"] += 1
         self._publish_clock()
@@ -252,8 +279,8 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ free running
     def _tick(self) -> None:
         now = time.monotonic()
-        if self.rho is None:
-            return  # no scheduling value yet: the loop has not started
+        if self.rho is None or not self.started:
+            return  # no scheduling value (or not all subscribers) yet: the loop has not started
         if self.next_deadline is None:
             self.next_deadline = now
         if self.last_tick is not None:
