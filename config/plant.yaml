@@ -19,4 +19,5 @@ plant_node:
     n_steps: 0                # 0: run until stopped
     publish_clock: true
     retransmit_period: 0.5    # lockstep: re-send a pending request after this long [s]
-    stats_file: ""
+    stats_file: ""            # write the run summary (JSON) here at exit
+    wait_for_subscribers: 0   # start sample 0 once /lpv/measurement has this many subscribers
