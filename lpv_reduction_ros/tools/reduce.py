@@ -36,7 +36,7 @@ def run_reduction(cfg: ReductionConfig, *, progress=None) -> ReductionResult:
     reductor = FixedStructureReductor(G)
     return reductor.reduce(cfg.order, structure=cfg.structure_for(reductor.G), channels=cfg.channels,
                            fixed_feedthrough=cfg.fixed_feedthrough, method=cfg.method, tol=cfg.tol, maxit=cfg.maxit,
-                           frozen_points=cfg.frozen_points, progress=progress)
+                           starts=cfg.starts, seed=cfg.seed, frozen_points=cfg.frozen_points, progress=progress)
 
 
 def _plot_error(folder: Path, cfg: ReductionConfig, result: ReductionResult) -> None:

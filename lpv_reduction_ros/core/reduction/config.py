@@ -14,6 +14,8 @@
       tol: 1.0e-4
       maxit: 40
       frozen_points: 41
+      starts: 1                # 1 + number of seeded perturbed restarts
+      seed: 0
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from .structure import Structure, structure_from_mapping
 
 __all__ = ["ReductionConfig", "load_reduction_config", "reduction_config_from_mapping"]
 
-_REDUCTION_KEYS = {"order", "structure", "channels", "fixed_feedthrough", "method", "tol", "maxit", "frozen_points"}
+_REDUCTION_KEYS = {"order", "structure", "channels", "fixed_feedthrough", "method", "tol", "maxit", "frozen_points",
+                   "starts", "seed"}
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,8 @@ class ReductionConfig:
     tol: float = 1e-4
     maxit: int = 40
     frozen_points: int = 41
+    starts: int = 1
+    seed: int = 0
 
     def model(self) -> LFTSystem:
         if self.benchmark is not None:
@@ -70,7 +75,7 @@ class ReductionConfig:
                                                                                                    "sha256": _file_hash(self.model_file)},
             "reduction": {"order": self.order, "structure": self.structure, "channels": self.channels,
                           "fixed_feedthrough": self.fixed_feedthrough, "method": self.method, "tol": self.tol,
-                          "maxit": self.maxit, "frozen_points": self.frozen_points},
+                          "maxit": self.maxit, "frozen_points": self.frozen_points, "starts": self.starts, "seed": self.seed},
         }
 
     def settings_hash(self) -> str:
@@ -163,8 +168,12 @@ def reduction_config_from_mapping(data: Any, *, base_dir: Path | None = None) ->
     if fp < 2:
         raise ConfigError(f"reduction.frozen_points: must be at least 2, got {fp}")
     ff = _typed(red, "fixed_feedthrough", bool, False, "reduction")
+    starts = _typed(red, "starts", int, 1, "reduction")
+    if starts < 1:
+        raise ConfigError(f"reduction.starts: must be at least 1, got {starts}")
+    seed = _typed(red, "seed", int, 0, "reduction")
     return ReductionConfig(benchmark=bench, model_file=mfile, order=order, structure=structure, channels=channels,
-                           fixed_feedthrough=ff, method=method, tol=tol, maxit=maxit, frozen_points=fp)
+                           fixed_feedthrough=ff, method=method, tol=tol, maxit=maxit, frozen_points=fp, starts=starts, seed=seed)
 
 
 def load_reduction_config(path: str | Path) -> ReductionConfig:

@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
-from ..errors import ModelValidationError, UnstableSystemError
+from ..errors import LPVError, ModelValidationError, UnstableSystemError
 from ..lft import Block, LFTSystem, difference
 from .balanced import BalancedTruncation, balanced_truncation, structured_gramians
 from .fixed_structure import METHODS, FixedStructureSynthesis, IterationRecord, SynthesisResult
+from .closed_loop import system_from_theta
 from .structure import Structure, block_diagonal_mask, modal, unstructured
 
 __all__ = ["reduction_generalized_plant", "FixedStructureReductor", "ReductionResult", "STRUCTURES", "to_structure"]
@@ -68,7 +69,7 @@ def _modal_start(K: LFTSystem, structure: Structure) -> LFTSystem:
     A0 = Kn.A
     n = A0.shape[0]
     w, V = np.linalg.eig(A0)
-    order = np.argsort(-np.abs(w.imag) * 0 - w.real)
+    order = np.argsort(-w.real)  # slowest modes first
     cols, used = [], set()
     for i in order:
         if i in used:
@@ -96,11 +97,9 @@ def _modal_start(K: LFTSystem, structure: Structure) -> LFTSystem:
     Dvu = np.linalg.lstsq(Bw, B1m, rcond=1e-10)[0] if np.any(Bw) else np.zeros((n, K.nu))
     Dyw = Cc1 @ Vr
     Dyu = Kn.Dyu.copy()
-    sl = structure
     Kmod = LFTSystem(A=Am, Bw=Bw, Bu=Bu, Cv=np.eye(n), Dvw=np.zeros((n, n)), Dvu=Dvu, Cy=Cy, Dyw=Dyw, Dyu=Dyu,
                      parameters=(p,), blocks=(Block(p.name, n),))
     theta = structure.project(Kmod.system_matrix())
-    from .closed_loop import system_from_theta
     return system_from_theta(theta, structure.shape)
 
 
@@ -192,7 +191,7 @@ class FixedStructureReductor:
 
     def reduce(self, order: int, *, structure: str | Structure = "affine", channels: int | None = None,
                fixed_feedthrough: bool = False, method: str = "barrier", tol: float = 1e-4, maxit: int = 400,
-               steps: str = "auto", frozen_points: int = 41,
+               steps: str = "auto", starts: int = 1, seed: int = 0, perturbation: float = 0.05, frozen_points: int = 41,
                progress: Callable[[IterationRecord], None] | None = None) -> ReductionResult:
         """Reduce to ``order`` states, minimising the certified bound of ``G - G_r``.
 
@@ -208,6 +207,12 @@ class FixedStructureReductor:
         tol, maxit : optimiser stopping rules.
         steps : {"auto", "newton", "lbfgs"}
             Inner steps of the barrier method (see :meth:`FixedStructureSynthesis.optimise`).
+        starts : int
+            Number of starts: the structured baseline, then ``starts - 1`` seeded random
+            perturbations of it (relative size ``perturbation`` on every free entry). A perturbed
+            start without a certified bound is skipped. The lowest verified bound is kept.
+        seed : int
+            Seed of the perturbations.
         progress : callable, optional
             Receives every :class:`IterationRecord` (iteration, current bound, step).
         """
@@ -234,11 +239,28 @@ class FixedStructureReductor:
         start = self._start(affine_bt, struct)
         # when the start is exactly the baseline, its certificate is reused (one SDP less)
         start_equals_bt = start.equals(affine_bt)
+        if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+            raise ModelValidationError(f"starts: must be a positive integer, got {starts!r}")
         engine = FixedStructureSynthesis(self.plant, struct)
         t = time.perf_counter()
         syn = engine.optimise(start, method=method, tol=tol, maxit=maxit, steps=steps, progress=progress,
                               initial_bound=bt_bound if start_equals_bt else None)
+        start_log = [{"start": 0, "kind": "baseline", "initial_bound": syn.initial_gamma, "final_bound": syn.bound.gamma}]
+        rng = np.random.default_rng(seed)
+        theta0 = start.system_matrix()
+        for i in range(1, int(starts)):
+            noise = rng.standard_normal(theta0.shape) * np.abs(theta0) * perturbation
+            trial = system_from_theta(struct.project(theta0 + np.where(struct.free, noise, 0.0)), struct.shape)
+            try:
+                cand = engine.optimise(trial, method=method, tol=tol, maxit=maxit, steps=steps, progress=progress)
+            except LPVError as exc:
+                start_log.append({"start": i, "kind": "perturbed", "error": str(exc)})
+                continue
+            start_log.append({"start": i, "kind": "perturbed", "initial_bound": cand.initial_gamma, "final_bound": cand.bound.gamma})
+            if cand.bound.gamma < syn.bound.gamma:
+                syn = cand
         timings["optimisation"] = time.perf_counter() - t
+        timings["starts"] = start_log
         t = time.perf_counter()
         frozen = frozen_hinf_grid(difference(G, syn.controller), points_per_parameter=frozen_points)
         timings["frozen_grid"] = time.perf_counter() - t
@@ -250,13 +272,10 @@ class FixedStructureReductor:
 
     def _start(self, affine: LFTSystem, struct: Structure) -> LFTSystem:
         """A structured starting model from the (minimally re-factored) balanced-truncation model."""
-        from .closed_loop import system_from_theta
-
         if struct.name.startswith("modal"):
             return _modal_start(affine, struct)
         # pad or truncate the minimal affine factorisation to the structure's channels
         sh = struct.shape
-        cols = []
         pieces = {}
         offs = np.cumsum([0] + [b.size for b in affine.blocks])
         for i, b in enumerate(affine.blocks):
