@@ -221,8 +221,8 @@ class RandomRateLimitedProfile(ScalarProfile):
     knot_interval: float = 0.1
     seed: int = 0
     initial: float | None = None
-    _knots: list = field(default_factory=list, repr=False, compare=False)
-    _rng: list = field(default_factory=list, repr=False, compare=False)
+    _knots: list = field(default_factory=list, init=False, repr=False, compare=False)
+    _rng: list = field(default_factory=list, init=False, repr=False, compare=False)
 
     _CHUNK = 256
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 from .errors import ConfigError, ModelValidationError
 from .lft import LFTSystem
@@ -372,16 +373,19 @@ def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_tim
     U = np.empty((n, plant.nu))
     E = np.empty((n, plant.ny))
     n_sat = 0
-    for k in range(n):
-        X[k] = x
-        XK[k] = xk
-        rk = rho[k]
-        y = plant_step.output(x, rk)
-        e = r[k] - y
-        u, xk, sat = ctrl_step.step(xk, e, rk)
-        n_sat += sat
-        x = plant_step.advance(x, u, rk)
-        Y[k], E[k], U[k] = y, e, u
+    # One BLAS thread: the matrices are small, and measured here (2 cores under load) a 21 x 21
+    # expm took 13 ms with OpenBLAS's 2 threads against 0.2 ms with one.
+    with threadpool_limits(limits=1, user_api="blas"):
+        for k in range(n):
+            X[k] = x
+            XK[k] = xk
+            rk = rho[k]
+            y = plant_step.output(x, rk)
+            e = r[k] - y
+            u, xk, sat = ctrl_step.step(xk, e, rk)
+            n_sat += sat
+            x = plant_step.advance(x, u, rk)
+            Y[k], E[k], U[k] = y, e, u
     return LoopTrace(t=t, rho=rho, r=r, y=Y, u=U, e=E, x=X, xk=XK, x_final=x, xk_final=xk,
                      sample_time=float(sample_time), names=names, n_saturated=int(n_sat))
 
@@ -398,8 +402,9 @@ def simulate_open_loop(plant: LFTSystem, *, sample_time: float, n_steps: int, sc
     x = _initial("x0", x0, plant.nx)
     X = np.empty((n, plant.nx))
     Y = np.empty((n, plant.ny))
-    for k in range(n):
-        X[k] = x
-        Y[k] = plant_step.output(x, rho[k])
-        x = plant_step.advance(x, u_all[k], rho[k])
+    with threadpool_limits(limits=1, user_api="blas"):  # see simulate_sampled_loop
+        for k in range(n):
+            X[k] = x
+            Y[k] = plant_step.output(x, rho[k])
+            x = plant_step.advance(x, u_all[k], rho[k])
     return OpenLoopTrace(t=t, rho=rho, u=u_all, y=Y, x=X, x_final=x, sample_time=float(sample_time), names=names)
