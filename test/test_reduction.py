@@ -227,3 +227,15 @@ def test_cli_reduce_writes_complete_folder_and_fails_cleanly(tmp_path):
     p = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.reduce", str(cfg), "--out", str(out)],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode != 0 and "exists" in p.stderr
+
+
+def test_multi_start_keeps_the_best_verified_start(small_result):
+    G, single = small_result
+    multi = FixedStructureReductor(G).reduce(2, structure="affine", maxit=8, frozen_points=11, starts=3, seed=1, perturbation=0.1)
+    log = multi.timings["starts"]
+    assert len(log) == 3 and log[0]["kind"] == "baseline"
+    finals = [e["final_bound"] for e in log if "final_bound" in e]
+    assert multi.bound.gamma == pytest.approx(min(finals))
+    assert multi.bound.gamma <= single.bound.gamma * (1 + 1e-6)
+    with pytest.raises(ModelValidationError, match="starts"):
+        FixedStructureReductor(G).reduce(2, starts=0)
