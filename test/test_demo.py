@@ -8,9 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
+CONTROLLERS = ("K", "K_red", "K_red_modal")
 
 
 def _run(args, *, timeout: float):
@@ -27,6 +30,10 @@ def quick_report(tmp_path_factory):
     return proc, out, base
 
 
+def _ok(proc):
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
 @pytest.mark.timeout(320)
 def test_quick_demo_writes_complete_report(quick_report):
     proc, out, _ = quick_report
@@ -34,6 +41,9 @@ def test_quick_demo_writes_complete_report(quick_report):
     assert "[demo] stage benchmark" in proc.stderr and "[demo] stage reductions" in proc.stderr
     for name in ("report.md", "summary.json", "timings.json", "fig3_sigma_open_loop.png", "fig4_sigma_error.png",
                  "fig5_step.png", "error_sigma_unstructured.png", "error_sigma_modal.png",
+                 "fig6_closed_loop_sigma.png", "fig7_closed_loop_step.png", "fig8_controller_sigma.png",
+                 "bag_overlay_y.png", "bag_comparison/metrics.json", "bag_comparison/y.png", "G.json",
+                 "synthesis/metrics.json", "synthesis/README.md",
                  "reductions/unstructured/result.json", "reductions/modal/reduced_model.json"):
         f = out / name
         assert f.is_file() and f.stat().st_size > 0, name
@@ -52,8 +62,8 @@ def test_quick_demo_writes_complete_report(quick_report):
     # the table is generated from the reduction result folders, not typed
     res = json.loads((out / "reductions/unstructured/result.json").read_text())
     assert rows["G - G_red"]["certified_bound"] == res["summary"]["certified_bound"]
-    for stage in ("benchmark", "reductions", "figures"):
-        assert summary["stages"][stage]["status"] == "ok"
+    for stage in ("benchmark", "reductions", "figures", "controller synthesis", "ros closed loops"):
+        assert summary["stages"][stage]["status"] == "ok", summary["stages"][stage]
     for stage, st in summary["stages"].items():
         if st["status"] != "ok":
             assert st["reason"], stage
@@ -64,6 +74,77 @@ def test_quick_demo_writes_complete_report(quick_report):
     assert f"{rows['G - G_red']['certified_bound']:.6g}" in report
     for stage, st in summary["stages"].items():
         assert f"| {stage} | {st['status']} |" in report
+
+
+@pytest.mark.timeout(320)
+def test_quick_demo_controllers_stabilise_full_plant(quick_report):
+    proc, out, _ = quick_report
+    _ok(proc)
+    from lpv_reduction_ros.core.analysis import frozen_stability, parameter_grid
+    from lpv_reduction_ros.core.control_design.evaluation import closed_loop_tracking
+    from lpv_reduction_ros.core.document import load_system
+
+    summary = json.loads((out / "summary.json").read_text())
+    rows = summary["synthesis"]["controllers"]
+    assert set(rows) == set(CONTROLLERS)
+    G = load_system(out / "G.json").system
+    assert G.nx == 8  # the quick variant's N = 4 benchmark
+    for name in CONTROLLERS:
+        doc = load_system(out / "synthesis" / "controllers" / f"{name}.json")
+        assert doc.kind == "controller" and doc.system.nx == rows[name]["controller_order"]
+        # independently of the evaluation: every controller stabilises the full G on a frozen grid
+        CL = closed_loop_tracking(G, doc.system)
+        stable, worst, _ = frozen_stability(CL, parameter_grid(CL, points_per_parameter=15))
+        assert stable and worst < 0, (name, worst)
+        r = rows[name]
+        assert r["stable_on_grid"] is True and r["steady_state_error_max"] < 1e-2
+        # the design bound is certified on the design model, the true-loop bound with the full G
+        assert r["certified_bound_design"] >= r["gamma_opt"] > 0
+        assert r["certified_bound_full_G"] > 0
+        assert r["cached"] is False
+    assert rows["K"]["design_order"] == 8 and rows["K_red"]["design_order"] == 2
+    comp = summary["synthesis"]["comparison"]
+    c = comp["K_vs_K_red"]
+    expect = abs(rows["K_red"]["rise_time_mean"] - rows["K"]["rise_time_mean"]) / rows["K"]["rise_time_mean"]
+    assert abs(c["rise_time_rel_diff"] - expect) < 1e-12
+    assert c["match_within_10_percent"] == (c["rise_time_rel_diff"] <= 0.1 and c["settling_time_rel_diff"] <= 0.1)
+    report = (out / "report.md").read_text()
+    assert "qualitative check" in report and f"{100 * c['rise_time_rel_diff']:.2f} %" in report
+    assert "K_red_modal vs K (as measured)" in report
+
+
+@pytest.mark.timeout(320)
+def test_quick_demo_ros_loops_match_offline(quick_report):
+    proc, out, _ = quick_report
+    _ok(proc)
+    from lpv_reduction_ros.core.bags import load_loop_run
+
+    summary = json.loads((out / "summary.json").read_text())
+    ros = summary["ros_loops"]
+    n = summary["config"]["ros_loops"]["n_steps"]
+    for name in CONTROLLERS:
+        run = load_loop_run(out / "bags" / name, label=name)
+        assert run.t.size == n  # the recorder lost no sample of the lockstep loop
+        assert np.allclose(np.diff(run.t), 0.01)
+        off = ros["ros_vs_offline"][name]
+        assert off["n_common"] == n and off["n_bag"] == n
+        # lockstep over DDS reproduces the offline sampled-data loop (same doubles, same order)
+        assert off["max_y"] <= 1e-9 * off["max_abs_y_offline"], off
+        assert off["max_u"] <= 1e-9 * off["max_abs_u_offline"], off
+        assert off["max_abs_y_offline"] > 0.5  # the reference step moved the plant
+        assert ros["loops"][name]["exit_codes"] == {m: 0 for m in ros["loops"][name]["exit_codes"]}
+        assert len(ros["loops"][name]["exit_codes"]) == 5
+    cmp_ = json.loads((out / "bag_comparison" / "metrics.json").read_text())
+    assert [r["label"] for r in cmp_["runs"]] == list(CONTROLLERS)
+    assert cmp_["runs"] == ros["bag_comparison"]["runs"]
+    pairs = {(d["a"], d["b"]) for d in cmp_["differences"]}
+    assert pairs == {("K", "K_red"), ("K", "K_red_modal"), ("K_red", "K_red_modal")}
+    # three different controllers give different loops
+    assert all(d["max_y"] > 0 for d in cmp_["differences"])
+    report = (out / "report.md").read_text()
+    assert "ROS bag vs the offline sampled-data simulation" in report
+    assert "| K | K_red | " in report
+    assert (out / "ros_logs").is_dir()
 
 
 @pytest.mark.timeout(320)
@@ -82,6 +163,11 @@ def test_cache_reused_only_with_matching_settings(quick_report):
     proc2 = _run(["--quick", "--out", str(out2), "--cache-dir", str(base / "cache")], timeout=300)
     assert proc2.returncode == 0, proc2.stderr[-3000:]
     second = json.loads((out2 / "summary.json").read_text())
+    # controllers: reused on an exact key match (K on the same G, K_red on the reused reduction)
+    ctrl2 = second["synthesis"]["controllers"]
+    assert ctrl2["K"]["cached"] is True and ctrl2["K_red"]["cached"] is True
+    assert ctrl2["K"]["gamma_opt"] == first["synthesis"]["controllers"]["K"]["gamma_opt"]
+    assert (out2 / "synthesis/controllers/K.json").is_file()
     assert second["reductions"]["unstructured"]["cached"] is True
     assert second["reductions"]["modal"]["cached"] is False
     assert (second["reductions"]["unstructured"]["summary"]["certified_bound"]
@@ -100,3 +186,61 @@ def test_bad_option_exits_nonzero_with_one_line(args, needle, tmp_path):
     err = proc.stderr.strip()
     assert err.startswith("error: ") and "\n" not in err and needle in err
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.timeout(60)
+def test_controller_cache_key_is_exact(quick_report, tmp_path):
+    """Same design model text + settings: cache hit; any change of either: recomputed (a new key)."""
+    proc, out, base = quick_report
+    _ok(proc)
+    from lpv_reduction_ros.core.control_design import weights_from_config
+    from lpv_reduction_ros.tools.demo import DEFAULT_CONFIG, controller_cache_key, load_demo_config, obtain_controller
+
+    settings = load_demo_config(DEFAULT_CONFIG, variant="quick").synthesis
+    text = (out / "reductions/unstructured/reduced_model.json").read_text()
+    canon, key = controller_cache_key(text, settings)
+    assert (base / "cache" / "controllers" / key / "key.json").read_text() == canon
+    doc, info, cached = obtain_controller("K_red", text, design_model="reduced", settings=settings,
+                                          cache_dir=base / "cache")
+    assert cached is True and doc.provenance["cache_key"] == key
+    assert info["gamma_opt"] == json.loads((out / "summary.json").read_text())["synthesis"]["controllers"]["K_red"]["gamma_opt"]
+    # a different document text or different weights give a different key
+    assert controller_cache_key(text + " ", settings)[1] != key
+    other = type(settings)(source=settings.source, weights=weights_from_config({"W_S": {"gain": 2.0}, "W_KS": {"gain": 0.1}}),
+                           synthesis=settings.synthesis, evaluation=settings.evaluation)
+    assert controller_cache_key(text, other)[1] != key
+    # a damaged entry is never reused: synthesised again (the quick model takes well under a second)
+    (base / "cache" / "controllers" / key / "key.json").write_text(canon.replace("reduced", "REDUCED", 1))
+    doc2, _, cached2 = obtain_controller("K_red", text, design_model="reduced", settings=settings,
+                                         cache_dir=base / "cache")
+    assert cached2 is False
+    assert (base / "cache" / "controllers" / key / "key.json").read_text() == canon
+
+
+@pytest.mark.timeout(200)
+def test_failing_ros_stage_is_reported_and_exit_stays_zero(quick_report, tmp_path):
+    """A later stage that fails (here: a plant parameter file the plant node rejects) is reported with
+    its reason; the exit code stays 0 because the benchmark and the reductions succeeded."""
+    proc, _, base = quick_report
+    _ok(proc)
+    cfg = yaml.safe_load((REPO / "config/demo.yaml").read_text())
+    quick = cfg["quick"]
+    plant = yaml.safe_load((REPO / "config/plant.yaml").read_text())
+    plant["plant_node"]["ros__parameters"]["mode"] = "no_such_mode"
+    (tmp_path / "plant_bad.yaml").write_text(yaml.safe_dump(plant))
+    quick["synthesis"]["config"] = str(REPO / "config/synthesis.yaml")
+    quick["ros_loops"] = {**quick["ros_loops"], "plant": str(tmp_path / "plant_bad.yaml"),
+                          "scheduling": str(REPO / "config/scheduling.yaml"),
+                          "controllers": {c: str(REPO / "config" / f) for c, f in
+                                          (("K", "full.yaml"), ("K_red", "reduced.yaml"), ("K_red_modal", "modal.yaml"))}}
+    (tmp_path / "demo.yaml").write_text(yaml.safe_dump({"quick": quick}))
+    out = tmp_path / "report"
+    p = _run(["--quick", "--config", str(tmp_path / "demo.yaml"), "--out", str(out), "--cache-dir", str(base / "cache")],
+             timeout=180)
+    assert p.returncode == 0, p.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    st = summary["stages"]["ros closed loops"]
+    assert st["status"] == "failed" and "plant_node" in st["reason"], st
+    assert summary["stages"]["controller synthesis"]["status"] == "ok"
+    assert summary["ros_loops"] is None
+    assert f"| ros closed loops | failed |" in (out / "report.md").read_text()
