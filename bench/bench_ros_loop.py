@@ -5,6 +5,8 @@
    plant's summary), for the EventsExecutor (default) and the SingleThreadedExecutor
    (``LPV_ROS_EXECUTOR=single``), with a constant rho (transport-bound: discretisations cached)
    and a sine rho (one matrix exponential per sample in plant and controller).
+   A minimal two-process ping-pong (one JointState each way) is measured first, under the same
+   load, as the transport baseline.
 2. Free running at 1 kHz: p50/p99/max of the plant's loop period and missed deadlines.
 
 Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--domain 77]``; results in
@@ -34,6 +36,63 @@ from lpv_reduction_ros.core.document import atomic_write_text, dumps_system  # n
 from lpv_reduction_ros.core.lft import LFTSystem  # noqa: E402
 
 CONFIG = REPO / "config"
+
+# Baseline under the same load: the smallest two-process lockstep (one JointState each way, the
+# EventsExecutor on both sides, as in ros2-here.md's table).
+PINGPONG = r'''
+import sys, time, rclpy, array
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+role, n = sys.argv[1], int(sys.argv[2])
+ctx = rclpy.Context(); rclpy.init(context=ctx)
+node = rclpy.create_node(role, context=ctx)
+qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+out_t, in_t = ("/ping", "/pong") if role == "ping" else ("/pong", "/ping")
+pub = node.create_publisher(JointState, out_t, qos)
+state = {"k": 0, "t0": None}
+def make(k):
+    m = JointState(); m.header.stamp.sec = k; m.name = ["y"]; m.position = array.array('d', [float(k)]); return m
+def cb(msg):
+    if role == "pong":
+        pub.publish(make(msg.header.stamp.sec)); return
+    k = msg.header.stamp.sec
+    if k != state["k"]: return
+    if k == 0: state["t0"] = time.perf_counter()
+    state["k"] += 1
+    if state["k"] > n:
+        print(f"{n / (time.perf_counter() - state['t0']):.0f} round trips/s", flush=True); rclpy.try_shutdown(context=ctx); return
+    pub.publish(make(state["k"]))
+node.create_subscription(JointState, in_t, cb, qos)
+ex = EventsExecutor(context=ctx); ex.add_node(node)
+last = 0
+while ctx.ok():
+    try:
+        ex.spin_once(timeout_sec=0.1)
+    except rclpy.executors.ExternalShutdownException:
+        break
+    if role == "ping" and state["k"] == 0 and time.monotonic() - last > 0.3 and ctx.ok():
+        last = time.monotonic(); pub.publish(make(0))
+    if role == "pong" and time.monotonic() > float(sys.argv[3]): break
+'''
+
+
+def pingpong(env: dict, workdir: Path, n: int) -> float:
+    script = workdir / "pingpong.py"
+    script.write_text(PINGPONG)
+    end = time.monotonic() + 120
+    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        out = subprocess.run([sys.executable, str(script), "ping", str(n)], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.DEVNULL, text=True, timeout=120).stdout
+    finally:
+        pong.send_signal(signal.SIGINT)
+        try:
+            pong.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pong.kill()
+    return float(out.split()[0])
 
 
 def pid(parameter) -> LFTSystem:
@@ -107,6 +166,9 @@ def main(argv=None) -> int:
         results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                                "load_average_at_start": list(os.getloadavg())},
                    "lockstep": [], "free_running": None}
+        base = pingpong(base_env, workdir, a.steps)
+        results["pingpong_round_trips_per_second"] = base
+        print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s", flush=True)
         for executor in a.executors.split(","):
             for label, rho in (("constant rho", constant), ("sine rho", sine)):
                 env = {**base_env, "LPV_ROS_EXECUTOR": executor}
