@@ -239,3 +239,36 @@ def test_multi_start_keeps_the_best_verified_start(small_result):
     assert multi.bound.gamma <= single.bound.gamma * (1 + 1e-6)
     with pytest.raises(ModelValidationError, match="starts"):
         FixedStructureReductor(G).reduce(2, starts=0)
+
+
+def test_dual_based_gradient_matches_finite_differences_of_the_sdp():
+    """Envelope theorem: d gamma*/d theta = <Z, dF/dtheta> / tr(Z E) with the LMI's dual Z."""
+    G = mass_spring_damper(n_masses=2)
+    red = FixedStructureReductor(G)
+    st = to_structure(red.G, 1, "affine")
+    K0 = red._start(_refactor_affine(red.baseline(1).reduced), st)
+    eng = FixedStructureSynthesis(red.plant, st)
+    m = eng.map
+    th = eng._theta_of(K0)
+    b = certified_l2_bound(m.closed_loop_system(th))
+    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(b.certificate.X)), [fs._sym_sqrt(d) for d in b.certificate.D])
+    gamma, X, D, Gs, Z = eng._sdp_with_dual(th)
+    Dm, Gm = sla.block_diag(*D), sla.block_diag(*Gs)
+    grads = m.gradients(Z, th, X, Dm, Gm)
+    g = st.free_values(grads[0]) / (-grads[4])
+    rng = np.random.default_rng(3)
+    d = rng.standard_normal(g.shape)
+    d /= np.linalg.norm(d)
+    h = 1e-4 * np.linalg.norm(st.free_values(th))
+    gp = eng._sdp_with_dual(st.theta(st.free_values(th) + h * d))[0]
+    gm = eng._sdp_with_dual(st.theta(st.free_values(th) - h * d))[0]
+    assert (gp - gm) / (2 * h) == pytest.approx(float(g @ d), rel=2e-2, abs=1e-6 * gamma)
+
+
+def test_hybrid_method_gives_a_verified_improvement():
+    G = mass_spring_damper(n_masses=3)
+    res = FixedStructureReductor(G).reduce(2, structure="affine", method="hybrid", maxit=3, frozen_points=5)
+    assert res.synthesis.method == "hybrid"
+    assert res.bound.gamma <= res.synthesis.initial_gamma * (1 + 1e-9)
+    assert res.bound.gamma >= res.frozen_error.max
+    assert res.synthesis.n_sdp >= 2

@@ -208,8 +208,9 @@ class FixedStructureReductor:
         steps : {"auto", "newton", "lbfgs"}
             Inner steps of the barrier method (see :meth:`FixedStructureSynthesis.optimise`).
         starts : int
-            Number of starts: the structured baseline, then ``starts - 1`` seeded random
-            perturbations of it (relative size ``perturbation`` on every free entry). A perturbed
+            Number of starts: the structured baseline, then (for affine models) balancing
+            projections of frozen models at ``starts - 1`` parameter points, then seeded random
+            perturbations of the baseline (relative size ``perturbation`` on every free entry). A
             start without a certified bound is skipped. The lowest verified bound is kept.
         seed : int
             Seed of the perturbations.
@@ -248,15 +249,20 @@ class FixedStructureReductor:
         start_log = [{"start": 0, "kind": "baseline", "initial_bound": syn.initial_gamma, "final_bound": syn.bound.gamma}]
         rng = np.random.default_rng(seed)
         theta0 = start.system_matrix()
+        frozen_starts = self._frozen_projection_starts(int(order), struct, max(0, int(starts) - 1))
         for i in range(1, int(starts)):
-            noise = rng.standard_normal(theta0.shape) * np.abs(theta0) * perturbation
-            trial = system_from_theta(struct.project(theta0 + np.where(struct.free, noise, 0.0)), struct.shape)
+            if frozen_starts:
+                kind, trial = frozen_starts.pop(0)
+            else:
+                kind = "perturbed"
+                noise = rng.standard_normal(theta0.shape) * np.abs(theta0) * perturbation
+                trial = system_from_theta(struct.project(theta0 + np.where(struct.free, noise, 0.0)), struct.shape)
             try:
                 cand = engine.optimise(trial, method=method, tol=tol, maxit=maxit, steps=steps, progress=progress)
             except LPVError as exc:
-                start_log.append({"start": i, "kind": "perturbed", "error": str(exc)})
+                start_log.append({"start": i, "kind": kind, "error": str(exc)})
                 continue
-            start_log.append({"start": i, "kind": "perturbed", "initial_bound": cand.initial_gamma, "final_bound": cand.bound.gamma})
+            start_log.append({"start": i, "kind": kind, "initial_bound": cand.initial_gamma, "final_bound": cand.bound.gamma})
             if cand.bound.gamma < syn.bound.gamma:
                 syn = cand
         timings["optimisation"] = time.perf_counter() - t
@@ -269,6 +275,37 @@ class FixedStructureReductor:
                 f"internal consistency: certified bound {syn.bound.gamma} is below the frozen lower bound {frozen.max}")
         return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
                                synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings)
+
+    def _frozen_projection_starts(self, order: int, struct: Structure, count: int) -> list[tuple[str, LFTSystem]]:
+        """Starts from the balancing projection of frozen models at parameter points of the box.
+
+        A projection ``(W', V)`` applied to the whole LFT keeps its affine dependence, so the
+        frozen-parameter balanced truncation at ``rho*`` gives a different, cheap start (no SDP).
+        Used by ``starts > 1`` before random perturbations. Only for affine models (Dvw = 0).
+        """
+        G = self.G
+        if count == 0 or np.any(G.Dvw != 0):
+            return []
+        import scipy.linalg as sla
+
+        from .balanced import _balance
+
+        points = np.linspace(-1.0, 1.0, count) if count > 1 else np.array([-1.0])
+        out = []
+        for d in points:
+            A, B, C, _ = G.frozen_matrices_normalised([d] * G.n_parameters)
+            try:
+                P = sla.solve_continuous_lyapunov(A, -B @ B.T)
+                Q = sla.solve_continuous_lyapunov(A.T, -C.T @ C)
+                T, Tinv, _ = _balance(P, Q)
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            V, Wt = T[:, :order], Tinv[:order]
+            proj = LFTSystem(A=Wt @ G.A @ V, Bw=Wt @ G.Bw, Bu=Wt @ G.Bu, Cv=G.Cv @ V, Dvw=G.Dvw, Dvu=G.Dvu,
+                             Cy=G.Cy @ V, Dyw=G.Dyw, Dyu=G.Dyu, parameters=G.parameters, blocks=G.blocks)
+            label = "frozen balancing at delta=" + f"{d:+.2f}"
+            out.append((label, self._start(_refactor_affine(proj), struct)))
+        return out
 
     def _start(self, affine: LFTSystem, struct: Structure) -> LFTSystem:
         """A structured starting model from the (minimally re-factored) balanced-truncation model."""
