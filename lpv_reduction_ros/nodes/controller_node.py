@@ -39,7 +39,7 @@ from ..core.errors import DocumentError, LPVError
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import ControllerStepper
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
-                     TOPIC_REFERENCE, TOPIC_SCHEDULING, NodeConfigError, declare, joint_state, ns_from_stamp,
+                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare, ns_from_stamp,
                      read_joint_field, run_node, warn_unknown_parameters)
 
 NODE_NAME = "controller_node"
@@ -128,6 +128,7 @@ class ControllerNode(Node):
         self.latest_r: np.ndarray | None = None
         self.counts = {"samples": 0, "saturated": 0, "malformed": 0, "stale": 0, "rejected_documents": 0,
                        "accepted_documents": 0, "repeats": 0}
+        self.write_u = JointStateWriter(["F_u"])
         self.pub_u = self.create_publisher(JointState, TOPIC_CONTROL, LOOP_QOS)
         self.create_subscription(String, TOPIC_CONTROLLER, self._on_document, LATCHED_QOS)
         self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
@@ -216,7 +217,7 @@ class ControllerNode(Node):
         if k == self.last_k and self.last_u is not None:
             # The plant re-sent y_k: it did not get u_k. Answer again, without stepping the state.
             self.counts["repeats"] += 1
-            self.pub_u.publish(joint_state(["F_u"], k * self.ts_ns, effort=self.last_u))
+            self.pub_u.publish(self.write_u(k * self.ts_ns, effort=self.last_u))
             return
         if self._store(self.meas, k, y):
             self._try_sample(k)
@@ -240,7 +241,7 @@ class ControllerNode(Node):
             self.get_logger().error(f"cannot evaluate the controller at rho={rho.tolist()} (k={k}): {exc}")
             return False
         # Publish first (the plant waits for it), then step the state: same arithmetic as step().
-        self.pub_u.publish(joint_state(["F_u"], k * self.ts_ns, effort=u))
+        self.pub_u.publish(self.write_u(k * self.ts_ns, effort=u))
         self.xk = self.stepper.update(self.xk, e, rho)
         self.last_k = k
         self.last_u = u

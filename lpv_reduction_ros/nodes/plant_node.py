@@ -32,7 +32,7 @@ from ..core.errors import ConfigError
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
-                     TOPIC_STATE, NodeConfigError, declare, declare_float_array, declare_plant_source, joint_state,
+                     TOPIC_STATE, JointStateWriter, NodeConfigError, declare, declare_float_array, declare_plant_source,
                      load_plant, ns_from_stamp, read_joint_field, run_node, stamp_from_ns, warn_unknown_parameters)
 
 NODE_NAME = "plant_node"
@@ -117,6 +117,8 @@ class PlantNode(Node):
             self.state_names = [f"m_{i + 1}" for i in range(plant.nx // 2)]
             self.split_state = True
 
+        self.write_y = JointStateWriter(["y"])
+        self.write_x = JointStateWriter(self.state_names)
         self.pub_y = self.create_publisher(JointState, TOPIC_MEASUREMENT, LOOP_QOS)
         self.pub_x = self.create_publisher(JointState, TOPIC_STATE, LOOP_QOS)
         self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS) if cfg.publish_clock else None
@@ -168,14 +170,14 @@ class PlantNode(Node):
 
     def _publish_measurement(self, *, then_clock: bool = False) -> None:
         t_ns = self._t_ns()
-        self.pub_y.publish(joint_state(["y"], t_ns, position=self.y))
+        self.pub_y.publish(self.write_y(t_ns, position=self.y))
         if then_clock:
             self._publish_clock()
         if self.split_state:
             n = self.plant.nx // 2
-            self.pub_x.publish(joint_state(self.state_names, t_ns, position=self.x[:n], velocity=self.x[n:]))
+            self.pub_x.publish(self.write_x(t_ns, position=self.x[:n], velocity=self.x[n:]))
         else:
-            self.pub_x.publish(joint_state(self.state_names, t_ns, position=self.x))
+            self.pub_x.publish(self.write_x(t_ns, position=self.x))
 
     def _read(self, msg: JointState, field: str, names, what: str) -> tuple[int, np.ndarray] | None:
         try:

@@ -27,8 +27,8 @@ from sensor_msgs.msg import JointState
 
 from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, profile_from_spec, sample_time_ns,
                                scheduling_from_spec)
-from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, NodeConfigError,
-                     declare, declare_float_array, declare_plant_source, joint_state, load_plant, ns_from_stamp,
+from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter,
+                     NodeConfigError, declare, declare_float_array, declare_plant_source, load_plant, ns_from_stamp,
                      run_node, warn_unknown_parameters)
 
 NODE_NAME = "scheduling_node"
@@ -104,6 +104,8 @@ class SchedulingNode(Node):
         self.names = plant.parameter_names
         self.rho_profile: SchedulingProfile = scheduling_from_spec(plant.parameters, cfg.rho)
         self.ref_profile = profile_from_spec(cfg.reference)
+        self.write_rho = JointStateWriter(self.names)
+        self.write_r = JointStateWriter(["r"])
         self.pub_rho = self.create_publisher(JointState, TOPIC_SCHEDULING, LOOP_QOS)
         self.pub_r = self.create_publisher(JointState, TOPIC_REFERENCE, LOOP_QOS)
         self.sent_up_to = -1
@@ -124,8 +126,8 @@ class SchedulingNode(Node):
         t = np.array([t_ns / 1e9])
         rho = self.rho_profile(t)[0]
         r = self.ref_profile(t)
-        self.pub_rho.publish(joint_state(self.names, t_ns, position=rho))
-        self.pub_r.publish(joint_state(["r"], t_ns, position=r))
+        self.pub_rho.publish(self.write_rho(t_ns, position=rho))
+        self.pub_r.publish(self.write_r(t_ns, position=r))
         self.n_published += 1
 
     def _on_clock(self, msg: Clock) -> None:
