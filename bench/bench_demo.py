@@ -1,7 +1,8 @@
-"""Wall time of every lpv-demo stage on the built-in default (target: < 3 min with cached reductions).
+"""Wall time of every lpv-demo stage on the built-in default (target: < 3 min with cached reductions and controllers).
 
 Runs ``python -m lpv_reduction_ros.tools.demo`` twice as a subprocess with the same cache folder:
-the first run fills the cache when needed (cold), the second must reuse both reductions (warm).
+the first run fills the cache when needed (cold), the second must reuse both reductions and the three
+controllers (warm). The synthesis and ROS-loop stages are broken down per controller.
 Prints the stage timings of both and writes them to ``bench/results/demo.json``.
 
 Usage: ``.venv/bin/python bench/bench_demo.py [--quick] [--cache-dir DIR] [--warm-only]``
@@ -36,15 +37,18 @@ def run_demo(out: Path, cache_dir: Path, quick: bool) -> dict:
         sys.exit(f"demo failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     timings = json.loads((out / "timings.json").read_text())
     summary = json.loads((out / "summary.json").read_text())
+    syn = summary.get("synthesis") or {}
     return {"wall_time_process": wall, "stages": timings["stages"], "total_in_process": timings["total"],
             "cached": {n: r["cached"] for n, r in summary["reductions"].items()},
+            "controllers_cached": {n: r["cached"] for n, r in (syn.get("controllers") or {}).items()},
+            "synthesis_timings": timings.get("synthesis"), "ros_loop_timings": timings.get("ros_loops"),
             "stage_status": {n: s["status"] for n, s in summary["stages"].items()}}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="bench the --quick variant instead of the default")
-    ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE), help="reduction cache root (default: the demo's)")
+    ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE), help="cache root of reductions and controllers (default: the demo's)")
     ap.add_argument("--warm-only", action="store_true", help="skip the first (cache-filling) run")
     args = ap.parse_args()
     runs = {}
@@ -52,9 +56,14 @@ def main() -> int:
         for label in (("warm",) if args.warm_only else ("cold", "warm")):
             r = run_demo(Path(tmp) / label, Path(args.cache_dir), args.quick)
             runs[label] = r
-            print(f"{label}: process wall time {r['wall_time_process']:.1f} s (cached: {r['cached']})")
+            print(f"{label}: process wall time {r['wall_time_process']:.1f} s (reductions cached: {r['cached']}, "
+                  f"controllers cached: {r['controllers_cached']})")
             for stage, sec in r["stages"].items():
                 print(f"  {stage:24s} {sec:8.2f} s  {r['stage_status'][stage]}")
+            for c, t in (r["synthesis_timings"] or {}).items():
+                print(f"    {c:12s} design/cache {t['synthesis_or_cache']:7.2f} s  evaluation {t['evaluation']:7.2f} s")
+            for c, t in (r["ros_loop_timings"] or {}).items():
+                print(f"    {c:12s} ROS loop {t['wall_time']:7.2f} s (plant run {t['loop_wall_time']:.2f} s)")
     warm = runs["warm"]
     target = 180.0
     print(f"warm run {warm['wall_time_process']:.1f} s vs target {target:.0f} s: "

@@ -8,14 +8,25 @@ Stages (progress on stderr as ``[demo] stage ...``)::
                   only when the cached result.json has the same settings_sha256
     figures       the paper's Figs. 3-5 (open-loop sigma, error sigma, step) and each
                   reduction's own error sigma plot
-    synthesis     K, K_red, K_red_modal and their evaluation with the full G (paper Figs. 6-8),
-                  when the controller synthesis module is available
-    ros_loops     the three closed loops over ROS topics with the full plant node, one bag each,
-                  compared with lpv-compare-bags (needs the three controllers)
+    controller synthesis
+                  K, K_red, K_red_modal designed on G and on the two reduced model documents
+                  (core.control_design, weights/options of config/synthesis.yaml), each evaluated
+                  with the full G; paper Figs. 6-8, step metrics, the paper's qualitative check.
+                  A controller is reused from ``<cache-dir>/controllers/<sha256>/`` only when the
+                  canonical JSON of (design model document text, weights, synthesis options) is
+                  exactly the stored one
+    ros closed loops
+                  for each controller: recorder, reduction (publishes the controller document),
+                  scheduling, controller and full plant node as real processes on a private
+                  ROS_DOMAIN_ID, lockstep for ``ros_loops.n_steps`` samples, one MCAP bag each;
+                  the three bags compared with lpv-compare-bags (``bag_comparison/``) and each
+                  bag with the offline simulate_sampled_loop of the same loop (max |dy|, |du|)
 
 The report folder (default ``results/demo``, written atomically, replaced on each run; any other
 ``--out`` must not exist unless ``--overwrite``) holds ``report.md``, ``summary.json``,
-``timings.json``, the PNG figures and ``reductions/<name>/`` (the lpv-reduce result folders).
+``timings.json``, the PNG figures, ``reductions/<name>/`` (the lpv-reduce result folders),
+``synthesis/`` (controller documents, metrics, all synthesis figures), ``bags/<controller>/``,
+``bag_comparison/`` and ``ros_logs/``.
 A stage that cannot run is reported with its reason in ``report.md`` and ``summary.json``;
 the exit code is 0 when the benchmark and both reductions succeed, 1 when one of them fails,
 2 for a bad option or config (one line ``error: ...`` on stderr).
@@ -486,18 +497,26 @@ def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | 
     for cname, (red, _) in CONTROLLERS.items():
         if red is not None:
             design_texts[cname] = (report_dir / "reductions" / red / "reduced_model.json").read_text(encoding="utf-8")
-    docs, rows, evals, models, timings = {}, {}, {}, {}, {}
+    docs, rows, evals, models, timings, failures = {}, {}, {}, {}, {}, {}
     for i, (cname, (red, dm)) in enumerate(CONTROLLERS.items(), start=1):
         _say(f"  [{i}/3] {cname} (design model {'G' if red is None else 'G_red ' + red})")
         t0 = time.perf_counter()
-        doc, info, cached = obtain_controller(cname, design_texts[cname], design_model=dm, settings=settings,
-                                              cache_dir=cache_dir)
-        t_syn = time.perf_counter() - t0
-        model = G if red is None else reductions[red]["model"]
-        _say(f"  [{i}/3] {cname}: evaluating with the full G")
-        t0 = time.perf_counter()
-        ev = evaluate_controller(G, doc.system, weights=settings.weights, options=settings.evaluation)
-        timings[cname] = {"synthesis_or_cache": t_syn, "evaluation": time.perf_counter() - t0}
+        try:
+            doc, info, cached = obtain_controller(cname, design_texts[cname], design_model=dm, settings=settings,
+                                                  cache_dir=cache_dir)
+            t_syn = time.perf_counter() - t0
+            model = G if red is None else reductions[red]["model"]
+            _say(f"  [{i}/3] {cname}: evaluating with the full G")
+            t1 = time.perf_counter()
+            ev = evaluate_controller(G, doc.system, weights=settings.weights, options=settings.evaluation)
+        except LPVError as exc:
+            # One controller that cannot be designed (e.g. the SDP solver gives up) does not hide the
+            # others: it is reported with its reason, the remaining ones go on to the ROS loops.
+            failures[cname] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            timings[cname] = {"synthesis_or_cache": time.perf_counter() - t0, "evaluation": 0.0}
+            _say(f"  [{i}/3] {cname}: FAILED: {failures[cname]}")
+            continue
+        timings[cname] = {"synthesis_or_cache": t_syn, "evaluation": time.perf_counter() - t1}
         save_system(out_dir / "controllers" / f"{cname}.json", doc.system, kind="controller", name=cname,
                     provenance={**doc.provenance, "evaluation_full_G": ev.to_dict()})
         row = {"design_order": model.nx, "design_blocks": sum(b.size for b in model.blocks),
@@ -509,6 +528,8 @@ def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | 
              f"{_fmt(row['certified_bound_full_G'])}, rise {row['rise_time_mean']:.3g} s, "
              f"settling {row['settling_time_mean']:.3g} s ({sum(timings[cname].values()):.1f} s)")
         docs[cname], rows[cname], evals[cname], models[cname] = doc, row, ev, model
+    if not rows:
+        raise failures_error(failures)
     comparison = _comparison(rows)
     figs = _figures(out_dir, G, models, evals, settings.evaluation)
     atomic_write_text(out_dir / "README.md", _markdown(rows, comparison, figs, "lpv-demo", {"benchmark": cfg.benchmark.to_dict()}))
@@ -519,7 +540,12 @@ def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | 
         shutil.copyfile(out_dir / "figures" / fname, report_dir / fname)
         files.append(fname)
     return {"docs": docs, "rows": rows, "comparison": comparison, "figures": files, "timings": timings,
-            "controller_files": {c: out_dir / "controllers" / f"{c}.json" for c in CONTROLLERS}}
+            "failures": failures, "controller_files": {c: out_dir / "controllers" / f"{c}.json" for c in docs}}
+
+
+def failures_error(failures: dict) -> LPVError:
+    """The error of a synthesis stage in which no controller could be designed."""
+    return LPVError("no controller could be designed: " + "; ".join(f"{c}: {r}" for c, r in failures.items()))
 
 
 class RosLoopError(LPVError, RuntimeError):
@@ -683,8 +709,8 @@ def _ros_stage(cfg: DemoConfig, G, synthesis: dict, *, report_dir: Path) -> dict
            "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])}
     loops, runs, offline = {}, [], {}
     try:
-        for i, cname in enumerate(CONTROLLERS, start=1):
-            _say(f"  [{i}/3] {cname}: lockstep loop over ROS, {settings.n_steps} steps (ROS_DOMAIN_ID {domain_id})")
+        for i, cname in enumerate(synthesis["docs"], start=1):
+            _say(f"  [{i}/{len(synthesis['docs'])}] {cname}: lockstep loop over ROS, {settings.n_steps} steps (ROS_DOMAIN_ID {domain_id})")
             bag = report_dir / "bags" / cname
             loops[cname] = _run_ros_loop(cname, settings=settings, controller_file=synthesis["controller_files"][cname],
                                          design_model_file=report_dir / ("G.json" if cname == "K" else
@@ -697,7 +723,7 @@ def _ros_stage(cfg: DemoConfig, G, synthesis: dict, *, report_dir: Path) -> dict
             offline[cname] = {"n_bag": int(run.t.size), "n_offline": int(sim.t.size), **d.to_dict(),
                               "max_abs_y_offline": float(np.max(np.abs(sim.y))),
                               "max_abs_u_offline": float(np.max(np.abs(sim.u)))}
-            _say(f"  [{i}/3] {cname}: {run.t.size} samples in the bag, {loops[cname]['steps_per_second']:.0f} steps/s; "
+            _say(f"  [{i}/{len(synthesis['docs'])}] {cname}: {run.t.size} samples in the bag, {loops[cname]['steps_per_second']:.0f} steps/s; "
                  f"vs offline max |dy| {d.max_y:.3g}, max |du| {d.max_u:.3g}")
     finally:
         os.close(lock_fd)
@@ -768,7 +794,11 @@ def _synthesis_md(syn: dict) -> list[str]:
              "| metric | " + " | ".join(rows) + " |", "|---|" + "---|" * len(rows)]
     for k in _METRIC_ROWS:
         lines.append(f"| {k} | " + " | ".join(_cell(r.get(k)) for r in rows.values()) + " |")
+    for c, reason in syn.get("failures", {}).items():
+        lines += ["", f"**{c} could not be designed**: {reason}"]
     lines += ["", "### The paper's qualitative check", ""]
+    if "K_vs_K_red" not in comp:
+        lines.append("- K vs K_red: not available (both controllers are needed).")
     if "K_vs_K_red" in comp:
         c = comp["K_vs_K_red"]
         lines.append(f"- K vs K_red: rise time differs by {100 * c['rise_time_rel_diff']:.2f} %, settling time by "
@@ -779,7 +809,10 @@ def _synthesis_md(syn: dict) -> list[str]:
         c = comp["K_vs_K_red_modal"]
         lines.append(f"- K_red_modal vs K (as measured): rise time {100 * c['rise_time_rel_diff']:+.2f} %, settling time "
                      f"{100 * c['settling_time_rel_diff']:+.2f} %, overshoot {c['overshoot_diff_percent_points']:+.2f} points.")
-    lines += ["", "Controller documents, metrics.json and all synthesis figures: `synthesis/`."]
+    lines += ["", "Wall time per controller: " + ", ".join(
+        f"{c} {t['synthesis_or_cache']:.1f} s design ({'cached' if rows[c]['cached'] else 'synthesised'}) + "
+        f"{t['evaluation']:.1f} s evaluation" for c, t in syn["timings"].items()) + ".",
+              "", "Controller documents, metrics.json and all synthesis figures: `synthesis/`."]
     return lines
 
 
@@ -800,7 +833,10 @@ def _ros_md(ros: dict) -> list[str]:
     for d in cmp_["differences"]:
         lines.append(f"| {d['a']} | {d['b']} | {d['n_common']} | {_cell(d['rms_y'])} | {_cell(d['max_y'])} | "
                      f"{_cell(d['rms_u'])} | {_cell(d['max_u'])} |")
-    lines += ["", "ROS bag vs the offline sampled-data simulation of the same loop (`simulate_sampled_loop`):", "",
+    lines += ["", "Wall time per loop (all five nodes started, run, stopped): " + ", ".join(
+        f"{c} {lp['wall_time']:.1f} s" for c, lp in ros["loops"].items()) + "; loop steps/s counts from the plant "
+        "node's start to its exit (process start-up included).", "",
+              "ROS bag vs the offline sampled-data simulation of the same loop (`simulate_sampled_loop`):", "",
               "| controller | bag samples | offline samples | common | max abs y difference | max abs u difference | max abs y | max abs u |",
               "|---|---|---|---|---|---|---|---|"]
     for c, o in ros["offline"].items():
@@ -847,8 +883,8 @@ def _parser() -> ArgumentParser:
                     help="the smaller CI variant of the config (N = 4, order 2, few iterations; not the paper's numbers)")
     ap.add_argument("--out", default=None, help=f"report folder (default {DEFAULT_OUT}, replaced on each run)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out folder (once the new one is complete)")
-    ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE), help=f"reduction cache root (default {DEFAULT_CACHE})")
-    ap.add_argument("--no-cache", action="store_true", help="always reduce, neither read nor write the cache")
+    ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE), help=f"cache root of reductions and controllers/ (default {DEFAULT_CACHE})")
+    ap.add_argument("--no-cache", action="store_true", help="always reduce and synthesise, neither read nor write the cache")
     return ap
 
 
@@ -890,6 +926,9 @@ def _main(argv=None) -> int:
                                        cache_dir=cache_dir, report_dir=tmp)
             if ok:
                 figures += synthesis["figures"]
+                if synthesis["failures"]:
+                    stages.status["controller synthesis"] = {
+                        "status": "partial", "reason": "; ".join(f"{c} failed: {r}" for c, r in synthesis["failures"].items())}
         ros = None
         if synthesis is None:
             stages.skip("ros closed loops", "not run",
@@ -898,6 +937,10 @@ def _main(argv=None) -> int:
             ok, ros = stages.run("ros closed loops", _ros_stage, cfg, bench["G"], synthesis, report_dir=tmp)
             if ok:
                 figures += ros["figures"]
+                if synthesis["failures"]:
+                    stages.status["ros closed loops"] = {
+                        "status": "partial", "reason": f"run for {list(synthesis['docs'])} only (the other controllers "
+                                                       "failed in stage 'controller synthesis')"}
         total = time.perf_counter() - t_start
         table = _bound_table(bench, reductions)
         summary = {"variant": cfg.variant, "config": cfg.to_dict(), "paper_table_I": PAPER_TABLE_I,
@@ -908,6 +951,7 @@ def _main(argv=None) -> int:
                        for n, r in reductions.items()},
                    "synthesis": None if synthesis is None else {
                        "controllers": synthesis["rows"], "comparison": synthesis["comparison"],
+                       "failures": synthesis["failures"],
                        "timings": synthesis["timings"]},
                    "ros_loops": None if ros is None else {
                        "loops": ros["loops"], "bag_comparison": ros["comparison"], "ros_vs_offline": ros["offline"],
