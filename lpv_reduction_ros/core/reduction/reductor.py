@@ -288,19 +288,24 @@ class FixedStructureReductor:
             return []
         import scipy.linalg as sla
 
-        from .balanced import _balance
+        def psd_factor(M):
+            w, U = np.linalg.eigh(0.5 * (M + M.T))
+            return U * np.sqrt(np.clip(w, 0.0, None))
 
         points = np.linspace(-1.0, 1.0, count) if count > 1 else np.array([-1.0])
         out = []
         for d in points:
             A, B, C, _ = G.frozen_matrices_normalised([d] * G.n_parameters)
-            try:
-                P = sla.solve_continuous_lyapunov(A, -B @ B.T)
-                Q = sla.solve_continuous_lyapunov(A.T, -C.T @ C)
-                T, Tinv, _ = _balance(P, Q)
-            except (np.linalg.LinAlgError, ValueError):
+            # square-root balancing; only the leading `order` directions are needed, so the
+            # (numerically singular) trailing part of the Gramians does no harm
+            Lp = psd_factor(sla.solve_continuous_lyapunov(A, -B @ B.T))
+            Lq = psd_factor(sla.solve_continuous_lyapunov(A.T, -C.T @ C))
+            U, sv, Vt = np.linalg.svd(Lq.T @ Lp)
+            if sv[order - 1] <= 1e-14 * sv[0]:
                 continue
-            V, Wt = T[:, :order], Tinv[:order]
+            root = np.sqrt(sv[:order])
+            V = Lp @ Vt[:order].T / root
+            Wt = (U[:, :order].T @ Lq.T) / root[:, None]
             proj = LFTSystem(A=Wt @ G.A @ V, Bw=Wt @ G.Bw, Bu=Wt @ G.Bu, Cv=G.Cv @ V, Dvw=G.Dvw, Dvu=G.Dvu,
                              Cy=G.Cy @ V, Dyw=G.Dyw, Dyu=G.Dyu, parameters=G.parameters, blocks=G.blocks)
             label = "frozen balancing at delta=" + f"{d:+.2f}"
