@@ -44,10 +44,16 @@ def main() -> int:
         G = mass_spring_damper(n_masses=10, n_rho=n_rho)
         t0 = time.perf_counter()
         maxit = args.hybrid_maxit if method == "hybrid" else (60 if structure == "modal" else args.maxit)
-        res = FixedStructureReductor(G).reduce(order, structure=structure, method=method, maxit=maxit)
+        # With many parameters the full affine parameterisation (order + 1 channels per
+        # parameter) makes the LMI large; two channels per parameter keep the Newton steps cheap.
+        channels = 2 if n_rho >= 5 else None
+        if n_rho >= 5:
+            maxit = min(maxit, 20)
+        res = FixedStructureReductor(G).reduce(order, structure=structure, method=method, maxit=maxit, channels=channels)
         wall = time.perf_counter() - t0
         s = res.summary()
         row = {"N": 10, "n_rho": n_rho, "coupling": "paper", "order": order, "structure": s["structure"], "method": method,
+               "channels_per_parameter": res.reduced.blocks[0].size if res.reduced.blocks else 0,
                "certified_bound": s["certified_bound"], "frozen_lower_bound": s["frozen_lower_bound"],
                "baseline_bound": s["baseline_bound"], "baseline_a_priori": s["baseline_a_priori_bound"],
                "wall_time_s": wall, "n_evaluations": s["n_evaluations"], "n_sdp": s["n_sdp"],
