@@ -99,3 +99,24 @@ def test_node_publishes_cached_result_latched(tmp_path, result, ros_domain_id, s
     bounds = json.loads(got["/lpv/bounds"])
     assert bounds == {"design_model": "reduced", **result.bounds}
     assert node.stop() == 0
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_node_computes_reduction_and_controller_through_the_core(tmp_path, ros_domain_id, start_node):
+    """No cache, no file: the node reduces a small benchmark and synthesises the controller."""
+    cache = tmp_path / "cache"
+    node = start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file",
+                                             str(CONFIG / "reduced.yaml"), "-p", "benchmark.n_masses:=2", "-p", "order:=2",
+                                             "-p", f"cache_dir:={cache}"))
+    rosproc.wait_for_output(node, "published controller", timeout=150)
+    got = receive_latched(ros_domain_id, TOPICS)
+    K = loads_system(got["/lpv/controller"])
+    model = loads_system(got["/lpv/design_model"])
+    assert K.kind == "controller" and K.system.parameter_names == ("rho_1",)
+    assert model.kind == "reduced_model" and model.system.nx == 2
+    bounds = json.loads(got["/lpv/bounds"])
+    assert bounds["reduction"]["certified_bound"] >= bounds["reduction"]["frozen_lower_bound"] > 0
+    assert node.stop() == 0
+    # the result was cached under its exact settings
+    assert any(cache.iterdir())
