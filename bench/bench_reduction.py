@@ -6,8 +6,9 @@ Usage::
                                                          # + the hybrid gradient-LMI method for comparison
     .venv/bin/python bench/bench_reduction.py --full     # + n_rho in {2, 5, 10} and orders 2, 6, 8
 
-Writes bench/results/reduction.json and reduction.md and the reduced models
-(bench/results/models/*.json). Prints each row as it completes.
+Writes bench/results/reduction.json and reduction.md (reduction_full.* with --full) and the
+reduced models (bench/results/models/*.json). Prints each row as it completes. Run it on an
+otherwise idle machine: the wall times are the figures of interest.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ def main() -> int:
         name = f"N10_nrho{n_rho}_order{order}_{structure}_{method}.json"
         save_system(out / "models" / name, res.reduced, kind="reduced_model", provenance={"benchmark_row": row})
         print(json.dumps(row), flush=True)
-    atomic_write_text(out / "reduction.json", json.dumps({"rows": rows}, indent=1) + "\n")
+    stem = "reduction_full" if args.full else "reduction"
+    atomic_write_text(out / f"{stem}.json", json.dumps({"rows": rows}, indent=1) + "\n")
     lines = ["| N | n_rho | order | structure | method | certified bound | frozen lower bound | baseline (BT) bound | paper Table I | wall time (s) | evaluations | SDP solves |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -72,7 +74,7 @@ def main() -> int:
         lines.append(f"| {r['N']} | {r['n_rho']} | {r['order']} | {r['structure']} | {r['method']} | {r['certified_bound']:.5f} | "
                      f"{r['frozen_lower_bound']:.5f} | {r['baseline_bound']:.5f} | {paper} | {r['wall_time_s']:.0f} | "
                      f"{r['n_evaluations']} | {r['n_sdp']} |")
-    atomic_write_text(out / "reduction.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / f"{stem}.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
