@@ -244,3 +244,17 @@ def test_failing_ros_stage_is_reported_and_exit_stays_zero(quick_report, tmp_pat
     assert summary["stages"]["controller synthesis"]["status"] == "ok"
     assert summary["ros_loops"] is None
     assert f"| ros closed loops | failed |" in (out / "report.md").read_text()
+
+
+def test_report_with_a_failed_controller_names_it():
+    """A controller that could not be designed appears with its reason; the others' rows stay."""
+    from lpv_reduction_ros.tools.demo import _synthesis_md
+
+    syn = {"rows": {"K": {"cached": True, "rise_time_mean": 3.2, "stable_on_grid": True}}, "comparison": {},
+           "failures": {"K_red": "SolverError: step 1 inaccurate"},
+           "timings": {"K": {"synthesis_or_cache": 0.1, "evaluation": 2.0},
+                       "K_red": {"synthesis_or_cache": 3.0, "evaluation": 0.0}}}
+    text = "\n".join(_synthesis_md(syn))
+    assert "**K_red could not be designed**: SolverError: step 1 inaccurate" in text
+    assert "| rise_time_mean | 3.2 |" in text and "| stable_on_grid | yes |" in text
+    assert "K vs K_red: not available" in text and "K_red 3.0 s design (failed)" in text

@@ -810,7 +810,8 @@ def _synthesis_md(syn: dict) -> list[str]:
         lines.append(f"- K_red_modal vs K (as measured): rise time {100 * c['rise_time_rel_diff']:+.2f} %, settling time "
                      f"{100 * c['settling_time_rel_diff']:+.2f} %, overshoot {c['overshoot_diff_percent_points']:+.2f} points.")
     lines += ["", "Wall time per controller: " + ", ".join(
-        f"{c} {t['synthesis_or_cache']:.1f} s design ({'cached' if rows[c]['cached'] else 'synthesised'}) + "
+        f"{c} {t['synthesis_or_cache']:.1f} s design "
+        f"({'failed' if c not in rows else 'cached' if rows[c]['cached'] else 'synthesised'}) + "
         f"{t['evaluation']:.1f} s evaluation" for c, t in syn["timings"].items()) + ".",
               "", "Controller documents, metrics.json and all synthesis figures: `synthesis/`."]
     return lines
