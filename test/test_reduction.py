@@ -143,7 +143,10 @@ def test_reduction_improves_on_baseline_and_is_certified(small_result):
 def test_modal_structure_is_exact_for_every_delta(small_modal_result):
     G, res = small_modal_result
     K = res.reduced
-    assert np.array_equal(K.Cv, np.eye(K.nx)) and np.all(K.Dvw == 0.0)
+    n = K.nx
+    # state channels: Cv = I; feedthrough channels: no state coupling at all
+    assert np.array_equal(K.Cv[:n], np.eye(n)) and np.all(K.Cv[n:] == 0.0) and np.all(K.Bw[:, n:] == 0.0)
+    assert np.all(K.Dvw == 0.0) and K.nw == n
     for d in np.linspace(-1, 1, 9):
         A = K.frozen_matrices_normalised([d])[0]
         off = A.copy()

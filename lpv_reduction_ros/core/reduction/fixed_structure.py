@@ -447,7 +447,7 @@ class FixedStructureSynthesis:
         gamma, X, D, G, Z = self._sdp_with_dual(theta)
         n_eval += 1
         best_verified = None
-        step = 0.05 * max(1e-12, np.linalg.norm(self.structure.free_values(theta)))
+        step = None
         converged = False
         for it in range(maxit):
             Dm = sla.block_diag(*D) if D else np.zeros((0, 0))
@@ -460,8 +460,11 @@ class FixedStructureSynthesis:
             if gn == 0.0:
                 converged = True
                 break
+            if step is None:
+                # first trial: the step whose first-order prediction is a 10 % decrease
+                step = 0.1 * gamma / gn
             accepted = False
-            for _ in range(6):
+            for _ in range(10):
                 trial = self.structure.theta(self.structure.free_values(theta) - step * g / gn)
                 try:
                     g_t, X_t, D_t, G_t, Z_t = self._sdp_with_dual(trial)

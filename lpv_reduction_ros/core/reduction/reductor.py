@@ -97,8 +97,20 @@ def _modal_start(K: LFTSystem, structure: Structure) -> LFTSystem:
     Dvu = np.linalg.lstsq(Bw, B1m, rcond=1e-10)[0] if np.any(Bw) else np.zeros((n, K.nu))
     Dyw = Cc1 @ Vr
     Dyu = Kn.Dyu.copy()
-    Kmod = LFTSystem(A=Am, Bw=Bw, Bu=Bu, Cv=np.eye(n), Dvw=np.zeros((n, n)), Dvu=Dvu, Cy=Cy, Dyw=Dyw, Dyu=Dyu,
-                     parameters=(p,), blocks=(Block(p.name, n),))
+    q = structure.shape.q
+    extra = q - n
+    Bw_full = np.hstack([Bw, np.zeros((n, extra))])
+    Cv_full = np.vstack([np.eye(n), np.zeros((extra, n))])
+    Dvu_full = np.vstack([Dvu, np.zeros((extra, K.nu))])
+    Dyw_full = np.hstack([Dyw, np.zeros((K.ny, extra))])
+    if extra:
+        # feedthrough channels restore the model's D1 exactly: Dyw_e Dvu_e = D1 - Dyw Dvu
+        U, sv, Vt = np.linalg.svd(D1 - Dyw @ Dvu)
+        k = min(extra, len(sv))
+        Dyw_full[:, n:n + k] = U[:, :k] * np.sqrt(sv[:k])
+        Dvu_full[n:n + k] = np.sqrt(sv[:k])[:, None] * Vt[:k]
+    Kmod = LFTSystem(A=Am, Bw=Bw_full, Bu=Bu, Cv=Cv_full, Dvw=np.zeros((q, q)), Dvu=Dvu_full, Cy=Cy, Dyw=Dyw_full,
+                     Dyu=Dyu, parameters=(p,), blocks=(Block(p.name, q),))
     theta = structure.project(Kmod.system_matrix())
     return system_from_theta(theta, structure.shape)
 

@@ -134,17 +134,32 @@ def unstructured(order: int, *, parameters, channels: Mapping[str, int], n_meas:
 
 
 def modal(order: int, *, parameter: Parameter, n_meas: int = 1, n_ctrl: int = 1,
-          fixed_feedthrough: np.ndarray | None = None) -> Structure:
-    """2x2 block-diagonal ``A_K(delta)`` for every delta (one scheduling parameter, ``q_K = order``)."""
-    shape = _shape(order, (parameter,), (Block(parameter.name, int(order)),), n_meas, n_ctrl)
+          fixed_feedthrough: np.ndarray | None = None, feedthrough_channels: bool = False) -> Structure:
+    """2x2 block-diagonal ``A_K(delta)`` for every delta (one scheduling parameter).
+
+    The first ``order`` channels carry the state dependence: ``Cv = I`` and ``Dvw = 0`` fixed,
+    ``A0`` and ``Bw`` block diagonal, so ``A_K(delta) = A0 + delta Bw`` is block diagonal for every
+    delta. With those channels alone ``D_K(delta)`` is tied to the other matrices
+    (``D1 = Dyw Dvu``); ``feedthrough_channels`` adds ``min(n_meas, n_ctrl)`` channels that enter
+    only the feedthrough (their ``Bw`` columns and ``Cv`` rows are fixed to zero), so that ``B_K``,
+    ``C_K`` and ``D_K`` are free affine functions of delta. Off by default: on the benchmark that
+    start (the baseline's exact ``D1``) ended at a four times larger bound (0.019 against 0.0048).
+    """
+    extra = min(n_meas, n_ctrl) if feedthrough_channels and fixed_feedthrough is None else 0
+    shape = _shape(order, (parameter,), (Block(parameter.name, int(order) + extra),), n_meas, n_ctrl)
     sl = _slices(shape)
     free = np.ones(shape.theta_shape, dtype=bool)
     values = np.zeros(shape.theta_shape)
-    bd = block_diagonal_mask(order, 2)
+    n = int(order)
+    bd = block_diagonal_mask(n, 2)
     free[sl["A"]] = bd
-    free[sl["Bw"]] = bd
+    bw = np.zeros((n, n + extra), dtype=bool)
+    bw[:, :n] = bd
+    free[sl["Bw"]] = bw
     free[sl["Cv"]] = False
-    values[sl["Cv"]] = np.eye(order)
+    cv = np.zeros((n + extra, n))
+    cv[:n] = np.eye(n)
+    values[sl["Cv"]] = cv
     free[sl["Dvw"]] = False
     if fixed_feedthrough is not None:
         Dk = np.atleast_2d(np.asarray(fixed_feedthrough, dtype=float))
