@@ -353,6 +353,15 @@ def _step_one(p: _Parts, opts: SynthesisOptions, *, gamma_fixed: float | None, t
         what = f"synthesis step 1 (coupling at gamma={gamma_fixed:.6g})"
     try:
         stats = _solve(prob, solver=opts.solver, fallback=opts.fallback, options=opts.solver_options, what=what)
+    except SolverError as exc:
+        # Minimising gamma only locates the level at which the controller is built; that level
+        # (the back-off problem, which must end 'optimal') is solved again afterwards, and the
+        # final closed loop is certified independently. So an inaccurate minimum may serve as a
+        # level estimate; it is never reported as a bound.
+        if gamma_fixed is not None or gam.value is None or R.value is None or not np.isfinite(float(gam.value)):
+            raise
+        stats = SolverStats(solver=opts.solver, status="optimal_inaccurate (level estimate only)", iterations=0,
+                            solve_time=0.0, setup_time=0.0, objective=float(gam.value))
     except InfeasibleError as exc:
         if gamma_fixed is None and math.isfinite(opts.gamma_max):
             raise InfeasibleError(

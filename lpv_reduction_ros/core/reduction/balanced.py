@@ -207,3 +207,24 @@ def balanced_truncation(sys: LFTSystem, order: int, *, channels: dict[str, int] 
     bound = 2.0 * (float(np.sum(sig[order:])) + sum(float(np.sum(sd[keep[b.parameter]:])) for b, sd in zip(m.blocks, sigd)))
     return BalancedTruncation(reduced=red, state_singular_values=sig, channel_singular_values=tuple(sigd),
                               a_priori_bound=bound, gramians=gram)
+
+
+def balanced_realization(sys: LFTSystem, *, gramians: GeneralizedGramians | None = None, iterations: int = 1) -> LFTSystem:
+    """The same system in coordinates where its structured Gramians are equal and diagonal.
+
+    States and, within each parameter block, delta channels are transformed (a channel transform
+    inside a block commutes with ``delta I``, so the system is unchanged). Synthesis LMIs on a model
+    in these coordinates are well scaled; nothing is truncated.
+    """
+    m = sys.merged()
+    gram = gramians if gramians is not None else structured_gramians(m, iterations=iterations)
+    T, Tinv, _ = _balance(gram.P, gram.Q)
+    if m.blocks:
+        pairs = [_balance(Pd, Qd)[:2] for Pd, Qd in zip(gram.Pd, gram.Qd)]
+        Td = sla.block_diag(*[p[0] for p in pairs])
+        Tdinv = sla.block_diag(*[p[1] for p in pairs])
+    else:
+        Td = Tdinv = np.zeros((0, 0))
+    return LFTSystem(A=Tinv @ m.A @ T, Bw=Tinv @ m.Bw @ Td, Bu=Tinv @ m.Bu, Cv=Tdinv @ m.Cv @ T,
+                     Dvw=Tdinv @ m.Dvw @ Td, Dvu=Tdinv @ m.Dvu, Cy=m.Cy @ T, Dyw=m.Dyw @ Td, Dyu=m.Dyu,
+                     parameters=m.parameters, blocks=m.blocks)
