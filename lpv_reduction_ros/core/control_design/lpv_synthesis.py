@@ -153,14 +153,20 @@ def _solve(prob, *, solver: str, fallback: bool, options: dict, what: str) -> So
     import cvxpy as cp
 
     order = [solver] + ([s for s in ("clarabel", "scs") if s != solver] if fallback else [])
+    if "clarabel" in order and "direct_solve_method" not in options:
+        # Clarabel's faer factorisation is about 3x faster, but it has crashed on some step-two
+        # problems where the default qdldl factorisation solves: try both before SCS.
+        order.insert(order.index("clarabel") + 1, "clarabel-qdldl")
     failures = []
     infeasible = []
     for name in order:
         opts = dict(options)
+        if name == "clarabel-qdldl":
+            opts["direct_solve_method"] = "qdldl"
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                if name == "clarabel":
+                if name.startswith("clarabel"):
                     opts.setdefault("tol_gap_abs", 1e-9)
                     opts.setdefault("tol_gap_rel", 1e-9)
                     opts.setdefault("tol_feas", 1e-9)
@@ -514,18 +520,29 @@ def synthesise_lpv(P: LFTSystem, *, n_meas: int, n_ctrl: int, options: Synthesis
     t0 = time.perf_counter()
     R1, S1, L1, J1, gamma_opt, _, st1 = _step_one(parts, opts, gamma_fixed=None, tau=None)
     timings["step1_min_gamma"] = time.perf_counter() - t0
-    gamma_b = opts.backoff * gamma_opt
     scale = max([np.linalg.eigvalsh(M)[-1] for M in (R1, S1, L1, J1) if M.size] + [1.0])
-    t0 = time.perf_counter()
-    R, S, L, J, _, coupling, st2 = _step_one(parts, opts, gamma_fixed=gamma_b, tau=100.0 * scale)
-    timings["step1_backoff"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    Xcl = _completion(R, S)
-    Lcl = _completion(J, L) if parts.q else np.zeros((0, 0))
-    # Lcl_11 = L, (Lcl^{-1})_11 = J: _completion(J, L) puts L top-left and J^{-1}-coupling
-    Om, st3, lam2 = _step_two(parts, Xcl, Lcl, gamma_b, opts)
-    timings_lmi = {'step2_max_eig': lam2}
-    timings["step2_controller"] = time.perf_counter() - t0
+    # Build the controller at backoff * gamma_opt; if the reconstruction fails there (too close to
+    # the optimum for the solver), back off further. Every accepted solve is still 'optimal'.
+    backoffs = [opts.backoff] + [b for b in (1.25,) if b > opts.backoff]
+    failures = []
+    for backoff in backoffs:
+        gamma_b = backoff * gamma_opt
+        try:
+            t0 = time.perf_counter()
+            R, S, L, J, _, coupling, st2 = _step_one(parts, opts, gamma_fixed=gamma_b, tau=100.0 * scale)
+            timings["step1_backoff"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            Xcl = _completion(R, S)
+            # Lcl_11 = L, (Lcl^{-1})_11 = J: _completion(J, L) puts L top-left and J^{-1}-coupling
+            Lcl = _completion(J, L) if parts.q else np.zeros((0, 0))
+            Om, st3, lam2 = _step_two(parts, Xcl, Lcl, gamma_b, opts)
+            timings["step2_controller"] = time.perf_counter() - t0
+            break
+        except (SolverError, VerificationError) as exc:
+            failures.append(f"backoff {backoff:g}: {exc}")
+    else:
+        raise SolverError("synthesis: no controller could be constructed: " + "; ".join(failures))
+    timings["backoff"] = backoff
     n, q = parts.n, parts.q
     AK, BKw, BKy = Om[:n, :n], Om[:n, n:n + q], Om[:n, n + q:]
     CKv, DKvw, DKvy = Om[n:n + q, :n], Om[n:n + q, n:n + q], Om[n:n + q, n + q:]
