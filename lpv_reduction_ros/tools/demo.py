@@ -656,7 +656,11 @@ def _run_ros_loop(cname: str, *, settings: RosLoopSettings, controller_file: Pat
         red.wait_for("published controller", settings.timeout)
         ctrl.wait_for("controller accepted", settings.timeout)
         t_loop = time.perf_counter()
-        plant = start("plant_node", "--params-file", str(settings.plant_file), *model, "-p", f"n_steps:={settings.n_steps}")
+        # Sample 0 only once the controller AND the recorder are matched on the measurement topic:
+        # "recording" means the recorder's subscriptions exist, not that DDS has matched them with
+        # the plant's publishers (a recorder matched late lost the first 150 samples once).
+        plant = start("plant_node", "--params-file", str(settings.plant_file), *model, "-p", f"n_steps:={settings.n_steps}",
+                      "-p", "wait_for_subscribers:=2")
         code = plant.wait_exit(settings.timeout)
         loop_time = time.perf_counter() - t_loop
         if code != 0:
