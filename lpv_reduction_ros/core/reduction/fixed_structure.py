@@ -351,7 +351,19 @@ class FixedStructureSynthesis:
         converged = False
         mus = [1e-3 * (0.25 ** k) for k in range(10)]
         last_gamma = z[-1]
-        fval = lambda zz: fg(zz)[0]  # noqa: E731
+        def fval(zz):
+            """Barrier value only (line-search trials need no gradient)."""
+            theta_t, Xt, Dt, Gt, gam_t = packer.unpack(zz)
+            Dm_t = sla.block_diag(*Dt) if Dt else np.zeros((0, 0))
+            Gm_t = sla.block_diag(*Gt) if Gt else np.zeros((0, 0))
+            total = 0.0
+            for M in [-m.lmi(theta_t, Xt, Dm_t, Gm_t, gam_t), Xt, *Dt]:
+                _, ld = _chol_logdet(M)
+                if not np.isfinite(ld):
+                    return math.inf
+                total += ld
+            return gam_t / gamma_scale - mu_box[0] * total
+
         use_newton = steps == "newton" or (steps == "auto" and packer.offsets[-1] <= 2000)
         for stage, mu in enumerate(mus):
             mu_box[0] = mu

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
-from ..errors import LPVError, ModelValidationError, UnstableSystemError
+from ..errors import LPVError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import Block, LFTSystem, difference
 from .balanced import BalancedTruncation, balanced_truncation, structured_gramians
 from .fixed_structure import METHODS, FixedStructureSynthesis, IterationRecord, SynthesisResult
@@ -283,7 +283,7 @@ class FixedStructureReductor:
         frozen = frozen_hinf_grid(difference(G, syn.controller), points_per_parameter=frozen_points)
         timings["frozen_grid"] = time.perf_counter() - t
         if syn.bound.gamma < frozen.max * (1 - 1e-6):
-            raise ModelValidationError(
+            raise VerificationError(
                 f"internal consistency: certified bound {syn.bound.gamma} is below the frozen lower bound {frozen.max}")
         return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
                                synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings)
