@@ -258,3 +258,17 @@ def test_report_with_a_failed_controller_names_it():
     assert "**K_red could not be designed**: SolverError: step 1 inaccurate" in text
     assert "| rise_time_mean | 3.2 |" in text and "| stable_on_grid | yes |" in text
     assert "K vs K_red: not available" in text and "K_red 3.0 s design (failed)" in text
+
+
+def test_cached_synthesis_failure_is_reused_only_with_the_same_key_and_code(tmp_path):
+    from lpv_reduction_ros.tools import demo
+
+    entry = tmp_path / "entry"
+    entry.mkdir()
+    (entry / "key.json").write_text("KEY")
+    (entry / "failure.json").write_text(json.dumps({"error": "SolverError: step 2 failed",
+                                                    "synthesis_code_sha256": demo._synthesis_code_hash()}))
+    assert demo._cached_failure(entry, "KEY") == "SolverError: step 2 failed"
+    assert demo._cached_failure(entry, "OTHER KEY") is None
+    (entry / "failure.json").write_text(json.dumps({"error": "x", "synthesis_code_sha256": "0" * 64}))
+    assert demo._cached_failure(entry, "KEY") is None  # the synthesis code changed: try again

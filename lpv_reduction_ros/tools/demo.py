@@ -56,7 +56,7 @@ import yaml
 
 from ..core.benchmark import MassSpringDamperSpec
 from ..core.document import atomic_write_text
-from ..core.errors import ConfigError, LPVError
+from ..core.errors import ConfigError, LPVError, SolverError
 from ..core.reduction.config import ReductionConfig, load_reduction_config, reduction_config_from_mapping
 from ..core.results import atomic_result_folder
 from .cli_common import EXIT_OK, ArgumentParser, run_cli, write_json
@@ -424,6 +424,25 @@ def controller_cache_key(design_model_text: str, settings: SynthesisSettings) ->
     return canon, hashlib.sha256(canon.encode("utf-8")).hexdigest()
 
 
+def _synthesis_code_hash() -> str:
+    from ..core.control_design import lpv_synthesis
+
+    return hashlib.sha256(Path(lpv_synthesis.__file__).read_bytes()).hexdigest()
+
+
+def _cached_failure(entry: Path, canon: str) -> str | None:
+    """The error text of a cached failed synthesis with the same key and synthesis code, else None."""
+    try:
+        if (entry / "key.json").read_text(encoding="utf-8") != canon:
+            return None
+        data = json.loads((entry / "failure.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict) or data.get("synthesis_code_sha256") != _synthesis_code_hash():
+        return None
+    return str(data.get("error", "synthesis failed"))
+
+
 def obtain_controller(name: str, design_model_text: str, *, design_model: str, settings: SynthesisSettings,
                       cache_dir: Path | None) -> tuple[Any, dict, bool]:
     """The controller document designed on ``design_model_text``: from the cache on an exact key match, else synthesised.
@@ -460,12 +479,26 @@ def obtain_controller(name: str, design_model_text: str, *, design_model: str, s
                     return doc, doc.provenance["synthesis"], True
         except (OSError, LPVError, KeyError):
             pass  # missing or damaged entry: synthesise again and replace it
+        failure = _cached_failure(entry, canon)
+        if failure is not None:
+            _say(f"  {name}: the same synthesis failed before with this code (cached failure at {entry})")
+            raise SolverError(f"{failure} (cached failure: same key and synthesis code; delete {entry} to retry)")
         _say(f"  {name}: no valid cached controller at {entry}; synthesising")
     model = loads_system(design_model_text).system
     _say(f"  {name}: synthesising on a design model of order {model.nx} "
          f"({'about 1-3 minutes' if model.nx > 8 else 'seconds'})")
     t0 = time.perf_counter()
-    res = synthesise_lpv(mixed_sensitivity_plant(model, settings.weights), n_meas=1, n_ctrl=1, options=settings.synthesis)
+    try:
+        res = synthesise_lpv(mixed_sensitivity_plant(model, settings.weights), n_meas=1, n_ctrl=1, options=settings.synthesis)
+    except LPVError as exc:
+        if entry is not None:
+            # A failure is as deterministic as a success: remember it under the same exact key and
+            # the hash of the synthesis code, so an improved synthesis is tried again.
+            with atomic_result_folder(entry, overwrite=True) as tmp:
+                atomic_write_text(tmp / "key.json", canon)
+                atomic_write_text(tmp / "failure.json", json.dumps(
+                    {"error": f"{type(exc).__name__}: {exc}", "synthesis_code_sha256": _synthesis_code_hash()}))
+        raise
     info = {**res.to_dict(), "synthesis_time": time.perf_counter() - t0}
     _say(f"  {name}: gamma_opt {res.gamma_opt:.4g}, certified bound on the design model {res.bound.gamma:.4g} "
          f"({info['synthesis_time']:.1f} s)")
