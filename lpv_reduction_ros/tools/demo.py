@@ -56,7 +56,7 @@ import yaml
 
 from ..core.benchmark import MassSpringDamperSpec
 from ..core.document import atomic_write_text
-from ..core.errors import ConfigError, LPVError, SolverError
+from ..core.errors import BagError, ConfigError, LPVError, SolverError
 from ..core.reduction.config import ReductionConfig, load_reduction_config, reduction_config_from_mapping
 from ..core.results import atomic_result_folder
 from .cli_common import EXIT_OK, ArgumentParser, run_cli, write_json
@@ -749,11 +749,31 @@ def _ros_stage(cfg: DemoConfig, G, synthesis: dict, *, report_dir: Path) -> dict
         for i, cname in enumerate(synthesis["docs"], start=1):
             _say(f"  [{i}/{len(synthesis['docs'])}] {cname}: lockstep loop over ROS, {settings.n_steps} steps (ROS_DOMAIN_ID {domain_id})")
             bag = report_dir / "bags" / cname
-            loops[cname] = _run_ros_loop(cname, settings=settings, controller_file=synthesis["controller_files"][cname],
-                                         design_model_file=report_dir / ("G.json" if cname == "K" else
-                                                                         f"reductions/{CONTROLLERS[cname][0]}/reduced_model.json"),
-                                         model_file=report_dir / "G.json", bag=bag, env=env, log_dir=log_root / cname)
-            run = load_loop_run(bag, label=cname)
+            # DDS discovery between five fresh processes is not guaranteed to have matched every
+            # recorder subscription when the plant starts (seen in CI: a bag without /lpv/control).
+            # The loop is deterministic, so an incomplete recording is detected and recorded again.
+            problems = []
+            for attempt in range(1, 4):
+                if bag.exists():
+                    shutil.rmtree(bag)
+                loops[cname] = _run_ros_loop(
+                    cname, settings=settings, controller_file=synthesis["controller_files"][cname],
+                    design_model_file=report_dir / ("G.json" if cname == "K" else
+                                                    f"reductions/{CONTROLLERS[cname][0]}/reduced_model.json"),
+                    model_file=report_dir / "G.json", bag=bag, env=env,
+                    log_dir=log_root / (cname if attempt == 1 else f"{cname}-attempt{attempt}"))
+                try:
+                    run = load_loop_run(bag, label=cname)
+                    if run.t.size == settings.n_steps:
+                        break
+                    problems.append(f"attempt {attempt}: {run.t.size} of {settings.n_steps} samples recorded")
+                except BagError as exc:
+                    problems.append(f"attempt {attempt}: {exc}")
+                _say(f"  [{i}/{len(synthesis['docs'])}] {cname}: incomplete recording ({problems[-1]}); recording again")
+            else:
+                raise RosLoopError(f"{cname}: no complete recording in 3 attempts: " + "; ".join(problems))
+            loops[cname]["recording_attempts"] = attempt
+            loops[cname]["incomplete_recordings"] = problems
             runs.append((run, "bag"))
             sim = _offline_loop(G, synthesis["docs"][cname].system, settings, cname)
             d = run_difference(sim.t, sim.y[:, 0], sim.u[:, 0], run.t, run.y, run.u)
