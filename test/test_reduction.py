@@ -34,6 +34,20 @@ def small_modal_result():
     return G, FixedStructureReductor(G).reduce(2, structure="modal", maxit=8, frozen_points=11)
 
 
+def _preconditioned_start(n_masses: int, order: int):
+    """Engine, map, baseline theta and its bound, with the map preconditioned by that certificate."""
+    G = mass_spring_damper(n_masses=n_masses)
+    red = FixedStructureReductor(G)
+    st = to_structure(red.G, order, "affine")
+    K0 = red._start(_refactor_affine(red.baseline(order).reduced), st)
+    eng = FixedStructureSynthesis(red.plant, st)
+    m = eng.map
+    th = eng._theta_of(K0)
+    b = certified_l2_bound(m.closed_loop_system(th))
+    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(b.certificate.X)), [fs._sym_sqrt(d) for d in b.certificate.D])
+    return st, eng, m, th, b
+
+
 def _random_lft(rng, nx=3, q=2, nu=1, ny=1):
     from lpv_reduction_ros.core import Block, Parameter
     A = rng.standard_normal((nx, nx)) - 3 * np.eye(nx)
@@ -92,16 +106,8 @@ def test_trace_gradients_match_finite_differences():
 
 
 def test_barrier_gradient_matches_finite_differences():
-    G = mass_spring_damper(n_masses=3)
-    red = FixedStructureReductor(G)
-    st = to_structure(red.G, 2, "affine")
-    K0 = red._start(_refactor_affine(red.baseline(2).reduced), st)
-    eng = FixedStructureSynthesis(red.plant, st)
-    m = eng.map
-    th = eng._theta_of(K0)
-    b = certified_l2_bound(m.closed_loop_system(th))
+    st, eng, m, th, b = _preconditioned_start(3, 2)
     c = b.certificate
-    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(c.X)), [fs._sym_sqrt(d) for d in c.D])
     X, D, Gs = m.to_preconditioned(c.X, list(c.D), list(c.G))
     pk = fs._Packer(st, m.nx, [blk.size for blk in m.blocks])
     z = pk.pack(th, X, D, Gs, b.gamma * 1.5)
@@ -246,15 +252,7 @@ def test_multi_start_keeps_the_best_verified_start(small_result):
 
 def test_dual_based_gradient_matches_finite_differences_of_the_sdp():
     """Envelope theorem: d gamma*/d theta = <Z, dF/dtheta> / tr(Z E) with the LMI's dual Z."""
-    G = mass_spring_damper(n_masses=2)
-    red = FixedStructureReductor(G)
-    st = to_structure(red.G, 1, "affine")
-    K0 = red._start(_refactor_affine(red.baseline(1).reduced), st)
-    eng = FixedStructureSynthesis(red.plant, st)
-    m = eng.map
-    th = eng._theta_of(K0)
-    b = certified_l2_bound(m.closed_loop_system(th))
-    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(b.certificate.X)), [fs._sym_sqrt(d) for d in b.certificate.D])
+    st, eng, m, th, b = _preconditioned_start(2, 1)
     gamma, X, D, Gs, Z = eng._sdp_with_dual(th)
     Dm, Gm = sla.block_diag(*D), sla.block_diag(*Gs)
     grads = m.gradients(Z, th, X, Dm, Gm)

@@ -458,7 +458,6 @@ class FixedStructureSynthesis:
         notes: list[str] = []
         gamma, X, D, G, Z = self._sdp_with_dual(theta)
         n_eval += 1
-        best_verified = None
         step = None
         converged = False
         for it in range(maxit):
@@ -502,7 +501,8 @@ class FixedStructureSynthesis:
                 converged = True
                 break
         m.set_preconditioner(np.eye(m.nx), [np.eye(r) for r in sizes])
-        return theta, best_verified, history, n_eval, notes, converged
+        # the hybrid steps are certified by the final SDP in optimise(); no separate certificate
+        return theta, None, history, n_eval, notes, converged
 
 
 # ---------------------------------------------------------------------- L-BFGS with feasibility line search

@@ -143,7 +143,7 @@ def modal(order: int, *, parameter: Parameter, n_meas: int = 1, n_ctrl: int = 1,
     (``D1 = Dyw Dvu``); ``feedthrough_channels`` adds ``min(n_meas, n_ctrl)`` channels that enter
     only the feedthrough (their ``Bw`` columns and ``Cv`` rows are fixed to zero), so that ``B_K``,
     ``C_K`` and ``D_K`` are free affine functions of delta. Off by default: on the benchmark that
-    start (the baseline's exact ``D1``) ended at a four times larger bound (0.019 against 0.0048).
+    start (the baseline's exact ``D1``) ended at a clearly larger bound than without them.
     """
     extra = min(n_meas, n_ctrl) if feedthrough_channels and fixed_feedthrough is None else 0
     shape = _shape(order, (parameter,), (Block(parameter.name, int(order) + extra),), n_meas, n_ctrl)
