@@ -194,7 +194,23 @@ class ControllerNode(Node):
         if self.cfg.mode == "free_running":
             self.latest_rho = got[1]
         elif self._store(self.rho, *got):
+            if got[0] not in self.meas:
+                self._prepare(got[1])
             self._try_sample(got[0])
+
+    def _prepare(self, rho: np.ndarray) -> None:
+        """Discretise at ``rho`` now, before ``y_k`` arrives (rho_k comes one sample ahead).
+
+        Takes the matrix exponential off the critical path y_k -> u_k: the stepper caches
+        ``Ad, Bd, C_K, D_K`` by the exact bytes of rho, and these are the values it computes at
+        any time, so results do not change. An unusable rho is reported when its sample is
+        computed.
+        """
+        if self.stepper is not None:
+            try:
+                self.stepper.matrices(rho)
+            except LPVError:
+                pass
 
     def _on_reference(self, msg: JointState) -> None:
         got = self._read(msg, ["r"], "reference")

@@ -33,7 +33,7 @@ from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
                      TOPIC_STATE, JointStateWriter, NodeConfigError, declare, declare_float_array, declare_plant_source,
-                     load_plant, ns_from_stamp, read_joint_field, run_node, stamp_from_ns, warn_unknown_parameters)
+                     load_plant, ns_from_stamp, read_joint_field, run_node, warn_unknown_parameters)
 
 NODE_NAME = "plant_node"
 # Buffered early messages are bounded: a misbehaving publisher cannot grow memory without limit.
@@ -122,6 +122,7 @@ class PlantNode(Node):
         self.pub_y = self.create_publisher(JointState, TOPIC_MEASUREMENT, LOOP_QOS)
         self.pub_x = self.create_publisher(JointState, TOPIC_STATE, LOOP_QOS)
         self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS) if cfg.publish_clock else None
+        self.clock_msg = Clock()  # reused: only the stamp changes (publish serialises before returning)
         self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
         self.create_subscription(JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS)
         self.t_start = time.monotonic()
@@ -164,8 +165,8 @@ class PlantNode(Node):
 
     def _publish_clock(self) -> None:
         if self.pub_clock is not None:
-            msg = Clock()
-            msg.clock = stamp_from_ns(self._t_ns())
+            msg = self.clock_msg
+            msg.clock.sec, msg.clock.nanosec = divmod(self._t_ns(), 1_000_000_000)
             self.pub_clock.publish(msg)
 
     def _publish_measurement(self, *, then_clock: bool = False) -> None:
@@ -173,6 +174,11 @@ class PlantNode(Node):
         self.pub_y.publish(self.write_y(t_ns, position=self.y))
         if then_clock:
             self._publish_clock()
+        if not self.pub_x.get_subscription_count():
+            # Nobody matched: DDS would deliver the state to no one (the topic is VOLATILE, so a
+            # subscriber matched later could not get it either). Measured here: the check costs
+            # 1.3 us, building and publishing the 20-value message to no one 16-18 us.
+            return
         if self.split_state:
             n = self.plant.nx // 2
             self.pub_x.publish(self.write_x(t_ns, position=self.x[:n], velocity=self.x[n:]))
@@ -209,8 +215,23 @@ class PlantNode(Node):
         if k > self.k:
             if len(self.early_rho) < _MAX_BUFFER:
                 self.early_rho[k] = rho
+                self._prepare(rho)
             return
         self._start_sample(rho)
+
+    def _prepare(self, rho: np.ndarray) -> None:
+        """Discretise at an early ``rho`` now, while waiting for the control of the current sample.
+
+        rho_{k+1} arrives ahead (scheduling lookahead) while the controller computes u_k; computing
+        ``Phi, Gamma, C`` at rho_{k+1} then (the stepper caches them by the exact bytes of rho)
+        takes the matrix exponential off the critical path u_k -> y_{k+1}. The values are the
+        ones :meth:`PlantStepper.matrices` computes at any time, so results do not change. An
+        unusable rho is reported when its sample starts.
+        """
+        try:
+            self.stepper.matrices(rho)
+        except ValueError:
+            pass
 
     def _start_sample(self, rho: np.ndarray, *, then_clock: bool = False) -> None:
         try:
