@@ -7,9 +7,15 @@
    and a sine rho (one matrix exponential per sample in plant and controller).
    A minimal two-process ping-pong (one JointState each way) is measured first, under the same
    load, as the transport baseline.
+   CPU time per step of each node process (user + system, all threads, from the kernel's
+   accounting: ``wait4`` for the plant, ``/proc/<pid>/stat`` for the others, read when the plant
+   has finished) is the difference between the run of ``--steps`` samples and a short run of
+   ``--cpu-steps`` samples (which cancels start-up and discovery); the same for the ping-pong
+   (CPU per round trip of each side). On a machine whose free cores are the bottleneck, the sum
+   over the processes bounds the rate: ``steps/s <= free cores / sum of CPU per step``.
 2. Free running at 1 kHz: p50/p99/max of the plant's loop period and missed deadlines.
 
-Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--domain 77]``; results in
+Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--cpu-steps 500] [--domain 77]``; results in
 ``bench/results/ros_loop.json``. Numbers depend on the machine and its load (printed with them).
 """
 
@@ -77,22 +83,55 @@ while ctx.ok():
 '''
 
 
-def pingpong(env: dict, workdir: Path, n: int) -> float:
+_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a running process, all its threads (``/proc/<pid>/stat``)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _TICKS
+
+
+def wait_cpu(proc: subprocess.Popen, timeout: float) -> tuple[int, float]:
+    """Wait for ``proc`` (at most ``timeout`` s); return its exit code and user + system CPU time."""
+    deadline = time.monotonic() + timeout
+    while True:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            return proc.returncode, usage.ru_utime + usage.ru_stime
+        if time.monotonic() > deadline:
+            raise subprocess.TimeoutExpired(proc.args, timeout)
+        time.sleep(0.01)
+
+
+def pingpong(env: dict, workdir: Path, n: int) -> dict:
+    """Round trips per second of the ping-pong, and the CPU seconds of each side."""
     script = workdir / "pingpong.py"
     script.write_text(PINGPONG)
     end = time.monotonic() + 120
     pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        out = subprocess.run([sys.executable, str(script), "ping", str(n)], env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.DEVNULL, text=True, timeout=120).stdout
+        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n)], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+        _, ping_cpu = wait_cpu(ping, 120)
+        out = ping.stdout.read()
+        ping.stdout.close()
+        pong_cpu = cpu_seconds(pong.pid)
     finally:
         pong.send_signal(signal.SIGINT)
         try:
             pong.wait(timeout=10)
         except subprocess.TimeoutExpired:
             pong.kill()
-    return float(out.split()[0])
+    return {"round_trips_per_second": float(out.split()[0]), "cpu": {"ping": ping_cpu, "pong": pong_cpu}}
+
+
+def cpu_per_step(long: dict, short: dict, n_long: int, n_short: int) -> dict:
+    """CPU microseconds per step of each process: difference of a long and a short run."""
+    return {name: (long[name] - short[name]) / (n_long - n_short) * 1e6 for name in long}
 
 
 def pid(parameter) -> LFTSystem:
@@ -110,6 +149,11 @@ def node(name: str, *args: str) -> list[str]:
 
 
 def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: float, rho: list[str]) -> dict:
+    """Run the four nodes until the plant has done ``steps`` samples.
+
+    Returns the plant's summary with ``"cpu"``: CPU seconds of the plant, controller and
+    scheduling processes (start-up included) when the plant has finished.
+    """
     stats = workdir / f"stats-{mode}-{time.monotonic_ns()}.json"
     common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}"]
     procs = []
@@ -128,10 +172,11 @@ def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: fl
         start(node("scheduling_node", "--params-file", str(CONFIG / "scheduling.yaml"), *common, *rho))
         plant = start(node("plant_node", "--params-file", str(CONFIG / "plant.yaml"), *common,
                            "-p", f"n_steps:={steps}", "-p", f"stats_file:={stats}"))
-        rc = plant.wait(timeout=600)
+        rc, plant_cpu = wait_cpu(plant, 600)
+        cpu = {"plant": plant_cpu, "controller": cpu_seconds(procs[1].pid), "scheduling": cpu_seconds(procs[2].pid)}
         if rc != 0:
             raise RuntimeError(f"plant_node exited with {rc}; logs in {workdir}")
-        return json.loads(stats.read_text())
+        return {**json.loads(stats.read_text()), "cpu": cpu}
     finally:
         for p in procs:
             if p.poll() is None:
@@ -148,6 +193,8 @@ def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: fl
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3000, help="lockstep samples per run")
+    ap.add_argument("--cpu-steps", type=int, default=500,
+                    help="samples of the short runs whose CPU time is subtracted (start-up, discovery)")
     ap.add_argument("--free-steps", type=int, default=3000, help="free-running samples at 1 kHz")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
     ap.add_argument("--only", choices=("all", "lockstep"), default="all")
@@ -166,20 +213,33 @@ def main(argv=None) -> int:
         results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                                "load_average_at_start": list(os.getloadavg())},
                    "lockstep": [], "free_running": None}
-        base = pingpong(base_env, workdir, a.steps)
+        if not 0 < a.cpu_steps < a.steps:
+            ap.error("--cpu-steps must be positive and smaller than --steps")
+        pp_short = pingpong(base_env, workdir, a.cpu_steps)
+        pp = pingpong(base_env, workdir, a.steps)
+        base = pp["round_trips_per_second"]
+        pp_cpu = cpu_per_step(pp["cpu"], pp_short["cpu"], a.steps, a.cpu_steps)
         results["pingpong_round_trips_per_second"] = base
-        print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s", flush=True)
+        results["pingpong_cpu_us_per_round_trip"] = pp_cpu
+        print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s, CPU per round "
+              f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
+              flush=True)
         for executor in a.executors.split(","):
             for label, rho in (("constant rho", constant), ("sine rho", sine)):
                 env = {**base_env, "LPV_ROS_EXECUTOR": executor}
+                short = run_loop(env, workdir, steps=a.cpu_steps, mode="lockstep", sample_time=0.01, rho=rho)
                 s = run_loop(env, workdir, steps=a.steps, mode="lockstep", sample_time=0.01, rho=rho)
+                cpu = cpu_per_step(s["cpu"], short["cpu"], a.steps, a.cpu_steps)
                 row = {"executor": executor, "rho": label, "steps": s["samples"],
                        "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"],
-                       "retransmits": s["retransmits"]}
+                       "retransmits": s["retransmits"], "cpu_us_per_step": cpu,
+                       "load_average_1min": os.getloadavg()[0]}
                 results["lockstep"].append(row)
                 print(f"lockstep  executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
-                      f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']})",
-                      flush=True)
+                      f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); "
+                      f"CPU per step: plant {cpu['plant']:.0f} us, controller {cpu['controller']:.0f} us, "
+                      f"scheduling {cpu['scheduling']:.0f} us, sum {sum(cpu.values()):.0f} us "
+                      f"(load {row['load_average_1min']:.2f})", flush=True)
         if a.only == "lockstep":
             atomic_write_text(a.out, json.dumps(results, indent=1) + "\n")
             return 0

@@ -125,8 +125,8 @@ def read_joint_field(msg: JointState, field: str, names: Sequence[str]) -> np.nd
     """The ``field`` ('position', 'velocity' or 'effort') of ``msg`` as float64, checked.
 
     On the loop's hot path (every received sample): the checks are those of the docstring, done
-    with plain list/``math`` operations on the message's ``array.array`` (measured here: 1.6 us
-    instead of 7 us per message with ``np.array`` + ``np.isfinite`` on a 1-value field).
+    with plain list/``math`` operations on the message's ``array.array``, several times cheaper
+    than ``np.array`` + ``np.isfinite`` for the loop's 1-value fields (bench/bench_ros_hotpath.py).
 
     Raises
     ------

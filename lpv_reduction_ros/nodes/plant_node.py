@@ -176,8 +176,8 @@ class PlantNode(Node):
             self._publish_clock()
         if not self.pub_x.get_subscription_count():
             # Nobody matched: DDS would deliver the state to no one (the topic is VOLATILE, so a
-            # subscriber matched later could not get it either). Measured here: the check costs
-            # 1.3 us, building and publishing the 20-value message to no one 16-18 us.
+            # subscriber matched later could not get it either). The check costs a fraction of
+            # building and publishing the 20-value message to no one (bench/bench_ros_hotpath.py).
             return
         if self.split_state:
             n = self.plant.nx // 2

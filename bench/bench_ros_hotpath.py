@@ -1,0 +1,127 @@
+"""Per-operation costs on the lockstep loop's hot path, in one process (prints figures; writes JSON).
+
+What each node does per sample apart from the DDS transport: reading and checking a received
+JointState (``read_joint_field``, and for comparison the same checks through ``np.array`` +
+``np.isfinite``), building a message (``JointStateWriter``), publishing to no subscriber and
+asking for the subscriber count (the plant's ``/lpv/state`` shortcut), the plant and controller
+steppers with a cached discretisation (constant rho) and with a new one per sample (sine rho:
+LFT evaluation + matrix exponential). The transport itself is measured between processes by
+``bench/bench_ros_loop.py``.
+
+Usage: ``.venv/bin/python bench/bench_ros_hotpath.py``; results in ``bench/results/ros_hotpath.json``.
+Numbers depend on the machine and its load (printed with them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+from bench_ros_loop import pid  # noqa: E402
+from lpv_reduction_ros.core.benchmark import mass_spring_damper  # noqa: E402
+from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
+from lpv_reduction_ros.core.simulation import ControllerStepper, PlantStepper  # noqa: E402
+from lpv_reduction_ros.nodes.common import LOOP_QOS, JointStateWriter, read_joint_field  # noqa: E402
+
+
+def per_call_us(f, n: int) -> float:
+    """Mean wall time of ``f()`` in microseconds over ``n`` calls (after one warm-up call)."""
+    f()
+    t0 = time.perf_counter_ns()
+    for _ in range(n):
+        f()
+    return (time.perf_counter_ns() - t0) / n / 1e3
+
+
+def read_with_numpy(msg: JointState, field: str, names) -> np.ndarray:
+    """The same checks as ``read_joint_field`` through numpy (its implementation before commit 48588af)."""
+    if list(msg.name) != list(names):
+        raise ValueError("names differ")
+    values = np.array(getattr(msg, field), dtype=np.float64)
+    if values.shape != (len(names),):
+        raise ValueError("wrong length")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("not finite")
+    return values
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=20000, help="calls per cheap operation")
+    ap.add_argument("--n-uncached", type=int, default=2000, help="calls per new discretisation")
+    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_hotpath.json"))
+    a = ap.parse_args(argv)
+    threadpool_limits(limits=1, user_api="blas")  # as in every node (common.run_node)
+    n, nu = a.n, a.n_uncached
+    G = mass_spring_damper()
+    K = pid(G.parameters[0])
+    plant = PlantStepper(G, sample_time=0.01)
+    ctrl = ControllerStepper(K, sample_time=0.01)
+    x = np.linspace(-1.0, 1.0, G.nx)
+    xk = np.zeros(K.nx)
+    rho, u, e = np.array([0.3]), np.array([0.1]), np.array([0.2])
+    write_y = JointStateWriter(["y"])
+    write_x = JointStateWriter([f"m_{i + 1}" for i in range(G.nx // 2)])
+    msg_y = write_y(10_000_000, position=np.array([1.0]))
+    half = G.nx // 2
+    rows = {}
+    rows["read_joint_field, 1 value"] = per_call_us(lambda: read_joint_field(msg_y, "position", ["y"]), n)
+    rows["same checks through np.array + np.isfinite, 1 value"] = per_call_us(
+        lambda: read_with_numpy(msg_y, "position", ["y"]), n)
+    rows["JointStateWriter, y (1 value)"] = per_call_us(lambda: write_y(10_000_000, position=x[:1]), n)
+    rows["JointStateWriter, state (2 x 10 values)"] = per_call_us(
+        lambda: write_x(10_000_000, position=x[:half], velocity=x[half:]), n)
+    rows["plant output y = C x (cached)"] = per_call_us(lambda: plant.output(x, rho), n)
+    rows["plant advance (cached)"] = per_call_us(lambda: plant.advance(x, u, rho), n)
+    rows["controller step (cached)"] = per_call_us(lambda: ctrl.step(xk, e, rho), n)
+
+    def plant_new():
+        plant._cache.clear()
+        plant.matrices(rho)
+
+    def ctrl_new():
+        ctrl._cache.clear()
+        ctrl.matrices(rho)
+
+    rows["plant discretisation at a new rho (nx=20)"] = per_call_us(plant_new, nu)
+    rows["controller discretisation at a new rho (nx=2)"] = per_call_us(ctrl_new, nu)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "76")))
+    try:
+        node = rclpy.create_node("bench_ros_hotpath", context=ctx)
+        pub_x = node.create_publisher(JointState, "/bench_hotpath/state", LOOP_QOS)
+        pub_c = node.create_publisher(Clock, "/bench_hotpath/clock", LOOP_QOS)
+        msg_x = write_x(10_000_000, position=x[:half], velocity=x[half:])
+        clock = Clock()
+        rows["publish state (20 values) to no subscriber"] = per_call_us(lambda: pub_x.publish(msg_x), n)
+        rows["publish Clock to no subscriber"] = per_call_us(lambda: pub_c.publish(clock), n)
+        rows["Publisher.get_subscription_count"] = per_call_us(pub_x.get_subscription_count, n)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    load = list(os.getloadavg())
+    for name, us in rows.items():
+        print(f"{name:55s} {us:8.2f} us")
+    print(f"load average (1/5/15 min): {load}")
+    atomic_write_text(a.out, json.dumps({"load_average": load, "cpus": os.cpu_count(), "us_per_call": rows},
+                                        indent=1) + "\n")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
