@@ -1,0 +1,41 @@
+"""read_joint_field: the checks every node applies to a received loop message (no DDS needed)."""
+
+import array
+import math
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+
+from lpv_reduction_ros.nodes.common import JointStateWriter, read_joint_field
+
+
+def test_valid_message_gives_an_independent_float64_copy():
+    msg = JointStateWriter(["rho_1", "rho_2"])(10_000_000, position=np.array([0.25, -0.5]))
+    values = read_joint_field(msg, "position", ("rho_1", "rho_2"))
+    assert values.dtype == np.float64 and values.tolist() == [0.25, -0.5]
+    values[0] = 9.0  # must not write into the message
+    assert list(msg.position) == [0.25, -0.5]
+    assert read_joint_field(msg, "position", ["rho_1", "rho_2"]).tolist() == [0.25, -0.5]
+
+
+def test_values_are_bit_exact():
+    x = np.array([math.pi, 1e-300, -0.0])
+    msg = JointState(name=["a", "b", "c"], effort=array.array("d", x.tobytes()))
+    got = read_joint_field(msg, "effort", ["a", "b", "c"])
+    assert got.tobytes() == x.tobytes()
+
+
+@pytest.mark.parametrize("kwargs, field, problem", [
+    (dict(name=["z"], position=[1.0]), "position", "names"),
+    (dict(name=["y", "z"], position=[1.0, 2.0]), "position", "names"),
+    (dict(name=[], position=[]), "position", "names"),
+    (dict(name=["y"], position=[1.0, 2.0]), "position", "2 values"),
+    (dict(name=["y"]), "position", "0 values"),
+    (dict(name=["y"], position=[1.0]), "effort", "0 values"),
+    (dict(name=["y"], position=[float("nan")]), "position", "NaN or infinite"),
+    (dict(name=["y"], position=[float("-inf")]), "position", "NaN or infinite"),
+])
+def test_malformed_message_raises_value_error_naming_the_problem(kwargs, field, problem):
+    with pytest.raises(ValueError, match=problem):
+        read_joint_field(JointState(**kwargs), field, ["y"])
