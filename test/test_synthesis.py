@@ -141,7 +141,10 @@ def test_lpv_controller_copies_blocks_and_is_certified(design3):
     assert K.nx == P.nx
     assert res.bound.gamma <= res.gamma_design * (1 + 1e-6)
     assert res.gamma_design == pytest.approx(1.05 * res.gamma_opt)
-    assert all(st.status == "optimal" for st in res.stats.values())
+    # every solve whose result is used is 'optimal'; the first, rough solve only sets the balancing
+    # coordinates (lpv_synthesis module docstring)
+    assert all(st.status == "optimal" for k, st in res.stats.items() if k != "step1_raw")
+    assert res.stats["step2_controller"].solver == "slycot-sb10fd"
     # frozen H-inf norms of the closed loop are lower bounds of the certified bound
     from lpv_reduction_ros.core.analysis import frozen_hinf_grid
     assert frozen_hinf_grid(res.closed_loop, points_per_parameter=5).max <= res.bound.gamma * (1 + 1e-6)
@@ -180,3 +183,82 @@ def test_remove_feedthrough_closes_the_loop_exactly():
         k0 = _freq(K0.A, K0.Bu, K0.Cy, K0.Dyu, w)[0, 0]
         k = _freq(K.A, K.Bu, K.Cy, K.Dyu, w)[0, 0]
         assert k == pytest.approx(k0 / (1 + k0 * 0.3), rel=1e-12)
+
+
+# ------------------------------------------------------------------ construction details
+def test_completion_has_the_required_blocks():
+    from lpv_reduction_ros.core.control_design.lpv_synthesis import _completion
+
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((4, 4))
+    R = M @ M.T + 0.5 * np.eye(4)
+    S = np.linalg.inv(R) + 0.3 * np.eye(4) + 0.1 * (lambda N: N @ N.T)(rng.standard_normal((4, 4)))
+    X = _completion(R, S)
+    assert np.allclose(X, X.T) and np.linalg.eigvalsh(X)[0] > 0
+    assert np.allclose(X[:4, :4], S, atol=1e-12)
+    assert np.allclose(np.linalg.inv(X)[:4, :4], R, rtol=1e-9, atol=1e-9)
+
+
+def test_balanced_plant_is_the_same_system(weights):
+    from lpv_reduction_ros.core.control_design.lpv_synthesis import _balanced_plant, _balancing
+
+    rng = np.random.default_rng(5)
+    P = mixed_sensitivity_plant(mass_spring_damper(n_masses=3), weights).merged()
+    def spd(n, scale):
+        M = rng.standard_normal((n, n))
+        return scale * (M @ M.T + 0.1 * np.eye(n))
+    R, S = spd(P.nx, 1e-2), spd(P.nx, 1e3)
+    L, J = spd(P.nw, 10.0), spd(P.nw, 0.1)
+    T, Ti = _balancing(R, S)
+    assert np.allclose(T @ Ti, np.eye(P.nx), atol=1e-9)
+    Rb, Sb = T @ R @ T.T, Ti.T @ S @ Ti
+    assert np.allclose(Rb, Sb, rtol=1e-8, atol=1e-10) and np.allclose(Rb, np.diag(np.diag(Rb)), atol=1e-8 * Rb.max())
+    Pb = _balanced_plant(P, R, S, L, J)
+    for rho in (-1.0, 0.3, 1.0):
+        A, B, C, D = P.frozen_matrices([rho])
+        Ab, Bb, Cb, Db = Pb.frozen_matrices([rho])
+        for w in (0.0, 0.2, 3.0):
+            assert np.allclose(_freq(A, B, C, D, w), _freq(Ab, Bb, Cb, Db, w), rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("method", ["riccati", "lmi"])
+def test_both_constructions_give_certified_controllers(design3, method):
+    G, P, _ = design3
+    res = synthesise_lpv(P, n_meas=1, n_ctrl=1, options=SynthesisOptions(method=method, fallback=False))
+    assert res.options.method == method
+    expected = "slycot-sb10fd" if method == "riccati" else ("clarabel", "clarabel-qdldl")
+    assert res.stats["step2_controller"].solver in expected
+    assert res.bound.gamma <= res.gamma_design * (1 + 1e-6)
+    CL = lower_lft(P, res.controller, n_meas=1, n_ctrl=1)
+    assert np.allclose(CL.system_matrix(), res.closed_loop.system_matrix())
+
+
+def test_bad_method_is_rejected():
+    with pytest.raises(ModelValidationError, match="method"):
+        SynthesisOptions(method="newton")
+
+
+def test_paper_modal_model_gets_a_certified_controller():
+    """Regression (issue 4): K_red_modal on the committed modal order-4 model of the benchmark.
+
+    In raw coordinates the step-two LMI failed at every back-off for this model; the balanced
+    construction gives a controller whose closed loop with the full G is stable on a fine grid and
+    has (numerically) zero steady-state error.
+    """
+    from pathlib import Path
+
+    from lpv_reduction_ros.core.control_design.evaluation import closed_loop_tracking, steady_state_errors
+    from lpv_reduction_ros.core.analysis import frozen_stability, parameter_grid
+    from lpv_reduction_ros.core.document import load_system
+    from lpv_reduction_ros.tools.synthesise import load_config
+
+    repo = Path(__file__).resolve().parent.parent
+    model = load_system(repo / "bench/results/models/N10_nrho1_order4_modal_barrier.json").system
+    W = weights_from_config(load_config(repo / "config/synthesis.yaml")["weights"])
+    res = synthesise_lpv(mixed_sensitivity_plant(model, W), n_meas=1, n_ctrl=1)
+    assert res.bound.gamma <= res.gamma_design * (1 + 1e-6)
+    G = mass_spring_damper(n_masses=10)
+    CL = closed_loop_tracking(G, res.controller)
+    grid = parameter_grid(CL, points_per_parameter=41)
+    assert frozen_stability(CL, grid)[0]
+    assert steady_state_errors(CL, grid).max() < 0.01

@@ -10,10 +10,23 @@ two steps of the paper's Section IV-B are:
    minimise gamma, then solve again at ``gamma_b = backoff * gamma_opt`` maximising the coupling
    ``R S >= c^2 I`` (and ``L J >= c^2 I``), which keeps the reconstructed closed-loop Lyapunov
    matrix and scaling well conditioned.
-2. Controller construction: the closed-loop Lyapunov matrix ``X_cl`` and the closed-loop scaling
-   ``L_cl`` are built from ``(R, S)`` and ``(L, J)``; with them fixed, the closed-loop bounded-real
-   inequality is affine in the controller matrices, which are found by one more LMI (minimum
-   Frobenius norm, strict margin) in coordinates where ``X_cl = I`` and ``L_cl = I``.
+2. Controller construction from the closed-loop scaling ``L_cl`` (completed from ``(L, J)``):
+   with ``L_cl`` fixed the problem is an LTI H-infinity problem for the scaled augmented plant
+   (Apkarian & Gahinet 1995, Section 4), solvable at level 1.
+
+   - ``method="riccati"`` (default): the central suboptimal controller of that LTI problem at
+     level 1 (Glover-Doyle formulas, SLICOT ``SB10FD`` through slycot); the scaled closed loop is
+     then checked to be stable with H-infinity norm below 1 (SLICOT ``AB13DD``).
+   - ``method="lmi"``: the closed-loop Lyapunov matrix ``X_cl`` is also completed from ``(R, S)``;
+     with it fixed the bounded-real inequality is affine in the controller matrices, found by one
+     more LMI (largest margin, bounded Frobenius norm) in coordinates where ``X_cl = I`` and
+     ``L_cl = I``.
+
+   Both steps run in coordinates balanced by the first solution of step one (states:
+   ``T R T' = T^-T S T^-1``; parameter channels per block: ``T_c J T_c' = T_c^-T L T_c^-1``), which
+   leave the plant's input-output map unchanged and commute with ``Delta``. Why (docs/synthesis.md):
+   in raw coordinates the weight's slow pole makes the Lyapunov matrices span many decades, the
+   minimum-gamma SDP may end inaccurate and the LMI reconstruction fail; balanced, they do not.
 
 Finally the bound of the closed loop on the design model is certified independently by
 :func:`lpv_reduction_ros.core.analysis.certified_l2_bound` (D/G multipliers, numpy verification).
@@ -26,13 +39,14 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg as sla
 
 from ..analysis import L2Bound, SolverStats, certified_l2_bound
-from ..errors import InfeasibleError, ModelValidationError, SolverError, UnstabilisableError, VerificationError
+from ..errors import (InfeasibleError, ModelValidationError, SolverError, UnstabilisableError, UnstableSystemError,
+                      VerificationError)
 from ..lft import Block, LFTSystem, lower_lft
 
 __all__ = ["SynthesisOptions", "SynthesisResult", "synthesise_lpv", "remove_feedthrough"]
@@ -44,6 +58,9 @@ class SynthesisOptions:
 
     Attributes
     ----------
+    method : {"riccati", "lmi"}
+        Controller construction of step two (module docstring). With ``fallback`` the other
+        method is tried where the first fails.
     solver : {"clarabel", "scs"}
         SDP solver (cvxpy); with ``fallback`` the other one is tried if the first fails.
     eps : float
@@ -63,6 +80,7 @@ class SynthesisOptions:
         Extra options passed to the solver (override the explicit defaults).
     """
 
+    method: str = "riccati"
     solver: str = "clarabel"
     fallback: bool = True
     eps: float = 1e-8
@@ -74,6 +92,8 @@ class SynthesisOptions:
     solver_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.method not in ("riccati", "lmi"):
+            raise ModelValidationError(f"synthesis: method must be 'riccati' or 'lmi', got {self.method!r}")
         if self.solver not in ("clarabel", "scs"):
             raise ModelValidationError(f"synthesis: solver must be 'clarabel' or 'scs', got {self.solver!r}")
         if not (self.backoff > 1.0 and math.isfinite(self.backoff)):
@@ -88,7 +108,7 @@ class SynthesisOptions:
                 raise ModelValidationError(f"synthesis: {name} must be in (0, 1e-2), got {v!r}")
 
     def to_dict(self) -> dict:
-        return {"solver": self.solver, "fallback": self.fallback, "eps": self.eps,
+        return {"method": self.method, "solver": self.solver, "fallback": self.fallback, "eps": self.eps,
                 "eps_controller": self.eps_controller, "backoff": self.backoff,
                 "max_coupling": self.max_coupling,
                 "gamma_max": self.gamma_max if math.isfinite(self.gamma_max) else None,
@@ -115,7 +135,8 @@ class SynthesisResult:
     coupling : float
         The coupling factor ``c`` reached at ``gamma_design`` (``R S >= c^2 I``).
     stats : dict
-        Per solve (``"step1_min_gamma"``, ``"step1_backoff"``, ``"step2_controller"``) a
+        Per solve (``"step1_raw"``: first solve in the given coordinates, ``"step1_min_gamma"``: the same
+        in balanced coordinates, ``"step1_backoff"``, ``"step2_controller"``) a
         :class:`~lpv_reduction_ros.core.analysis.SolverStats`.
     timings : dict
         Wall seconds of each phase and in total.
@@ -387,16 +408,54 @@ def _step_one(p: _Parts, opts: SynthesisOptions, *, gamma_fixed: float | None, t
 
 
 def _completion(R: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """Symmetric ``X > 0`` of twice the size with ``X_11 = S`` and ``(X^{-1})_11 = R``.
+    """Symmetric ``X > 0`` of twice the size with ``X_11 = S`` and ``(X^{-1})_11 = R`` (needs ``S > R^{-1}``).
 
-    ``X = [[S, R^{-1} - S], [R^{-1} - S, S - R^{-1}]]`` (needs ``S > R^{-1}``).
+    ``X = [[S, N], [N', N' M^{-1} N]]`` with ``M = S - R^{-1}`` is the general form; ``N = M^{1/2} S^{1/2}``
+    gives ``X_22 = S``, the best-conditioned choice: where ``R = S = sigma I`` (balanced coordinates)
+    the eigenvalues are ``sigma +- sqrt(sigma^2 - 1)``, condition about ``4 sigma^2``, whereas
+    ``N = R^{-1} - S`` gives about ``4 sigma^3``.
     """
     if R.size == 0:
         return np.zeros((0, 0))
-    Ri = np.linalg.inv(R)
-    Ri = _sym(Ri)
-    N = Ri - S
-    return np.block([[S, N], [N, S - Ri]])
+    M = _sym(S - _sym(np.linalg.inv(R)))
+    N = _psd_sqrt(M) @ _psd_sqrt(S)
+    return _sym(np.block([[S, N], [N.T, S]]))
+
+
+def _balancing(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``T`` (and ``T^{-1}``) with ``T P T' = T^{-T} Q T^{-1}`` diagonal, for ``P, Q > 0``.
+
+    Eigenvalues below ``1e-12`` of the largest are floored (an inaccurate solution of step one may
+    be only semidefinite; the balancing is a change of coordinates, not a certificate).
+    """
+    def factor(W):
+        w, V = np.linalg.eigh(_sym(W))
+        top = max(float(w[-1]), 1e-300)
+        return V * np.sqrt(np.maximum(w, 1e-12 * top))
+
+    Lp, Lq = factor(P), factor(Q)
+    U, sv, Vt = np.linalg.svd(Lq.T @ Lp)
+    T = (U * sv ** -0.5).T @ Lq.T
+    Ti = Lp @ Vt.T * sv ** -0.5
+    return T, Ti
+
+
+def _balanced_plant(P: LFTSystem, R, S, L, J) -> LFTSystem:
+    """``P`` in state coordinates balancing ``(R, S)`` and channel coordinates balancing ``(J, L)``.
+
+    ``x -> T x`` and, per parameter block, ``(v, w) -> (T_c v, T_c w)``: the input-output map and the
+    scheduled channel relation ``w = delta v`` (a repeated scalar block) are unchanged.
+    """
+    T, Ti = _balancing(R, S)
+    Tc = np.zeros((P.nw, P.nw))
+    Tci = np.zeros((P.nw, P.nw))
+    k = 0
+    for b in P.blocks:
+        sl = slice(k, k + b.size)
+        Tc[sl, sl], Tci[sl, sl] = _balancing(J[sl, sl], L[sl, sl])
+        k += b.size
+    return P.replace(A=T @ P.A @ Ti, Bw=T @ P.Bw @ Tci, Bu=T @ P.Bu, Cv=Tc @ P.Cv @ Ti,
+                     Dvw=Tc @ P.Dvw @ Tci, Dvu=Tc @ P.Dvu, Cy=P.Cy @ Ti, Dyw=P.Dyw @ Tci)
 
 
 def _psd_sqrt(M: np.ndarray) -> np.ndarray:
@@ -407,14 +466,15 @@ def _psd_sqrt(M: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- step two
-def _step_two(p: _Parts, Xcl: np.ndarray, Lcl: np.ndarray, gamma: float, opts: SynthesisOptions):
-    """Controller matrices Omega = [[AK, BKw, BKy], [CKv, DKvw, DKvy], [CKu, DKuw, DKuy]] by one LMI."""
-    import cvxpy as cp
+_OMEGA_MAX = 1e4  # bound of ||Omega||_F in the LMI construction (data are balanced: entries O(1))
 
+
+def _augmented_plant(p: _Parts):
+    """The plant with the controller's Delta channel pulled out: (A, B1, B2, C1, C2, D11, D12, D21).
+
+    Inputs ``(w_P, w_K, d)``, controls ``(v_K, u)``, outputs ``(v_P, v_K, z)``, measurements ``(w_K, y)``.
+    """
     n, q, nd, nz, nm, nc = p.n, p.q, p.nd, p.nz, p.nm, p.nc
-    nk = n
-    # augmented plant (controller's delta channel pulled out): inputs (w_P, w_K, d), controls
-    # (v_K, u), outputs (v_P, v_K, z), measurements (w_K, y)
     B1 = np.hstack([p.Bw, np.zeros((n, q)), p.Bd])
     B2 = np.hstack([np.zeros((n, q)), p.B2])
     C1 = np.vstack([p.Cv, np.zeros((q, n)), p.Cz])
@@ -422,6 +482,77 @@ def _step_two(p: _Parts, Xcl: np.ndarray, Lcl: np.ndarray, gamma: float, opts: S
     D12 = np.block([[np.zeros((q, q)), p.Dv2], [np.eye(q), np.zeros((q, nc))], [np.zeros((nz, q)), p.Dz2]])
     C2 = np.vstack([np.zeros((q, n)), p.C2])
     D21 = np.block([[np.zeros((q, q)), np.eye(q), np.zeros((q, nd))], [p.D2w, np.zeros((nm, q)), p.D2d]])
+    return B1, B2, C1, C2, D11, D12, D21
+
+
+def _io_scalings(p: _Parts, Lcl: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """``Lambda_i^{-1/2}`` on the inputs (w, d) and ``Lambda_o^{1/2}`` on the outputs (v, z).
+
+    ``Lambda_i = blkdiag(L_cl, gamma I)``, ``Lambda_o = blkdiag(L_cl, I / gamma)``: the scaled closed
+    loop has H-infinity norm below 1 iff the scaled small-gain condition holds at level gamma.
+    """
+    if p.q:
+        Lh = _psd_sqrt(Lcl)
+        Lhi = np.linalg.inv(Lh)
+    else:
+        Lh = Lhi = np.zeros((0, 0))
+    return (sla.block_diag(Lhi, np.eye(p.nd) / math.sqrt(gamma)),
+            sla.block_diag(Lh, np.eye(p.nz) / math.sqrt(gamma)))
+
+
+def _step_two_riccati(p: _Parts, Lcl: np.ndarray, gamma: float):
+    """Controller matrices Omega (layout of :func:`_step_two`) by the central H-infinity controller.
+
+    The scaled augmented plant (:func:`_io_scalings`) is an LTI H-infinity problem that step one
+    proved solvable at level 1 (with ``L_cl`` fixed, the remaining conditions are the LTI ones).
+    SLICOT ``SB10FD`` computes the central controller at level 1 (not at the optimum of the LTI
+    problem, where the central controller has poles going to infinity); the scaled closed loop is
+    then checked independently (stable, H-infinity norm < 1, SLICOT ``AB13DD``).
+    """
+    import control
+    import slycot
+    from slycot.exceptions import SlycotError
+
+    n, q, nm, nc = p.n, p.q, p.nm, p.nc
+    B1, B2, C1, C2, D11, D12, D21 = _augmented_plant(p)
+    Si, So = _io_scalings(p, Lcl, gamma)
+    B = np.hstack([B1 @ Si, B2])
+    C = np.vstack([So @ C1, C2])
+    D = np.block([[So @ D11 @ Si, So @ D12], [D21 @ Si, np.zeros((q + nm, q + nc))]])
+    t0 = time.perf_counter()
+    try:
+        AK, BK, CK, DK, rcond = slycot.sb10fd(n, B.shape[1], C.shape[0], q + nc, q + nm, 1.0, p.A, B, C, D)
+    except (SlycotError, ValueError, ArithmeticError) as exc:
+        raise SolverError(f"synthesis step 2 (riccati, SB10FD at gamma={gamma:.6g}): {exc}") from exc
+    solve_time = time.perf_counter() - t0
+    Om = np.block([[AK, BK], [CK, DK]])
+    if not np.all(np.isfinite(Om)):
+        raise SolverError(f"synthesis step 2 (riccati at gamma={gamma:.6g}): non-finite controller matrices")
+    # scaled closed loop F_l(P_scaled, K_aug), with D22 = 0
+    Acl = np.block([[p.A + B2 @ DK @ C2, B2 @ CK], [BK @ C2, AK]])
+    Bcl = np.vstack([B1 @ Si + B2 @ DK @ D21 @ Si, BK @ D21 @ Si])
+    Ccl = np.hstack([So @ C1 + So @ D12 @ DK @ C2, So @ D12 @ CK])
+    Dcl = So @ D11 @ Si + So @ D12 @ DK @ D21 @ Si
+    worst = float(np.max(np.linalg.eigvals(Acl).real))
+    if not worst < 0.0:
+        raise SolverError(f"synthesis step 2 (riccati at gamma={gamma:.6g}): the scaled closed loop is not stable "
+                          f"(eigenvalue real part {worst:.3e})")
+    norm = float(control.linfnorm(control.ss(Acl, Bcl, Ccl, Dcl))[0])
+    if not norm < 1.0:
+        raise SolverError(f"synthesis step 2 (riccati at gamma={gamma:.6g}): the scaled closed loop has "
+                          f"H-infinity norm {norm:.6g} >= 1")
+    stats = SolverStats(solver="slycot-sb10fd", status="optimal", iterations=0, solve_time=solve_time,
+                        setup_time=0.0, objective=norm)
+    return Om, stats, norm - 1.0
+
+
+def _step_two(p: _Parts, Xcl: np.ndarray, Lcl: np.ndarray, gamma: float, opts: SynthesisOptions):
+    """Controller matrices Omega = [[AK, BKw, BKy], [CKv, DKvw, DKvy], [CKu, DKuw, DKuy]] by one LMI."""
+    import cvxpy as cp
+
+    n, q, nd, nz, nm, nc = p.n, p.q, p.nd, p.nz, p.nm, p.nc
+    nk = n
+    B1, B2, C1, C2, D11, D12, D21 = _augmented_plant(p)
     ni, no = 2 * q + nd, 2 * q + nz
     ny_a, nu_a = q + nm, q + nc
     # closed loop = constant + Bbar Omega Cbar-type terms
@@ -432,16 +563,9 @@ def _step_two(p: _Parts, Xcl: np.ndarray, Lcl: np.ndarray, gamma: float, opts: S
     D21b = np.vstack([np.zeros((nk, ni)), D21])
     C0 = np.hstack([C1, np.zeros((no, nk))])
     D12b = np.hstack([np.zeros((no, nk)), D12])
-    # scalings: Lambda_i = blkdiag(Lcl, gamma I) on inputs, Lambda_o = blkdiag(Lcl, I/gamma) on outputs
     Xh = _psd_sqrt(Xcl)
     Xhi = np.linalg.inv(Xh)
-    if q:
-        Lh = _psd_sqrt(Lcl)
-        Lhi = np.linalg.inv(Lh)
-    else:
-        Lh = Lhi = np.zeros((0, 0))
-    Si_inv = sla.block_diag(Lhi, np.eye(nd) / math.sqrt(gamma))   # Lambda_i^{-1/2}
-    So = sla.block_diag(Lh, np.eye(nz) / math.sqrt(gamma))         # Lambda_o^{1/2}
+    Si_inv, So = _io_scalings(p, Lcl, gamma)
     Om = cp.Variable((nk + nu_a, nk + ny_a))
     Ah = Xh @ A0 @ Xhi + (Xh @ Bb) @ Om @ (Cb @ Xhi)
     Bh = Xh @ B0 @ Si_inv + (Xh @ Bb) @ Om @ (D21b @ Si_inv)
@@ -449,8 +573,11 @@ def _step_two(p: _Parts, Xcl: np.ndarray, Lcl: np.ndarray, gamma: float, opts: S
     Dh = So @ D11 @ Si_inv + (So @ D12b) @ Om @ (D21b @ Si_inv)
     N = 2 * n + ni + no
     big = cp.bmat([[Ah + Ah.T, Bh, Ch.T], [Bh.T, -np.eye(ni), Dh.T], [Ch, Dh, -np.eye(no)]])
-    t = cp.Variable()
-    prob = cp.Problem(cp.Minimize(t), [_sym(big) << -opts.eps_controller * np.eye(N), cp.norm(Om, "fro") <= t])
+    # Largest margin with a bounded controller, rather than the smallest controller at a fixed
+    # margin: the problem is then strictly feasible whatever margin the data allow (measured on the
+    # modal benchmark model: the fixed-margin form ended in a numerical error where this one solves).
+    margin = cp.Variable()
+    prob = cp.Problem(cp.Minimize(margin), [_sym(big) << margin * np.eye(N), cp.norm(Om, "fro") <= _OMEGA_MAX])
     stats = _solve(prob, solver=opts.solver, fallback=opts.fallback, options=opts.solver_options,
                    what=f"synthesis step 2 (controller at gamma={gamma:.6g})")
     Omv = np.array(Om.value)
@@ -461,7 +588,7 @@ def _step_two(p: _Parts, Xcl: np.ndarray, Lcl: np.ndarray, gamma: float, opts: S
     Ahv, Bhv, Chv, Dhv = M[:nA, :nA], M[:nA, nA:], M[nA:, :nA], M[nA:, nA:]
     bigv = np.block([[Ahv + Ahv.T, Bhv, Chv.T], [Bhv.T, -np.eye(ni), Dhv.T], [Chv, Dhv, -np.eye(no)]])
     lam = float(np.linalg.eigvalsh(_sym(bigv))[-1])
-    if not lam < 0.0:
+    if not lam <= -opts.eps_controller:
         raise SolverError(f"synthesis step 2: the controller LMI does not hold at the solver's solution "
                           f"(largest eigenvalue {lam:.3e}); the reconstruction is numerically unreliable")
     return Omv, stats, lam
@@ -515,49 +642,80 @@ def synthesise_lpv(P: LFTSystem, *, n_meas: int, n_ctrl: int, options: Synthesis
         Dyu[nz:, nd:] = 0.0
         P0 = Pm.replace(Dyu=Dyu)
     _check_stabilisable(P0, n_meas, n_ctrl)
-    parts = _Parts(P0, n_meas, n_ctrl)
     timings = {}
     t0 = time.perf_counter()
-    R1, S1, L1, J1, gamma_opt, _, st1 = _step_one(parts, opts, gamma_fixed=None, tau=None)
+    # The first solve only has to locate the scales of (R, S, L, J) for the balancing: Clarabel
+    # alone (no SCS fallback), and an inaccurate end is accepted (measured on the benchmark's
+    # mixed-sensitivity plants: the full fallback chain took 47-50 s to end 'inaccurate' anyway).
+    rough = replace(opts, fallback=False)
+    R1, S1, L1, J1, gamma_raw, _, st0 = _step_one(_Parts(P0, n_meas, n_ctrl), rough, gamma_fixed=None, tau=None)
+    timings["step1_raw"] = time.perf_counter() - t0
+    # Everything after the first solve runs on the equivalent plant in coordinates balanced by it
+    # (module docstring); the controller designed there is a controller of P0 as well.
+    Pb = _balanced_plant(P0, R1, S1, L1, J1)
+    parts = _Parts(Pb, n_meas, n_ctrl)
+    t0 = time.perf_counter()
+    try:
+        R1, S1, L1, J1, gamma_opt, _, st1 = _step_one(parts, opts, gamma_fixed=None, tau=None)
+    except (SolverError, InfeasibleError):
+        # the raw solve found a level; the balanced one only sharpens it
+        gamma_opt, st1 = gamma_raw, st0
     timings["step1_min_gamma"] = time.perf_counter() - t0
     scale = max([np.linalg.eigvalsh(M)[-1] for M in (R1, S1, L1, J1) if M.size] + [1.0])
-    # Build the controller at backoff * gamma_opt; if the reconstruction fails there (too close to
-    # the optimum for the solver), back off further. Every accepted solve is still 'optimal'.
-    backoffs = [opts.backoff] + [b for b in (1.25,) if b > opts.backoff]
+    # Build the controller at backoff * gamma_opt; if the construction fails there (too close to
+    # the optimum for the numerics), back off further. Every accepted SDP solve is 'optimal'.
+    backoffs = [opts.backoff] + [b for b in (1.1, 1.25) if b > opts.backoff]
+    methods = [opts.method] + ([m for m in ("riccati", "lmi") if m != opts.method] if opts.fallback else [])
+    n, q = parts.n, parts.q
+
+    def assemble(Om: np.ndarray) -> LFTSystem:
+        AK, BKw, BKy = Om[:n, :n], Om[:n, n:n + q], Om[:n, n + q:]
+        CKv, DKvw, DKvy = Om[n:n + q, :n], Om[n:n + q, n:n + q], Om[n:n + q, n + q:]
+        CKu, DKuw, DKuy = Om[n + q:, :n], Om[n + q:, n:n + q], Om[n + q:, n + q:]
+        K0 = LFTSystem(A=AK, Bw=BKw, Bu=BKy, Cv=CKv, Dvw=DKvw, Dvu=DKvy, Cy=CKu, Dyw=DKuw, Dyu=DKuy,
+                       parameters=Pb.parameters, blocks=tuple(Block(b.parameter, b.size) for b in Pb.blocks))
+        return remove_feedthrough(K0, D22)
+
     failures = []
+    result = None
     for backoff in backoffs:
         gamma_b = backoff * gamma_opt
         try:
             t0 = time.perf_counter()
             R, S, L, J, _, coupling, st2 = _step_one(parts, opts, gamma_fixed=gamma_b, tau=100.0 * scale)
             timings["step1_backoff"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            Xcl = _completion(R, S)
-            # Lcl_11 = L, (Lcl^{-1})_11 = J: _completion(J, L) puts L top-left and J^{-1}-coupling
-            Lcl = _completion(J, L) if parts.q else np.zeros((0, 0))
-            Om, st3, lam2 = _step_two(parts, Xcl, Lcl, gamma_b, opts)
-            timings["step2_controller"] = time.perf_counter() - t0
-            break
-        except (SolverError, VerificationError) as exc:
+        except (SolverError, InfeasibleError) as exc:
             failures.append(f"backoff {backoff:g}: {exc}")
-    else:
-        raise SolverError("synthesis: no controller could be constructed: " + "; ".join(failures))
+            continue
+        Lcl = _completion(J, L) if parts.q else np.zeros((0, 0))
+        for method in methods:
+            t0 = time.perf_counter()
+            try:
+                if method == "riccati":
+                    Om, st3, _ = _step_two_riccati(parts, Lcl, gamma_b)
+                else:
+                    Om, st3, _ = _step_two(parts, _completion(R, S), Lcl, gamma_b, opts)
+                timings["step2_controller"] = time.perf_counter() - t0
+                K = assemble(Om)
+                CL = lower_lft(P, K, n_meas=n_meas, n_ctrl=n_ctrl)
+                t0 = time.perf_counter()
+                try:
+                    bound = certified_l2_bound(CL, solver=opts.solver, fallback=opts.fallback)
+                except (InfeasibleError, SolverError, VerificationError, UnstableSystemError) as exc:
+                    raise VerificationError(f"the closed loop of the constructed controller could not be certified: {exc}") from exc
+                timings["verification"] = time.perf_counter() - t0
+            except (SolverError, VerificationError) as exc:
+                failures.append(f"backoff {backoff:g}, {method}: {exc}")
+                continue
+            result = (K, CL, bound, gamma_b, coupling, st2, st3)
+            break
+        if result is not None:
+            break
+    if result is None:
+        raise SolverError("synthesis: no controller could be constructed and certified: " + "; ".join(failures))
+    K, CL, bound, gamma_b, coupling, st2, st3 = result
     timings["backoff"] = backoff
-    n, q = parts.n, parts.q
-    AK, BKw, BKy = Om[:n, :n], Om[:n, n:n + q], Om[:n, n + q:]
-    CKv, DKvw, DKvy = Om[n:n + q, :n], Om[n:n + q, n:n + q], Om[n:n + q, n + q:]
-    CKu, DKuw, DKuy = Om[n + q:, :n], Om[n + q:, n:n + q], Om[n + q:, n + q:]
-    K0 = LFTSystem(A=AK, Bw=BKw, Bu=BKy, Cv=CKv, Dvw=DKvw, Dvu=DKvy, Cy=CKu, Dyw=DKuw, Dyu=DKuy,
-                   parameters=Pm.parameters, blocks=tuple(Block(b.parameter, b.size) for b in Pm.blocks))
-    K = remove_feedthrough(K0, D22)
-    CL = lower_lft(P, K, n_meas=n_meas, n_ctrl=n_ctrl)
-    t0 = time.perf_counter()
-    try:
-        bound = certified_l2_bound(CL, solver=opts.solver, fallback=opts.fallback)
-    except (InfeasibleError, SolverError, VerificationError) as exc:
-        raise VerificationError(f"synthesis: the closed loop of the constructed controller could not be certified: {exc}") from exc
-    timings["verification"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return SynthesisResult(controller=K, closed_loop=CL, bound=bound, gamma_opt=gamma_opt, gamma_design=gamma_b,
-                           coupling=coupling, stats={"step1_min_gamma": st1, "step1_backoff": st2, "step2_controller": st3},
+                           coupling=coupling, stats={"step1_raw": st0, "step1_min_gamma": st1, "step1_backoff": st2, "step2_controller": st3},
                            timings=timings, options=opts)
