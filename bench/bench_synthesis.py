@@ -1,18 +1,23 @@
 """Benchmark of the LPV synthesis (paper case, N = 10) and of the sampled-data closed-loop simulation.
 
 Prints, and writes bench/results/synthesis.json:
-- wall time of each synthesis phase for K (full model), K_red (balanced-truncation stand-in of
-  order 4, or the document given by --reduced) and K_red_modal (only with --modal DOC);
+- wall time of each synthesis phase for K (full model), K_red and K_red_modal (by default the
+  committed order-4 models bench/results/models/N10_nrho1_order4_{affine,modal}_barrier.json;
+  ``--reduced bt`` uses an LPV balanced-truncation stand-in);
+- with ``--compare-raw`` (default on), K_red and K_red_modal are also designed with
+  ``balance=False`` (the construction in the given coordinates, as before the balancing was
+  added) and the outcome, success or the error, is recorded beside the balanced one;
 - speed of a closed-loop simulation of the full G with K (simulated seconds per wall second) for
   a constant and a random rate-limited rho(t).
 
-    .venv/bin/python bench/bench_synthesis.py [--n-masses 10] [--reduced DOC] [--modal DOC]
+    .venv/bin/python bench/bench_synthesis.py [--n-masses 10] [--reduced DOC|bt] [--modal DOC] [--no-compare-raw]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -24,8 +29,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from lpv_reduction_ros.core import load_system, mass_spring_damper  # noqa: E402
-from lpv_reduction_ros.core.control_design import (mixed_sensitivity_plant, paper_weights,  # noqa: E402
-                                                   synthesise_lpv)
+from lpv_reduction_ros.core.control_design import (SynthesisOptions, mixed_sensitivity_plant,  # noqa: E402
+                                                   paper_weights, synthesise_lpv)
+from lpv_reduction_ros.core.errors import LPVError  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
 from lpv_reduction_ros.core.scheduling import ConstantProfile, ProfileSpec, StepProfile, scheduling_from_spec, SchedulingProfile  # noqa: E402
 from lpv_reduction_ros.core.simulation import simulate_sampled_loop  # noqa: E402
@@ -34,14 +40,19 @@ from lpv_reduction_ros.core.simulation import simulate_sampled_loop  # noqa: E40
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n-masses", type=int, default=10)
-    ap.add_argument("--reduced", help="reduced model document (default: balanced truncation, order 4)")
-    ap.add_argument("--modal", help="modal reduced model document (K_red_modal is skipped without it)")
+    models_dir = ROOT / "bench" / "results" / "models"
+    ap.add_argument("--reduced", default=str(models_dir / "N10_nrho1_order4_affine_barrier.json"),
+                    help="reduced model document, or 'bt' for an LPV balanced truncation of order 4")
+    ap.add_argument("--modal", default=str(models_dir / "N10_nrho1_order4_modal_barrier.json"),
+                    help="modal reduced model document ('' skips K_red_modal)")
+    ap.add_argument("--no-compare-raw", dest="compare_raw", action="store_false",
+                    help="do not also design K_red and K_red_modal with balance=False")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "synthesis.json"))
     ns = ap.parse_args()
     G = mass_spring_damper(n_masses=ns.n_masses)
     W = paper_weights()
     models = {"K": G}
-    if ns.reduced:
+    if ns.reduced != "bt":
         models["K_red"] = load_system(ns.reduced).system
     else:
         from lpv_reduction_ros.core.reduction import balanced_truncation
@@ -51,18 +62,32 @@ def main() -> int:
     if ns.modal:
         models["K_red_modal"] = load_system(ns.modal).system
     out = {"machine": platform.platform(), "python": platform.python_version(), "n_masses": ns.n_masses,
+           "load_average_at_start": list(os.getloadavg()),
            "weights": W.to_dict(), "synthesis": {}, "simulation": {}}
     controllers = {}
-    for name, m in models.items():
+    runs = [(name, m, True) for name, m in models.items()]
+    if ns.compare_raw:
+        runs += [(name, m, False) for name, m in models.items() if name != "K"]
+    for name, m, balance in runs:
+        key = name if balance else f"{name} (balance=False)"
         t0 = time.perf_counter()
-        res = synthesise_lpv(mixed_sensitivity_plant(m, W), n_meas=1, n_ctrl=1)
+        try:
+            res = synthesise_lpv(mixed_sensitivity_plant(m, W), n_meas=1, n_ctrl=1,
+                                 options=SynthesisOptions(balance=balance))
+        except LPVError as exc:
+            wall = time.perf_counter() - t0
+            out["synthesis"][key] = {"wall_time": wall, "design_order": m.nx, "failed": f"{type(exc).__name__}: {exc}"}
+            print(f"{key}: order {m.nx}, FAILED after {wall:.1f} s: {type(exc).__name__}: {str(exc)[:300]}", flush=True)
+            continue
         wall = time.perf_counter() - t0
-        controllers[name] = res.controller
-        out["synthesis"][name] = {"wall_time": wall, "timings": res.timings, "gamma_opt": res.gamma_opt,
-                                  "certified_bound_design": res.bound.gamma, "design_order": m.nx,
-                                  "stats": {k: dict(v.__dict__) for k, v in res.stats.items()}}
-        print(f"{name}: order {m.nx}, synthesis {wall:.1f} s {({k: round(v, 2) for k, v in res.timings.items()})}, "
-              f"gamma_opt {res.gamma_opt:.4f}, certified {res.bound.gamma:.4f}", flush=True)
+        if balance:
+            controllers[name] = res.controller
+        out["synthesis"][key] = {"wall_time": wall, "timings": res.timings, "gamma_opt": res.gamma_opt,
+                                 "gamma_design": res.gamma_design, "certified_bound_design": res.bound.gamma,
+                                 "design_order": m.nx, "stats": {k: dict(v.__dict__) for k, v in res.stats.items()}}
+        print(f"{key}: order {m.nx}, synthesis {wall:.1f} s {({k: round(v, 2) for k, v in res.timings.items()})}, "
+              f"gamma_opt {res.gamma_opt:.4f}, certified {res.bound.gamma:.4f}, "
+              f"step two by {res.stats['step2_controller'].solver}", flush=True)
     K = controllers["K"]
     ts, t_sim = 0.01, 50.0
     n = int(t_sim / ts)

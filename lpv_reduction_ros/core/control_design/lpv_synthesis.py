@@ -58,6 +58,9 @@ class SynthesisOptions:
 
     Attributes
     ----------
+    balance : bool
+        Run step one (after a rough first solve) and step two in balanced coordinates (module
+        docstring). ``False`` keeps the given coordinates (for comparison, bench/bench_synthesis.py).
     method : {"riccati", "lmi"}
         Controller construction of step two (module docstring). With ``fallback`` the other
         method is tried where the first fails.
@@ -80,6 +83,7 @@ class SynthesisOptions:
         Extra options passed to the solver (override the explicit defaults).
     """
 
+    balance: bool = True
     method: str = "riccati"
     solver: str = "clarabel"
     fallback: bool = True
@@ -92,6 +96,9 @@ class SynthesisOptions:
     solver_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        for name in ("balance", "fallback"):
+            if not isinstance(getattr(self, name), bool):
+                raise ModelValidationError(f"synthesis: {name} must be true or false, got {getattr(self, name)!r}")
         if self.method not in ("riccati", "lmi"):
             raise ModelValidationError(f"synthesis: method must be 'riccati' or 'lmi', got {self.method!r}")
         if self.solver not in ("clarabel", "scs"):
@@ -108,7 +115,7 @@ class SynthesisOptions:
                 raise ModelValidationError(f"synthesis: {name} must be in (0, 1e-2), got {v!r}")
 
     def to_dict(self) -> dict:
-        return {"method": self.method, "solver": self.solver, "fallback": self.fallback, "eps": self.eps,
+        return {"balance": self.balance, "method": self.method, "solver": self.solver, "fallback": self.fallback, "eps": self.eps,
                 "eps_controller": self.eps_controller, "backoff": self.backoff,
                 "max_coupling": self.max_coupling,
                 "gamma_max": self.gamma_max if math.isfinite(self.gamma_max) else None,
@@ -647,20 +654,23 @@ def synthesise_lpv(P: LFTSystem, *, n_meas: int, n_ctrl: int, options: Synthesis
     # The first solve only has to locate the scales of (R, S, L, J) for the balancing: Clarabel
     # alone (no SCS fallback), and an inaccurate end is accepted (measured on the benchmark's
     # mixed-sensitivity plants: the full fallback chain took 47-50 s to end 'inaccurate' anyway).
-    rough = replace(opts, fallback=False)
+    rough = replace(opts, fallback=False) if opts.balance else opts
     R1, S1, L1, J1, gamma_raw, _, st0 = _step_one(_Parts(P0, n_meas, n_ctrl), rough, gamma_fixed=None, tau=None)
     timings["step1_raw"] = time.perf_counter() - t0
-    # Everything after the first solve runs on the equivalent plant in coordinates balanced by it
-    # (module docstring); the controller designed there is a controller of P0 as well.
-    Pb = _balanced_plant(P0, R1, S1, L1, J1)
-    parts = _Parts(Pb, n_meas, n_ctrl)
-    t0 = time.perf_counter()
-    try:
-        R1, S1, L1, J1, gamma_opt, _, st1 = _step_one(parts, opts, gamma_fixed=None, tau=None)
-    except (SolverError, InfeasibleError):
-        # the raw solve found a level; the balanced one only sharpens it
-        gamma_opt, st1 = gamma_raw, st0
-    timings["step1_min_gamma"] = time.perf_counter() - t0
+    if opts.balance:
+        # Everything after the first solve runs on the equivalent plant in coordinates balanced by
+        # it (module docstring); the controller designed there is a controller of P0 as well.
+        Pb = _balanced_plant(P0, R1, S1, L1, J1)
+        parts = _Parts(Pb, n_meas, n_ctrl)
+        t0 = time.perf_counter()
+        try:
+            R1, S1, L1, J1, gamma_opt, _, st1 = _step_one(parts, opts, gamma_fixed=None, tau=None)
+        except (SolverError, InfeasibleError):
+            # the rough solve found a level; the balanced one only sharpens it
+            gamma_opt, st1 = gamma_raw, st0
+        timings["step1_min_gamma"] = time.perf_counter() - t0
+    else:
+        Pb, parts, gamma_opt, st1 = P0, _Parts(P0, n_meas, n_ctrl), gamma_raw, st0
     scale = max([np.linalg.eigvalsh(M)[-1] for M in (R1, S1, L1, J1) if M.size] + [1.0])
     # Build the controller at backoff * gamma_opt; if the construction fails there (too close to
     # the optimum for the numerics), back off further. Every accepted SDP solve is 'optimal'.
