@@ -134,6 +134,30 @@ def test_tampered_certificates_raise(small_chain):
         verify_certificate(other.merged(), cert)
 
 
+def test_given_certificate_proves_the_same_bound_and_round_trips(small_chain, tmp_path):
+    from lpv_reduction_ros.core.analysis import bound_from_certificate, certificate_arrays, certificate_from_arrays
+
+    G, bound, _ = small_chain
+    again = bound_from_certificate(G, bound.certificate)
+    assert again.gamma == pytest.approx(bound.gamma, rel=1e-5)
+    assert again.solver.solver == "numpy (given certificate)" and again.max_eigenvalue < 0
+    np.savez(tmp_path / "c.npz", **certificate_arrays(bound.certificate))
+    with np.load(tmp_path / "c.npz", allow_pickle=False) as arrays:
+        loaded = certificate_from_arrays(arrays)
+    assert loaded.block_parameters == bound.certificate.block_parameters
+    np.testing.assert_array_equal(loaded.X, bound.certificate.X)
+    assert bound_from_certificate(G, loaded).gamma == again.gamma
+    # another system, or one of other sizes, is refused
+    with pytest.raises(VerificationError):
+        bound_from_certificate(mass_spring_damper(n_masses=4, n_rho=2, k0=2.0), loaded)
+    with pytest.raises(VerificationError, match="sizes"):
+        bound_from_certificate(mass_spring_damper(n_masses=3, n_rho=2), loaded)
+    with pytest.raises(VerificationError, match="malformed"):
+        certificate_from_arrays({"X": np.eye(2)})
+    with pytest.raises(VerificationError, match="finite"):
+        certificate_from_arrays({**certificate_arrays(bound.certificate), "X": np.full_like(loaded.X, np.nan)})
+
+
 def test_certificate_transforms_with_channel_order():
     """The certificate is for the merged system; mixed block order in the input is handled."""
     rng = np.random.default_rng(7)

@@ -200,9 +200,16 @@ def test_controller_cache_key_is_exact(quick_report, tmp_path):
     text = (out / "reductions/unstructured/reduced_model.json").read_text()
     canon, key = controller_cache_key(text, settings)
     assert (base / "cache" / "controllers" / key / "key.json").read_text() == canon
-    doc, info, cached = obtain_controller("K_red", text, design_model="reduced", settings=settings,
-                                          cache_dir=base / "cache")
+    doc, info, cached, certificate = obtain_controller("K_red", text, design_model="reduced", settings=settings,
+                                                       cache_dir=base / "cache")
     assert cached is True and doc.provenance["cache_key"] == key
+    # the synthesis's certificate is stored with the controller and still proves its bound
+    from lpv_reduction_ros.core.analysis import bound_from_certificate
+    from lpv_reduction_ros.core.control_design import mixed_sensitivity_plant
+    from lpv_reduction_ros.core.document import loads_system
+    from lpv_reduction_ros.core.lft import lower_lft
+    CL = lower_lft(mixed_sensitivity_plant(loads_system(text).system, settings.weights), doc.system, n_meas=1, n_ctrl=1)
+    assert bound_from_certificate(CL, certificate).gamma == pytest.approx(info["certified_bound"]["gamma"], rel=1e-5)
     assert info["gamma_opt"] == json.loads((out / "summary.json").read_text())["synthesis"]["controllers"]["K_red"]["gamma_opt"]
     # a different document text or different weights give a different key
     assert controller_cache_key(text + " ", settings)[1] != key
@@ -211,8 +218,8 @@ def test_controller_cache_key_is_exact(quick_report, tmp_path):
     assert controller_cache_key(text, other)[1] != key
     # a damaged entry is never reused: synthesised again (the quick model takes well under a second)
     (base / "cache" / "controllers" / key / "key.json").write_text(canon.replace("reduced", "REDUCED", 1))
-    doc2, _, cached2 = obtain_controller("K_red", text, design_model="reduced", settings=settings,
-                                         cache_dir=base / "cache")
+    doc2, _, cached2, _ = obtain_controller("K_red", text, design_model="reduced", settings=settings,
+                                            cache_dir=base / "cache")
     assert cached2 is False
     assert (base / "cache" / "controllers" / key / "key.json").read_text() == canon
 

@@ -51,6 +51,20 @@ def test_full_order_controller_stabilises_and_tracks(setup):
     assert s["stable_on_grid"] is True and s["certified_bound_full_G"] == ev.bound.gamma
 
 
+def test_synthesis_certificate_is_reused_only_where_it_verifies(setup):
+    G, W, res = setup
+    no_sims = EvaluationOptions(stability_points=11, omega=(0.1, 1.0), t_final=5.0, dt=0.1, sample_time=0.05,
+                                profiles=())
+    ev = evaluate_controller(G, res.controller, weights=W, options=no_sims, certificate=res.bound.certificate)
+    assert ev.bound.solver.solver == "numpy (given certificate)"
+    # verified in the coordinates the certificate balances, the bisection may end a little lower
+    assert ev.bound.gamma == pytest.approx(res.bound.gamma, rel=1e-5)
+    # a certificate of another loop (other plant) does not verify: the SDP is solved instead
+    G2 = mass_spring_damper(n_masses=3, k0=2.0)
+    ev2 = evaluate_controller(G2, res.controller, weights=W, options=no_sims, certificate=res.bound.certificate)
+    assert ev2.bound.solver.solver != "numpy (given certificate)"
+
+
 def test_frozen_closed_loop_dc_gain_is_one_minus_sse(setup):
     G, W, res = setup
     CL = closed_loop_tracking(G, res.controller)

@@ -38,6 +38,9 @@ __all__ = [
     "bound_lmi",
     "verify_certificate",
     "certified_l2_bound",
+    "bound_from_certificate",
+    "certificate_arrays",
+    "certificate_from_arrays",
     "parameter_grid",
     "frozen_hinf_grid",
     "frozen_sigma",
@@ -471,6 +474,70 @@ def certified_l2_bound(sys: LFTSystem, *, solver: str = "clarabel", eps: float =
         # a solver's proof of infeasibility stands even if the fallback solver merely failed
         raise InfeasibleError("certified bound: " + "; ".join(errors))
     raise SolverError("certified bound: no verified certificate: " + "; ".join(errors))
+
+
+def bound_from_certificate(sys: LFTSystem, certificate: BoundCertificate, *,
+                           margin: float = VERIFY_MARGIN) -> L2Bound:
+    """The verified bound that a given certificate proves for ``sys`` (numpy only, no SDP).
+
+    For a certificate computed earlier for the same system (e.g. by the synthesis for its closed
+    loop, or stored with a cached controller): the same check as :func:`certified_l2_bound`'s
+    (:func:`verify_certificate`, bisection on gamma with the margin) is run on ``sys.merged()``.
+
+    Raises
+    ------
+    VerificationError
+        The certificate does not fit ``sys`` (sizes, block parameters) or does not verify.
+    """
+    t0 = time.perf_counter()
+    msys = sys.merged()
+    names = tuple(b.parameter for b in msys.blocks)
+    sizes = tuple(b.size for b in msys.blocks)
+    if (certificate.X.shape != (msys.nx, msys.nx) or tuple(certificate.block_parameters) != names
+            or tuple(d.shape[0] for d in certificate.D) != sizes or tuple(g.shape[0] for g in certificate.G) != sizes):
+        raise VerificationError("certificate: its sizes or block parameters do not match the system")
+    # Verified, as in certified_l2_bound, in the coordinates the certificate itself balances
+    # (x -> X^{1/2} x, (v, w) -> D^{1/2} (v, w)): the LMI is congruent to the original one, and the
+    # relative margins are meaningful there even when X spans many decades.
+    try:
+        sc = _Scaling(T=np.linalg.inv(_psd_sqrt(certificate.X)), S=[_psd_sqrt(Dj) for Dj in certificate.D])
+        Sinv = [np.linalg.inv(Sj) for Sj in sc.S]
+    except np.linalg.LinAlgError as exc:
+        raise VerificationError(f"certificate: cannot balance with it ({exc})") from exc
+    work = _apply_scaling(msys, sc)
+    cert_s = BoundCertificate(X=sc.T.T @ certificate.X @ sc.T,
+                              D=tuple(Si.T @ Dj @ Si for Si, Dj in zip(Sinv, certificate.D)),
+                              G=tuple(Si.T @ Gj @ Si for Si, Gj in zip(Sinv, certificate.G)),
+                              block_parameters=certificate.block_parameters)
+    gamma, lam = verify_certificate(work, cert_s, margin=margin)
+    stats = SolverStats(solver="numpy (given certificate)", status="optimal", iterations=0,
+                        solve_time=0.0, setup_time=0.0, objective=gamma)
+    return L2Bound(gamma=gamma, certificate=certificate, max_eigenvalue=lam, margin=margin, solver=stats,
+                   wall_time=time.perf_counter() - t0)
+
+
+def certificate_arrays(certificate: BoundCertificate) -> dict[str, np.ndarray]:
+    """The certificate as named arrays (for ``numpy.savez``); inverse: :func:`certificate_from_arrays`."""
+    out = {"X": certificate.X, "block_parameters": np.array(certificate.block_parameters, dtype=str)}
+    for j, (Dj, Gj) in enumerate(zip(certificate.D, certificate.G)):
+        out[f"D_{j}"], out[f"G_{j}"] = Dj, Gj
+    return out
+
+
+def certificate_from_arrays(arrays) -> BoundCertificate:
+    """:class:`BoundCertificate` from the arrays of :func:`certificate_arrays` (``VerificationError`` if malformed)."""
+    try:
+        names = tuple(str(n) for n in np.atleast_1d(arrays["block_parameters"])) if np.asarray(arrays["block_parameters"]).size else ()
+        X = np.asarray(arrays["X"], dtype=float)
+        D = tuple(np.asarray(arrays[f"D_{j}"], dtype=float) for j in range(len(names)))
+        G = tuple(np.asarray(arrays[f"G_{j}"], dtype=float) for j in range(len(names)))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise VerificationError(f"certificate: malformed stored certificate ({exc})") from exc
+    if X.ndim != 2 or X.shape[0] != X.shape[1] or any(M.ndim != 2 or M.shape[0] != M.shape[1] for M in D + G):
+        raise VerificationError("certificate: stored matrices are not square")
+    if not all(np.all(np.isfinite(M)) for M in (X,) + D + G):
+        raise VerificationError("certificate: stored matrices are not finite")
+    return BoundCertificate(X=X, D=D, G=G, block_parameters=names)
 
 
 # ---------------------------------------------------------------------- frozen-parameter tools

@@ -145,7 +145,7 @@ def _synthesis_settings(sec, base: Path, where: str) -> SynthesisSettings:
     """
     # The parsing of lpv-synthesise is reused (one definition of the options' YAML form).
     from ..core.control_design import weights_from_config
-    from .synthesise import _evaluation_options, _synthesis_options, load_config
+    from .synthesise import evaluation_options_from_config, load_config, synthesis_options_from_config
 
     if not isinstance(sec, dict) or set(sec) - {"config", "evaluation", "synthesis"}:
         raise ConfigError(f"{where}: expected a mapping with 'config' and optional 'evaluation', 'synthesis' overrides")
@@ -158,8 +158,8 @@ def _synthesis_settings(sec, base: Path, where: str) -> SynthesisSettings:
         cfg[key] = {**(cfg.get(key) or {}), **over}
     try:
         weights = weights_from_config(cfg["weights"])
-        return SynthesisSettings(source=str(path), weights=weights, synthesis=_synthesis_options(cfg),
-                                 evaluation=_evaluation_options(cfg))
+        return SynthesisSettings(source=str(path), weights=weights, synthesis=synthesis_options_from_config(cfg),
+                                 evaluation=evaluation_options_from_config(cfg))
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
     except (TypeError, ValueError, LPVError) as exc:
@@ -461,9 +461,10 @@ def obtain_controller(name: str, design_model_text: str, *, design_model: str, s
 
     Returns
     -------
-    (SystemDocument, dict, bool)
+    (SystemDocument, dict, bool, BoundCertificate or None)
         The controller document, the synthesis summary (``SynthesisResult.to_dict()`` plus
-        ``synthesis_time``) and whether it came from the cache.
+        ``synthesis_time``), whether it came from the cache, and the synthesis's certificate of
+        its closed loop on the design model (stored beside a cached controller; ``None`` if lost).
     """
     from ..core.control_design import mixed_sensitivity_plant, synthesise_lpv
     from ..core.document import dumps_system, loads_system
@@ -476,7 +477,7 @@ def obtain_controller(name: str, design_model_text: str, *, design_model: str, s
                 doc = loads_system((entry / "controller.json").read_text(encoding="utf-8"))
                 if doc.kind == "controller" and doc.provenance.get("cache_key") == key:
                     _say(f"  {name}: reusing cached controller {entry} (key matches)")
-                    return doc, doc.provenance["synthesis"], True
+                    return doc, doc.provenance["synthesis"], True, _load_certificate(entry / "certificate.npz")
         except (OSError, LPVError, KeyError):
             pass  # missing or damaged entry: synthesise again and replace it
         failure = _cached_failure(entry, canon)
@@ -507,17 +508,38 @@ def obtain_controller(name: str, design_model_text: str, *, design_model: str, s
     text = dumps_system(res.controller, kind="controller", name=name, provenance=prov, indent=1) + "\n"
     doc = loads_system(text)
     if entry is not None:
+        import numpy as np
+
+        from ..core.analysis import certificate_arrays
+
         with atomic_result_folder(entry, overwrite=True) as tmp:
             atomic_write_text(tmp / "key.json", canon)
             atomic_write_text(tmp / "controller.json", text)
-    return doc, info, False
+            np.savez(tmp / "certificate.npz", **certificate_arrays(res.bound.certificate))
+    return doc, info, False, res.bound.certificate
+
+
+def _load_certificate(path: Path):
+    """The synthesis certificate stored with a cached controller, or None if absent or unreadable.
+
+    Only a hint: the evaluation verifies it in numpy and solves the SDP if it does not verify.
+    """
+    import numpy as np
+
+    from ..core.analysis import certificate_from_arrays
+
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            return certificate_from_arrays(arrays)
+    except (OSError, ValueError, LPVError):
+        return None
 
 
 def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | None, report_dir: Path) -> dict:
     """K, K_red, K_red_modal designed (or reused), evaluated with the full G; Figs. 6-8 and the metrics table."""
     from ..core.control_design import evaluate_controller
     from ..core.document import dumps_system, save_system
-    from .synthesise import _comparison, _figures, _markdown
+    from .synthesise import compare_controllers, markdown_page, write_figures
 
     settings = cfg.synthesis
     out_dir = report_dir / "synthesis"
@@ -535,13 +557,16 @@ def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | 
         _say(f"  [{i}/3] {cname} (design model {'G' if red is None else 'G_red ' + red})")
         t0 = time.perf_counter()
         try:
-            doc, info, cached = obtain_controller(cname, design_texts[cname], design_model=dm, settings=settings,
-                                                  cache_dir=cache_dir)
+            doc, info, cached, certificate = obtain_controller(cname, design_texts[cname], design_model=dm,
+                                                               settings=settings, cache_dir=cache_dir)
             t_syn = time.perf_counter() - t0
             model = G if red is None else reductions[red]["model"]
             _say(f"  [{i}/3] {cname}: evaluating with the full G")
             t1 = time.perf_counter()
-            ev = evaluate_controller(G, doc.system, weights=settings.weights, options=settings.evaluation)
+            # K's design model is G itself: the synthesis's certificate of F_l(P_G, K) is verified in
+            # numpy instead of solving that SDP (the most expensive step of the evaluation) again.
+            ev = evaluate_controller(G, doc.system, weights=settings.weights, options=settings.evaluation,
+                                     certificate=certificate if red is None else None)
         except LPVError as exc:
             # One controller that cannot be designed (e.g. the SDP solver gives up) does not hide the
             # others: it is reported with its reason, the remaining ones go on to the ROS loops.
@@ -563,9 +588,9 @@ def _synthesis_stage(cfg: DemoConfig, G, reductions: dict, *, cache_dir: Path | 
         docs[cname], rows[cname], evals[cname], models[cname] = doc, row, ev, model
     if not rows:
         raise failures_error(failures)
-    comparison = _comparison(rows)
-    figs = _figures(out_dir, G, models, evals, settings.evaluation)
-    atomic_write_text(out_dir / "README.md", _markdown(rows, comparison, figs, "lpv-demo", {"benchmark": cfg.benchmark.to_dict()}))
+    comparison = compare_controllers(rows)
+    figs = write_figures(out_dir, G, models, evals, settings.evaluation)
+    atomic_write_text(out_dir / "README.md", markdown_page(rows, comparison, figs, "lpv-demo", {"benchmark": cfg.benchmark.to_dict()}))
     write_json(out_dir / "metrics.json", _json_ready({"controllers": rows, "comparison": comparison, "settings": settings.to_dict(),
                                          "timings": timings}))
     files = []

@@ -120,7 +120,8 @@ def _design_model(name: str, entry, G, cfg: dict):
                       f"{{balanced_truncation: {{order: N}}}}, got {dm!r}")
 
 
-def _synthesis_options(cfg: dict) -> SynthesisOptions:
+def synthesis_options_from_config(cfg: dict) -> SynthesisOptions:
+    """The ``synthesis:`` section of a synthesis config as :class:`SynthesisOptions` (``ConfigError`` on unknown keys)."""
     sec = dict(_section(cfg, "synthesis"))
     if "gamma_max" in sec and sec["gamma_max"] is None:
         sec.pop("gamma_max")
@@ -130,7 +131,8 @@ def _synthesis_options(cfg: dict) -> SynthesisOptions:
         raise ConfigError(f"config synthesis: {exc}") from exc
 
 
-def _evaluation_options(cfg: dict) -> EvaluationOptions:
+def evaluation_options_from_config(cfg: dict) -> EvaluationOptions:
+    """The ``evaluation:`` section of a synthesis config as :class:`EvaluationOptions`."""
     from ..core.scheduling import ProfileSpec
 
     sec = dict(_section(cfg, "evaluation"))
@@ -165,7 +167,8 @@ def _style(i):
     return _STYLES.get(i, (f"C{i}", ":"))
 
 
-def _figures(folder: Path, G, design_models: dict, evals: dict, eopts: EvaluationOptions) -> list[tuple[str, str]]:
+def write_figures(folder: Path, G, design_models: dict, evals: dict, eopts: EvaluationOptions) -> list[tuple[str, str]]:
+    """Write the paper's Figs. 3-8 (PNG) for the evaluated controllers into ``folder``; returns ``(file, caption)`` pairs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -269,7 +272,8 @@ def _figures(folder: Path, G, design_models: dict, evals: dict, eopts: Evaluatio
 
 
 # ---------------------------------------------------------------------- report
-def _comparison(rows: dict) -> dict:
+def compare_controllers(rows: dict) -> dict:
+    """The paper's qualitative check from the metric rows: K vs K_red (rise/settling within 10 %) and K_red_modal vs K."""
     out = {}
     if "K" in rows and "K_red" in rows:
         a, b = rows["K"], rows["K_red"]
@@ -286,7 +290,8 @@ def _comparison(rows: dict) -> dict:
     return out
 
 
-def _markdown(rows: dict, comparison: dict, figs, config_name: str, plant_info: dict) -> str:
+def markdown_page(rows: dict, comparison: dict, figs, config_name: str, plant_info: dict) -> str:
+    """The results page (markdown): metric table, qualitative check and figures."""
     keys = ["design_order", "design_blocks", "controller_order", "gamma_opt", "gamma_design", "certified_bound_design",
             "certified_bound_full_G", "stable_on_grid", "max_closed_loop_real_part", "steady_state_error_max",
             "rise_time_mean", "settling_time_mean", "overshoot_percent_max", "iae_mean", "peak_control_max",
@@ -324,8 +329,8 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False) ->
     cfg = load_config(config_path)
     G, plant_info = _plant(cfg)
     weights = weights_from_config(cfg["weights"])
-    sopts = _synthesis_options(cfg)
-    eopts = _evaluation_options(cfg)
+    sopts = synthesis_options_from_config(cfg)
+    eopts = evaluation_options_from_config(cfg)
     # resolve every design model first, so a missing document fails before any long computation
     design = {}
     for name, entry in cfg["controllers"].items():
@@ -350,7 +355,7 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False) ->
         rows[name] = row
         _progress(f"[{i}/{n}] {name}: certified bound with full G {row['certified_bound_full_G']}, "
                   f"max steady-state error {row['steady_state_error_max']:.2e}")
-    comparison = _comparison(rows)
+    comparison = compare_controllers(rows)
     with atomic_result_folder(out, overwrite=overwrite) as tmp:
         (tmp / "controllers").mkdir()
         (tmp / "design_models").mkdir()
@@ -376,8 +381,8 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False) ->
             w.writerow([name] + [r.get(c, "") for c in cols])
         atomic_write_text(tmp / "metrics.csv", buf.getvalue())
         _progress("figures")
-        figs = _figures(tmp, G, {k: v[0] for k, v in design.items()}, evals, eopts)
-        atomic_write_text(tmp / "README.md", _markdown(rows, comparison, figs, Path(config_path).name, plant_info))
+        figs = write_figures(tmp, G, {k: v[0] for k, v in design.items()}, evals, eopts)
+        atomic_write_text(tmp / "README.md", markdown_page(rows, comparison, figs, Path(config_path).name, plant_info))
     _progress(f"wrote {out}")
     return {"controllers": rows, "comparison": comparison}
 

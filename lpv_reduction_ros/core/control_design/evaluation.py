@@ -22,8 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..analysis import L2Bound, certified_l2_bound, frozen_sigma, frozen_stability, frozen_step, parameter_grid
-from ..errors import ModelValidationError, UnstableSystemError
+from ..analysis import (BoundCertificate, L2Bound, bound_from_certificate, certified_l2_bound, frozen_sigma, frozen_stability,
+                        frozen_step, parameter_grid)
+from ..errors import ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem, lower_lft
 from ..metrics import StepMetrics, step_metrics
 from ..scheduling import ProfileSpec, StepProfile, scheduling_from_spec
@@ -186,7 +187,8 @@ def _plot_grid(G: LFTSystem, plot_rho) -> np.ndarray:
 
 
 def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivityWeights,
-                        options: EvaluationOptions | None = None) -> ControllerEvaluation:
+                        options: EvaluationOptions | None = None,
+                        certificate: BoundCertificate | None = None) -> ControllerEvaluation:
     """Evaluate controller ``K`` in closed loop with the full plant ``G`` (see module docstring).
 
     Parameters
@@ -198,6 +200,11 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     weights : MixedSensitivityWeights
         The design weights; used for the certified bound of the weighted true closed loop.
     options : EvaluationOptions, optional
+    certificate : BoundCertificate, optional
+        A certificate for the weighted true closed loop ``F_l(P_G, K)`` computed before (the
+        synthesis's own, when K was designed on G itself). It is verified in numpy
+        (:func:`~lpv_reduction_ros.core.analysis.bound_from_certificate`) instead of solving the SDP
+        again; if it does not verify, the SDP is solved as without it.
 
     Returns
     -------
@@ -227,7 +234,13 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     if opts.certify:
         t0 = time.perf_counter()
         CLw = lower_lft(mixed_sensitivity_plant(G, weights), K, n_meas=N_MEAS, n_ctrl=N_CTRL)
-        bound = certified_l2_bound(CLw)
+        if certificate is not None:
+            try:
+                bound = bound_from_certificate(CLw, certificate)
+            except VerificationError:
+                bound = None  # not a certificate of this loop: certify from scratch
+        if bound is None:
+            bound = certified_l2_bound(CLw)
         timings["certified_bound"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rho_plot = _plot_grid(G, opts.plot_rho)
