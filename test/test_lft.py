@@ -350,3 +350,22 @@ def test_lti_system_has_no_parameters():
     A, B, C, D = G.frozen_matrices([])
     np.testing.assert_array_equal(A, G.A)
     assert G.merged().equals(G)
+
+
+def test_change_coordinates_keeps_the_frozen_systems_and_checks_sizes():
+    from lpv_reduction_ros.core import ModelValidationError, mass_spring_damper
+
+    G = mass_spring_damper(n_masses=3).merged()
+    rng = np.random.default_rng(0)
+    T = rng.standard_normal((G.nx, G.nx)) + 3 * np.eye(G.nx)
+    S = rng.standard_normal((G.nw, G.nw)) + 3 * np.eye(G.nw)
+    H = G.change_coordinates(T, S)
+    for rho in (-1.0, 0.4):
+        A, B, C, D = G.frozen_matrices([rho])
+        Ah, Bh, Ch, Dh = H.frozen_matrices([rho])
+        for w in (0.0, 0.7):
+            g = D + C @ np.linalg.solve(1j * w * np.eye(len(A)) - A, B)
+            h = Dh + Ch @ np.linalg.solve(1j * w * np.eye(len(Ah)) - Ah, Bh)
+            np.testing.assert_allclose(g, h, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ModelValidationError, match="change_coordinates"):
+        G.change_coordinates(np.eye(G.nx + 1), S)

@@ -256,18 +256,7 @@ class _Scaling:
 
 
 def _apply_scaling(sys: LFTSystem, sc: _Scaling) -> LFTSystem:
-    T = sc.T
-    Tinv = np.linalg.inv(T)
-    if sys.nw:
-        S = sla.block_diag(*sc.S)
-        Sinv = np.linalg.inv(S)
-    else:
-        S = Sinv = np.zeros((0, 0))
-    return sys.replace(
-        A=Tinv @ sys.A @ T, Bw=Tinv @ sys.Bw @ Sinv, Bu=Tinv @ sys.Bu,
-        Cv=S @ sys.Cv @ T, Dvw=S @ sys.Dvw @ Sinv, Dvu=S @ sys.Dvu,
-        Cy=sys.Cy @ T, Dyw=sys.Dyw @ Sinv, Dyu=sys.Dyu,
-    )
+    return sys.change_coordinates(sc.T, sla.block_diag(*sc.S) if sys.nw else np.zeros((0, 0)))
 
 
 def _unscale_certificate(cert: BoundCertificate, sc: _Scaling) -> BoundCertificate:

@@ -468,6 +468,22 @@ class LFTSystem:
             parameters=self.parameters, blocks=blocks,
         )
 
+    def change_coordinates(self, T: np.ndarray, S: np.ndarray) -> "LFTSystem":
+        """The same system in the coordinates ``x = T x~`` and ``(v~, w~) = (S v, S w)``.
+
+        ``S`` must commute with every ``Delta`` (for repeated scalar blocks: block diagonal, one
+        block per entry of ``blocks``); the input-output map is then unchanged.
+        """
+        T = np.asarray(T, dtype=float)
+        S = np.asarray(S, dtype=float)
+        if T.shape != (self.nx, self.nx) or S.shape != (self.nw, self.nw):
+            raise ModelValidationError(f"change_coordinates: T must be {self.nx}x{self.nx} and S {self.nw}x{self.nw}, "
+                                       f"got {T.shape} and {S.shape}")
+        Ti = np.linalg.inv(T)
+        Si = np.linalg.inv(S) if self.nw else S
+        return self.replace(A=Ti @ self.A @ T, Bw=Ti @ self.Bw @ Si, Bu=Ti @ self.Bu, Cv=S @ self.Cv @ T,
+                            Dvw=S @ self.Dvw @ Si, Dvu=S @ self.Dvu, Cy=self.Cy @ T, Dyw=self.Dyw @ Si)
+
     def with_parameters(self, parameters: Sequence[Parameter]) -> "LFTSystem":
         """Same system over a larger parameter list (a superset with equal ranges), e.g. for interconnection."""
         params = tuple(parameters)

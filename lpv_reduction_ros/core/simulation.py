@@ -74,7 +74,48 @@ def _parameter_index(system: LFTSystem, names: Sequence[str], what: str) -> np.n
     return np.array([names.index(n) for n in system.parameter_names], dtype=int)
 
 
-class PlantStepper:
+class _FrozenZOH:
+    """What both steppers share: input checks, the rho index and the per-rho discretisation cache.
+
+    Subclasses give ``_what`` (for messages) and :meth:`_discretise` (the matrices at the system's
+    own parameter vector); :meth:`matrices` caches them by the exact bytes of rho.
+    """
+
+    _what = "system"
+
+    def __init__(self, system: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None) -> None:
+        if not isinstance(system, LFTSystem):
+            raise ModelValidationError(f"{self._what}: expected an LFTSystem, got {type(system).__name__}")
+        sample_time_ns(sample_time)
+        self._system = system
+        self.sample_time = float(sample_time)
+        names = system.parameter_names if scheduling_names is None else tuple(scheduling_names)
+        self.scheduling_names = names
+        self._index = _parameter_index(system, names, f"the {self._what}")
+        self._cache: dict[bytes, tuple[np.ndarray, ...]] = {}
+
+    @property
+    def nx(self) -> int:
+        return self._system.nx
+
+    def _discretise(self, own: np.ndarray) -> tuple[np.ndarray, ...]:
+        raise NotImplementedError
+
+    def matrices(self, rho: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The discretised matrices at frozen ``rho`` (vector in ``scheduling_names`` order), cached."""
+        rho = np.ascontiguousarray(rho, dtype=float)
+        key = rho.tobytes()
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        entry = self._discretise(rho[self._index])
+        if len(self._cache) >= _CACHE_LIMIT:
+            self._cache.clear()
+        self._cache[key] = entry
+        return entry
+
+
+class PlantStepper(_FrozenZOH):
     """Exact one-sample evolution of a continuous LFT plant at frozen rho with held input.
 
     Parameters
@@ -88,29 +129,14 @@ class PlantStepper:
         (default: the plant's own parameter order).
     """
 
+    _what = "plant"
+
     def __init__(self, plant: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None = None) -> None:
-        if not isinstance(plant, LFTSystem):
-            raise ModelValidationError(f"plant: expected an LFTSystem, got {type(plant).__name__}")
-        sample_time_ns(sample_time)
+        super().__init__(plant, sample_time=sample_time, scheduling_names=scheduling_names)
         self.plant = plant
-        self.sample_time = float(sample_time)
-        names = plant.parameter_names if scheduling_names is None else tuple(scheduling_names)
-        self.scheduling_names = names
-        self._index = _parameter_index(plant, names, "the plant")
-        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
-    @property
-    def nx(self) -> int:
-        return self.plant.nx
-
-    def matrices(self, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Phi, Gamma, C)`` at frozen ``rho`` (vector in ``scheduling_names`` order)."""
-        rho = np.ascontiguousarray(rho, dtype=float)
-        key = rho.tobytes()
-        hit = self._cache.get(key)
-        if hit is not None:
-            return hit
-        own = rho[self._index]
+    def _discretise(self, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Phi, Gamma, C)``, what :meth:`matrices` returns for the plant."""
         A, B, C, D = self.plant.frozen_matrices(own)
         if D.size and np.max(np.abs(D)) > _STRICTLY_PROPER_TOL * max(1.0, float(np.max(np.abs(C))) if C.size else 1.0):
             raise ModelValidationError(
@@ -118,11 +144,7 @@ class PlantStepper:
                 "needs a strictly proper plant (y_k = C x_k may not depend on u_k of the same sample)"
             )
         Phi, Gam = _zoh(A, B, self.sample_time)
-        entry = (Phi, Gam, np.ascontiguousarray(C))
-        if len(self._cache) >= _CACHE_LIMIT:
-            self._cache.clear()
-        self._cache[key] = entry
-        return entry
+        return Phi, Gam, np.ascontiguousarray(C)
 
     def output(self, x: np.ndarray, rho: np.ndarray) -> np.ndarray:
         """``y_k = C(rho_k) x_k``."""
@@ -134,7 +156,7 @@ class PlantStepper:
         return Phi @ x + Gam @ u
 
 
-class ControllerStepper:
+class ControllerStepper(_FrozenZOH):
     """One sample of an LFT controller, ZOH-discretised at frozen rho (module docstring).
 
     Parameters
@@ -149,37 +171,19 @@ class ControllerStepper:
         Saturation ``[u_min, u_max]`` applied to every control channel.
     """
 
+    _what = "controller"
+
     def __init__(self, controller: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None = None,
                  u_limits: tuple[float, float] | None = None) -> None:
-        if not isinstance(controller, LFTSystem):
-            raise ModelValidationError(f"controller: expected an LFTSystem, got {type(controller).__name__}")
-        sample_time_ns(sample_time)
+        super().__init__(controller, sample_time=sample_time, scheduling_names=scheduling_names)
         self.controller = controller
-        self.sample_time = float(sample_time)
-        names = controller.parameter_names if scheduling_names is None else tuple(scheduling_names)
-        self.scheduling_names = names
-        self._index = _parameter_index(controller, names, "the controller")
         self.u_limits = _check_limits(u_limits)
-        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
 
-    @property
-    def nx(self) -> int:
-        return self.controller.nx
-
-    def matrices(self, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(Ad, Bd, C_K, D_K)`` at frozen ``rho``."""
-        rho = np.ascontiguousarray(rho, dtype=float)
-        key = rho.tobytes()
-        hit = self._cache.get(key)
-        if hit is not None:
-            return hit
-        A, B, C, D = self.controller.frozen_matrices(rho[self._index])
+    def _discretise(self, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(Ad, Bd, C_K, D_K)``, what :meth:`matrices` returns for the controller."""
+        A, B, C, D = self.controller.frozen_matrices(own)
         Ad, Bd = _zoh(A, B, self.sample_time)
-        entry = (Ad, Bd, np.ascontiguousarray(C), np.ascontiguousarray(D))
-        if len(self._cache) >= _CACHE_LIMIT:
-            self._cache.clear()
-        self._cache[key] = entry
-        return entry
+        return Ad, Bd, np.ascontiguousarray(C), np.ascontiguousarray(D)
 
     def output(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, bool]:
         """``(u_k, saturated)``: the (limited) control from ``xk_k``, ``e_k`` and ``rho_k``."""

@@ -33,7 +33,7 @@ __all__ = [
     "TOPIC_MEASUREMENT", "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_CLOCK",
     "LATCHED_QOS", "LOOP_QOS", "CLOCK_QOS", "MODES",
     "stamp_from_ns", "ns_from_stamp", "joint_state", "float_array",
-    "read_joint_field", "JointStateWriter", "declare", "declare_float_array", "warn_unknown_parameters", "run_node",
+    "read_joint_field", "read_loop_sample", "JointStateWriter", "declare", "declare_float_array", "warn_unknown_parameters", "run_node",
     "NodeConfigError", "PlantSource", "declare_plant_source", "load_plant",
 ]
 
@@ -81,17 +81,8 @@ def float_array(values: np.ndarray) -> array.array:
 
 def joint_state(names: Sequence[str], stamp_ns: int, *, position: np.ndarray | None = None,
                 velocity: np.ndarray | None = None, effort: np.ndarray | None = None) -> JointState:
-    """A JointState with the given names, stamp and float64 arrays (missing fields stay empty)."""
-    msg = JointState()
-    msg.header.stamp = stamp_from_ns(stamp_ns)
-    msg.name = list(names)
-    if position is not None:
-        msg.position = float_array(position)
-    if velocity is not None:
-        msg.velocity = float_array(velocity)
-    if effort is not None:
-        msg.effort = float_array(effort)
-    return msg
+    """A new JointState with the given names, stamp and float64 arrays (missing fields stay empty)."""
+    return JointStateWriter(names)(stamp_ns, position=position, velocity=velocity, effort=effort)
 
 
 class JointStateWriter:
@@ -146,6 +137,29 @@ def read_joint_field(msg: JointState, field: str, names: Sequence[str]) -> np.nd
     if isinstance(raw, array.array) and raw.typecode == "d":
         return np.frombuffer(raw, dtype=np.float64).copy()
     return np.array(raw, dtype=np.float64)
+
+
+def read_loop_sample(node: Node, msg: JointState, field: str, names: Sequence[str], what: str,
+                     ts_ns: int) -> tuple[int, np.ndarray] | None:
+    """``(k, values)`` of a loop message stamped ``t_k = k * Ts``, or None if it must be dropped.
+
+    A malformed message (:func:`read_joint_field`) or a stamp off the node's sample grid is counted
+    in ``node.counts["malformed"]``, logged as a warning and dropped: one bad message never stops a
+    node (docs/topics.md).
+    """
+    try:
+        values = read_joint_field(msg, field, names)
+    except ValueError as exc:
+        node.counts["malformed"] += 1
+        node.get_logger().warning(f"ignoring malformed {what} message: {exc}")
+        return None
+    stamp = ns_from_stamp(msg.header.stamp)
+    if stamp % ts_ns:
+        node.counts["malformed"] += 1
+        node.get_logger().warning(f"ignoring {what} stamped {stamp} ns: not a multiple of the sample time "
+                                  f"{ts_ns} ns (is sample_time the same on every node?)")
+        return None
+    return stamp // ts_ns, values
 
 
 def declare(node: Node, name: str, default, description: str, *, min_value: float | int | None = None,

@@ -39,8 +39,8 @@ from ..core.errors import DocumentError, LPVError
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import ControllerStepper
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
-                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare, ns_from_stamp,
-                     read_joint_field, run_node, warn_unknown_parameters)
+                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare,
+                     read_loop_sample, run_node, warn_unknown_parameters)
 
 NODE_NAME = "controller_node"
 _MAX_BUFFER = 64
@@ -163,21 +163,6 @@ class ControllerNode(Node):
             self._try_sample(pending[0])
 
     # ------------------------------------------------------------------ loop signals
-    def _read(self, msg: JointState, names, what: str) -> tuple[int, np.ndarray] | None:
-        try:
-            values = read_joint_field(msg, "position", names)
-        except ValueError as exc:
-            self.counts["malformed"] += 1
-            self.get_logger().warning(f"ignoring malformed {what} message: {exc}")
-            return None
-        stamp = ns_from_stamp(msg.header.stamp)
-        if stamp % self.ts_ns:
-            self.counts["malformed"] += 1
-            self.get_logger().warning(f"ignoring {what} stamped {stamp} ns: not a multiple of the sample time "
-                                      f"{self.ts_ns} ns (is sample_time the same on every node?)")
-            return None
-        return stamp // self.ts_ns, values
-
     def _store(self, buf: dict, k: int, values: np.ndarray) -> bool:
         if k <= self.last_k:
             self.counts["stale"] += 1
@@ -188,7 +173,7 @@ class ControllerNode(Node):
         return True
 
     def _on_scheduling(self, msg: JointState) -> None:
-        got = self._read(msg, self.names, "scheduling")
+        got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)
         if got is None:
             return
         if self.cfg.mode == "free_running":
@@ -213,7 +198,7 @@ class ControllerNode(Node):
                 pass
 
     def _on_reference(self, msg: JointState) -> None:
-        got = self._read(msg, ["r"], "reference")
+        got = read_loop_sample(self, msg, "position", ["r"], "reference", self.ts_ns)
         if got is None:
             return
         if self.cfg.mode == "free_running":
@@ -222,7 +207,7 @@ class ControllerNode(Node):
             self._try_sample(got[0])
 
     def _on_measurement(self, msg: JointState) -> None:
-        got = self._read(msg, ["y"], "measurement")
+        got = read_loop_sample(self, msg, "position", ["y"], "measurement", self.ts_ns)
         if got is None:
             return
         k, y = got

@@ -33,7 +33,7 @@ from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
                      TOPIC_STATE, JointStateWriter, NodeConfigError, declare, declare_float_array, declare_plant_source,
-                     load_plant, ns_from_stamp, read_joint_field, run_node, warn_unknown_parameters)
+                     load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 
 NODE_NAME = "plant_node"
 # Buffered early messages are bounded: a misbehaving publisher cannot grow memory without limit.
@@ -185,24 +185,8 @@ class PlantNode(Node):
         else:
             self.pub_x.publish(self.write_x(t_ns, position=self.x))
 
-    def _read(self, msg: JointState, field: str, names, what: str) -> tuple[int, np.ndarray] | None:
-        try:
-            values = read_joint_field(msg, field, names)
-        except ValueError as exc:
-            self.counts["malformed"] += 1
-            self.get_logger().warning(f"ignoring malformed {what} message: {exc}")
-            return None
-        stamp = ns_from_stamp(msg.header.stamp)
-        if stamp % self.ts_ns:
-            self.counts["malformed"] += 1
-            self.get_logger().warning(
-                f"ignoring {what} stamped {stamp} ns: not a multiple of the sample time {self.ts_ns} ns "
-                "(is sample_time the same on every node?)")
-            return None
-        return stamp // self.ts_ns, values
-
     def _on_scheduling(self, msg: JointState) -> None:
-        got = self._read(msg, "position", self.names, "scheduling")
+        got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)
         if got is None:
             return
         k, rho = got
@@ -249,7 +233,7 @@ class PlantNode(Node):
             self._finish_sample(u)
 
     def _on_control(self, msg: JointState) -> None:
-        got = self._read(msg, "effort", ["F_u"], "control")
+        got = read_loop_sample(self, msg, "effort", ["F_u"], "control", self.ts_ns)
         if got is None:
             return
         k, u = got

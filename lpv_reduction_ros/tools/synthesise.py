@@ -167,6 +167,14 @@ def _style(i):
     return _STYLES.get(i, (f"C{i}", ":"))
 
 
+def _families(plot, x, curves: dict, *, first_style: int = 0) -> None:
+    """One style per entry of ``curves`` (name -> array, one row per rho grid point), labelled once."""
+    for i, (name, rows) in enumerate(curves.items(), start=first_style):
+        c, ls = _style(i)
+        for j, row in enumerate(rows):
+            plot(x, row, color=c, ls=ls, label=name if j == 0 else None)
+
+
 def write_figures(folder: Path, G, design_models: dict, evals: dict, eopts: EvaluationOptions) -> list[tuple[str, str]]:
     """Write the paper's Figs. 3-8 (PNG) for the evaluated controllers into ``folder``; returns ``(file, caption)`` pairs."""
     import matplotlib
@@ -191,43 +199,28 @@ def write_figures(folder: Path, G, design_models: dict, evals: dict, eopts: Eval
 
     # Fig. 3: open-loop sigma
     fig, ax = plt.subplots(figsize=(6, 4))
-    for i, (name, m) in enumerate(models.items()):
-        s = frozen_sigma(m, rho, omega)[:, :, 0]
-        c, ls = _style(i)
-        for j in range(len(rho)):
-            ax.loglog(omega, s[j], color=c, ls=ls, label=name if j == 0 else None)
+    _families(ax.loglog, omega, {name: frozen_sigma(m, rho, omega)[:, :, 0] for name, m in models.items()})
     ax.set(xlabel="frequency [rad/s]", ylabel="singular value", title="open loop (rho grid)")
     ax.legend()
     save(fig, "fig3_open_loop_sigma.png", "Open-loop frequency response of the design models on the rho grid (paper Fig. 3).")
     # Fig. 4: error sigma
     fig, ax = plt.subplots(figsize=(6, 4))
-    for i, (name, m) in enumerate(models.items()):
-        if m is G:
-            continue
-        s = frozen_sigma(difference(G, m), rho, omega)[:, :, 0]
-        c, ls = _style(i)
-        for j in range(len(rho)):
-            ax.loglog(omega, np.maximum(s[j], 1e-12), color=c, ls=ls, label=f"G - {name}" if j == 0 else None)
+    _families(ax.loglog, omega, {f"G - {name}": np.maximum(frozen_sigma(difference(G, m), rho, omega)[:, :, 0], 1e-12)
+                                 for name, m in models.items() if m is not G},
+              first_style=1 if any(m is G for m in models.values()) else 0)
     ax.set(xlabel="frequency [rad/s]", ylabel="singular value", title="error systems")
     if len(models) > 1:
         ax.legend()
     save(fig, "fig4_error_sigma.png", "Frequency response of the error systems G - G_red, G - G_red_modal (paper Fig. 4).")
     # Fig. 5: open-loop steps
     fig, ax = plt.subplots(figsize=(6, 4))
-    for i, (name, m) in enumerate(models.items()):
-        y = frozen_step(m, rho, t)[:, 0, 0, :]
-        c, ls = _style(i)
-        for j in range(len(rho)):
-            ax.plot(t, y[j], color=c, ls=ls, label=name if j == 0 else None)
+    _families(ax.plot, t, {name: frozen_step(m, rho, t)[:, 0, 0, :] for name, m in models.items()})
     ax.set(xlabel="time [s]", ylabel="y", title="open-loop step responses")
     ax.legend()
     save(fig, "fig5_open_loop_step.png", "Open-loop step responses on the rho grid (paper Fig. 5).")
     # Fig. 6: closed-loop sigma (T)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for i, (name, ev) in enumerate(evals.items()):
-        c, ls = _style(i)
-        for j in range(len(rho)):
-            ax.loglog(omega, ev.sigma_T[j], color=c, ls=ls, label=name if j == 0 else None)
+    _families(ax.loglog, omega, {name: ev.sigma_T for name, ev in evals.items()})
     ax.set(xlabel="frequency [rad/s]", ylabel="|T| = |y/r|", title="closed loop with the full G")
     ax.legend()
     save(fig, "fig6_closed_loop_sigma.png", "Closed-loop frequency response T = y/r with the full plant (paper Fig. 6).")
@@ -244,10 +237,7 @@ def write_figures(folder: Path, G, design_models: dict, evals: dict, eopts: Eval
     save(fig, "fig7_closed_loop_step.png", "Closed-loop step responses at frozen rho with the full plant (paper Fig. 7).")
     # Fig. 8: controller sigma
     fig, ax = plt.subplots(figsize=(6, 4))
-    for i, (name, ev) in enumerate(evals.items()):
-        c, ls = _style(i)
-        for j in range(len(rho)):
-            ax.loglog(omega, ev.sigma_K[j], color=c, ls=ls, label=name if j == 0 else None)
+    _families(ax.loglog, omega, {name: ev.sigma_K for name, ev in evals.items()})
     ax.set(xlabel="frequency [rad/s]", ylabel="|K|", title="controllers")
     ax.legend()
     save(fig, "fig8_controller_sigma.png", "Frequency response of the controllers on the rho grid (paper Fig. 8).")

@@ -453,16 +453,14 @@ def _balanced_plant(P: LFTSystem, R, S, L, J) -> LFTSystem:
     ``x -> T x`` and, per parameter block, ``(v, w) -> (T_c v, T_c w)``: the input-output map and the
     scheduled channel relation ``w = delta v`` (a repeated scalar block) are unchanged.
     """
-    T, Ti = _balancing(R, S)
+    _, Ti = _balancing(R, S)
     Tc = np.zeros((P.nw, P.nw))
-    Tci = np.zeros((P.nw, P.nw))
     k = 0
     for b in P.blocks:
         sl = slice(k, k + b.size)
-        Tc[sl, sl], Tci[sl, sl] = _balancing(J[sl, sl], L[sl, sl])
+        Tc[sl, sl] = _balancing(J[sl, sl], L[sl, sl])[0]
         k += b.size
-    return P.replace(A=T @ P.A @ Ti, Bw=T @ P.Bw @ Tci, Bu=T @ P.Bu, Cv=Tc @ P.Cv @ Ti,
-                     Dvw=Tc @ P.Dvw @ Tci, Dvu=Tc @ P.Dvu, Cy=P.Cy @ Ti, Dyw=P.Dyw @ Tci)
+    return P.change_coordinates(Ti, Tc)
 
 
 def _psd_sqrt(M: np.ndarray) -> np.ndarray:
@@ -473,7 +471,7 @@ def _psd_sqrt(M: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- step two
-_OMEGA_MAX = 1e4  # bound of ||Omega||_F in the LMI construction (data are balanced: entries O(1))
+_OMEGA_MAX = 1e4  # bound of ||Omega||_F in the LMI construction (coordinates with X_cl = I and L_cl = I)
 
 
 def _augmented_plant(p: _Parts):

@@ -60,6 +60,29 @@ def _solve(prob, cp, what: str):
         raise SolverError(f"{what}: solver status {prob.status!r}")
 
 
+def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str):
+    """Structured controllability Gramian ``(P, [P_j])`` minimising ``trace(W P) + sum trace(W_j P_j)``.
+
+    ``[[A P + P A' + B B' + Bw Pd Bw', P Cv' + B Dvu' + Bw Pd Dvw'],
+    [., Dvu Dvu' + Dvw Pd Dvw' - Pd]] < 0`` with ``Pd = blkdiag(P_j)`` (one block per parameter).
+    """
+    nx, q = A.shape[0], Bw.shape[1]
+    P = cp.Variable((nx, nx), symmetric=True)
+    Pds, Pd = _blockdiag_var(cp, sizes)
+    r11 = A @ P + P @ A.T + B @ B.T
+    if q:
+        r12 = P @ Cv.T + B @ Dvu.T + Bw @ Pd @ Dvw.T
+        r22 = Dvu @ Dvu.T + Dvw @ Pd @ Dvw.T - Pd
+        lmi = cp.bmat([[r11 + Bw @ Pd @ Bw.T, r12], [r12.T, r22]])
+    else:
+        lmi = r11
+    lmi = 0.5 * (lmi + lmi.T)
+    obj = cp.trace(W @ P) + sum(cp.trace(w @ v) for w, v in zip(Wd, Pds))
+    cons = [lmi << -eps * np.eye(lmi.shape[0]), P >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Pds]
+    _solve(cp.Problem(cp.Minimize(obj), cons), cp, what)
+    return np.array(P.value), [np.array(v.value) for v in Pds]
+
+
 def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-9) -> GeneralizedGramians:
     """Structured generalized Gramians minimising ``trace(P Q)`` heuristically.
 
@@ -71,7 +94,7 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
 
     t0 = time.perf_counter()
     m = sys.merged()
-    nx, q, nu, ny = m.nx, m.nw, m.nu, m.ny
+    nx = m.nx
     sizes = [b.size for b in m.blocks]
     WP, WQ = np.eye(nx), np.eye(nx)
     WPd = [np.eye(r) for r in sizes]
@@ -80,45 +103,14 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
     P_val = Q_val = None
     Pd_val: list = []
     Qd_val: list = []
-    for it in range(max(1, iterations)):
-        # controllability
-        P = cp.Variable((nx, nx), symmetric=True)
-        Pds, Pd = _blockdiag_var(cp, sizes)
-        r11 = m.A @ P + P @ m.A.T + m.Bu @ m.Bu.T
-        r12 = P @ m.Cv.T + m.Bu @ m.Dvu.T
-        r22 = m.Dvu @ m.Dvu.T
-        if q:
-            r11 = r11 + m.Bw @ Pd @ m.Bw.T
-            r12 = r12 + m.Bw @ Pd @ m.Dvw.T
-            r22 = r22 + m.Dvw @ Pd @ m.Dvw.T - Pd
-            lmi = cp.bmat([[r11, r12], [r12.T, r22]])
-        else:
-            lmi = r11
-        lmi = 0.5 * (lmi + lmi.T)
-        obj = cp.trace(WQ @ P) + sum(cp.trace(w @ v) for w, v in zip(WQd, Pds))
-        cons = [lmi << -eps * np.eye(lmi.shape[0]), P >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Pds]
-        _solve(cp.Problem(cp.Minimize(obj), cons), cp, "controllability Gramian")
-        n_sdp += 1
-        P_val, Pd_val = np.array(P.value), [np.array(v.value) for v in Pds]
-        # observability
-        Q = cp.Variable((nx, nx), symmetric=True)
-        Qds, Qd = _blockdiag_var(cp, sizes)
-        s11 = m.A.T @ Q + Q @ m.A + m.Cy.T @ m.Cy
-        s12 = Q @ m.Bw + m.Cy.T @ m.Dyw
-        s22 = m.Dyw.T @ m.Dyw
-        if q:
-            s11 = s11 + m.Cv.T @ Qd @ m.Cv
-            s12 = s12 + m.Cv.T @ Qd @ m.Dvw
-            s22 = s22 + m.Dvw.T @ Qd @ m.Dvw - Qd
-            lmi = cp.bmat([[s11, s12], [s12.T, s22]])
-        else:
-            lmi = s11
-        lmi = 0.5 * (lmi + lmi.T)
-        obj = cp.trace(WP @ Q) + sum(cp.trace(w @ v) for w, v in zip(WPd, Qds))
-        cons = [lmi << -eps * np.eye(lmi.shape[0]), Q >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Qds]
-        _solve(cp.Problem(cp.Minimize(obj), cons), cp, "observability Gramian")
-        n_sdp += 1
-        Q_val, Qd_val = np.array(Q.value), [np.array(v.value) for v in Qds]
+    for _ in range(max(1, iterations)):
+        # The observability inequality is the controllability one of the dual LFT
+        # (A', Cy', Bw', Dyw'; channels Cv', Dvw'), so one SDP serves both.
+        P_val, Pd_val = _gramian_sdp(cp, m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw, WQ, WQd, sizes, eps,
+                                     "controllability Gramian")
+        Q_val, Qd_val = _gramian_sdp(cp, m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T, WP, WPd, sizes, eps,
+                                     "observability Gramian")
+        n_sdp += 2
         # weights for the next pass, normalised so that neither term dominates
         WQ, WP = Q_val / np.trace(Q_val), P_val / np.trace(P_val)
         WQd = [v / max(np.trace(v), 1e-300) for v in Qd_val]
