@@ -289,3 +289,17 @@ def test_pipeline_designs_controllers_on_each_design_model():
             assert out.bounds["reduction"]["certified_bound"] >= out.bounds["reduction"]["frozen_lower_bound"]
     with pytest.raises(ConfigError, match="design_model"):
         design_controller(G, design_model="tiny")
+
+
+def test_structured_gramians_are_verified_in_numpy():
+    from lpv_reduction_ros.core.errors import VerificationError
+    from lpv_reduction_ros.core.reduction.balanced import _check_gramian, structured_gramians
+
+    G = mass_spring_damper(n_masses=3, n_rho=2).merged()
+    g = structured_gramians(G)
+    args = (G.A, G.Bu, G.Cv, G.Dvu, G.Bw, G.Dvw)
+    _check_gramian(args, g.P, list(g.Pd), "controllability Gramian")  # the returned one verifies
+    with pytest.raises(VerificationError, match="controllability Gramian"):
+        _check_gramian(args, 1e-3 * g.P, list(g.Pd), "controllability Gramian")
+    with pytest.raises(VerificationError):
+        _check_gramian(args, -g.P, list(g.Pd), "controllability Gramian")

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import InfeasibleError, ModelValidationError, SolverError
+from ..errors import InfeasibleError, ModelValidationError, SolverError, VerificationError
 from ..lft import Block, LFTSystem
 
 __all__ = ["GeneralizedGramians", "structured_gramians", "balanced_truncation", "BalancedTruncation"]
@@ -41,6 +41,7 @@ class GeneralizedGramians:
     blocks: tuple[Block, ...]
     solve_time: float
     n_sdp: int
+    solver_status: tuple[str, str] = ("", "")  # of the last controllability / observability solve
 
 
 def _blockdiag_var(cp, sizes):
@@ -58,6 +59,28 @@ def _solve(prob, cp, what: str):
         raise InfeasibleError(f"{what}: no structured Gramian exists (the model is not stable for arbitrarily fast parameter variation)")
     if prob.status not in ("optimal", "optimal_inaccurate"):
         raise SolverError(f"{what}: solver status {prob.status!r}")
+    return prob.status == "optimal"
+
+
+def _gramian_residual(A, B, Cv, Dvu, Bw, Dvw, P, Pds) -> np.ndarray:
+    """The Gramian inequality's matrix at numerical ``(P, [P_j])`` (numpy; see :func:`_gramian_sdp`)."""
+    Pd = sla.block_diag(*Pds) if Pds else np.zeros((0, 0))
+    r11 = A @ P + P @ A.T + B @ B.T + Bw @ Pd @ Bw.T
+    r12 = P @ Cv.T + B @ Dvu.T + Bw @ Pd @ Dvw.T
+    r22 = Dvu @ Dvu.T + Dvw @ Pd @ Dvw.T - Pd
+    M = np.block([[r11, r12], [r12.T, r22]]) if Pds else r11
+    return 0.5 * (M + M.T)
+
+
+def _check_gramian(args, P, Pds, what: str) -> None:
+    """Re-verify a Gramian in numpy: ``P, P_j > 0`` and the inequality negative definite beyond rounding."""
+    M = _gramian_residual(*args, P, Pds)
+    rounding = 100.0 * M.shape[0] * np.finfo(float).eps * max(1.0, float(np.linalg.norm(M, 2)))
+    lam = float(np.linalg.eigvalsh(M)[-1])
+    low = min(float(np.linalg.eigvalsh(0.5 * (X + X.T))[0]) for X in [P, *Pds])
+    if not (lam < -rounding and low > 0.0):
+        raise VerificationError(f"{what}: the solver's Gramian does not verify in numpy (largest eigenvalue of the "
+                                f"inequality {lam:.3e}, smallest eigenvalue of the Gramian {low:.3e})")
 
 
 def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str):
@@ -79,8 +102,8 @@ def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str
     lmi = 0.5 * (lmi + lmi.T)
     obj = cp.trace(W @ P) + sum(cp.trace(w @ v) for w, v in zip(Wd, Pds))
     cons = [lmi << -eps * np.eye(lmi.shape[0]), P >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Pds]
-    _solve(cp.Problem(cp.Minimize(obj), cons), cp, what)
-    return np.array(P.value), [np.array(v.value) for v in Pds]
+    optimal = _solve(cp.Problem(cp.Minimize(obj), cons), cp, what)
+    return np.array(P.value), [np.array(v.value) for v in Pds], optimal
 
 
 def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-9) -> GeneralizedGramians:
@@ -89,6 +112,15 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
     The first pass minimises ``trace(P)`` and ``trace(Q)``; each further pass minimises
     ``trace(Q_prev P)`` and ``trace(P_prev Q)`` (with the channel parts weighted alike), the usual
     convex heuristic for the non-convex ``trace(P Q)``.
+
+    Raises
+    ------
+    InfeasibleError
+        No structured Gramian exists.
+    SolverError
+        The solver failed.
+    VerificationError
+        The returned Gramians do not satisfy their inequalities in numpy.
     """
     import cvxpy as cp
 
@@ -103,20 +135,28 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
     P_val = Q_val = None
     Pd_val: list = []
     Qd_val: list = []
+    ctrl_args = (m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw)
+    # The observability inequality is the controllability one of the dual LFT
+    # (A', Cy', Bw', Dyw'; channels Cv', Dvw'), so one SDP serves both.
+    obs_args = (m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T)
+    # Clarabel often stops at 'optimal_inaccurate' on these SDPs (e.g. every pass for small LTI
+    # models in the tests): the Gramians are then used only because they pass the numpy check
+    # below; the statuses are recorded in the result.
+    statuses = ("", "")
     for _ in range(max(1, iterations)):
-        # The observability inequality is the controllability one of the dual LFT
-        # (A', Cy', Bw', Dyw'; channels Cv', Dvw'), so one SDP serves both.
-        P_val, Pd_val = _gramian_sdp(cp, m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw, WQ, WQd, sizes, eps,
-                                     "controllability Gramian")
-        Q_val, Qd_val = _gramian_sdp(cp, m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T, WP, WPd, sizes, eps,
-                                     "observability Gramian")
+        P_val, Pd_val, ok_p = _gramian_sdp(cp, *ctrl_args, WQ, WQd, sizes, eps, "controllability Gramian")
+        Q_val, Qd_val, ok_q = _gramian_sdp(cp, *obs_args, WP, WPd, sizes, eps, "observability Gramian")
         n_sdp += 2
+        statuses = tuple("optimal" if ok else "optimal_inaccurate" for ok in (ok_p, ok_q))
         # weights for the next pass, normalised so that neither term dominates
         WQ, WP = Q_val / np.trace(Q_val), P_val / np.trace(P_val)
         WQd = [v / max(np.trace(v), 1e-300) for v in Qd_val]
         WPd = [v / max(np.trace(v), 1e-300) for v in Pd_val]
+    _check_gramian(ctrl_args, P_val, Pd_val, "controllability Gramian")
+    _check_gramian(obs_args, Q_val, Qd_val, "observability Gramian")
     return GeneralizedGramians(P=0.5 * (P_val + P_val.T), Q=0.5 * (Q_val + Q_val.T), Pd=tuple(Pd_val), Qd=tuple(Qd_val),
-                               blocks=m.blocks, solve_time=time.perf_counter() - t0, n_sdp=n_sdp)
+                               blocks=m.blocks, solve_time=time.perf_counter() - t0, n_sdp=n_sdp,
+                               solver_status=statuses)
 
 
 def _balance(P: np.ndarray, Q: np.ndarray):
