@@ -18,7 +18,7 @@ from lpv_reduction_ros.core.lft import difference, lower_lft
 from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, balanced_truncation,
                                               modal, reduction_generalized_plant, structure_from_mapping, to_structure, unstructured)
 from lpv_reduction_ros.core.reduction import fixed_structure as fs
-from lpv_reduction_ros.core.reduction.reductor import _refactor_affine
+from lpv_reduction_ros.core.reduction.reductor import _refactor_affine, to_structure
 
 
 @pytest.fixture(scope="module")
@@ -105,11 +105,15 @@ def test_trace_gradients_match_finite_differences():
     assert (f(th, X, Dm, Gm, 0.7 + h) - f(th, X, Dm, Gm, 0.7 - h)) / (2 * h) == pytest.approx(gg, rel=1e-6)
 
 
-def test_barrier_gradient_matches_finite_differences():
+@pytest.mark.parametrize("cap", [None, 3.0], ids=["no caps", "trace caps"])
+def test_barrier_gradient_matches_finite_differences(cap):
     st, eng, m, th, b = _preconditioned_start(3, 2)
     c = b.certificate
     X, D, Gs = m.to_preconditioned(c.X, list(c.D), list(c.G))
     pk = fs._Packer(st, m.nx, [blk.size for blk in m.blocks])
+    if cap is not None:
+        # a tight cap (start: tr X = nx) so that the log(cap - trace) terms carry real weight
+        pk.set_caps(cap)
     z = pk.pack(th, X, D, Gs, b.gamma * 1.5)
     # move to a central point first so that finite differences stay feasible
     z, _ = fs._newton_stage(m, pk, z, 1e-2, b.gamma, maxit=10, fval=lambda zz: fs._barrier_parts(m, pk, zz, 1e-2, b.gamma)[0])
@@ -128,6 +132,11 @@ def test_barrier_gradient_matches_finite_differences():
     gm = fs._barrier_parts(m, pk, z - hg * d, 1e-2, b.gamma)[1]
     hd = (gp - gm) / (2 * hg)
     assert np.linalg.norm(hd - H @ d) <= 1e-4 * np.linalg.norm(hd)
+    if cap is not None:
+        _, Xc, Dc, _, _ = pk.unpack(z)
+        assert np.trace(Xc) < cap * m.nx
+        # outside the caps the barrier is infinite
+        assert not np.isfinite(pk.cap_terms(Xc * 1.01 * cap * m.nx / np.trace(Xc), Dc)[0])
     # the Gauss-Newton part alone is positive semidefinite
     Hgn = fs._barrier_parts(m, pk, z, 1e-2, b.gamma, exact_hessian=False)[2]
     assert np.linalg.eigvalsh(Hgn)[0] > -1e-8 * np.abs(np.diag(Hgn)).max()
@@ -212,6 +221,15 @@ def test_bad_input_gives_typed_errors():
     unstable = LFTSystem.from_lti([[0.5, 0], [0, -1]], [[1], [1]], [[1, 1]], [[0]])
     with pytest.raises(UnstableSystemError):
         FixedStructureReductor(unstable).reduce(1)
+    # barrier settings of the engine are checked before any work
+    engine = FixedStructureSynthesis(red.plant, to_structure(G, 2, "affine"))
+    start = _refactor_affine(red.baseline(2).reduced)
+    for bad in (0.5, float("nan"), True, "100"):
+        with pytest.raises(ModelValidationError, match="multiplier_cap"):
+            engine.optimise(start, multiplier_cap=bad)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ModelValidationError, match="first_stage_factor"):
+            engine.optimise(start, first_stage_factor=bad)
 
 
 def test_cli_reduce_writes_complete_folder_and_fails_cleanly(tmp_path):

@@ -32,7 +32,7 @@ from ..benchmark import MassSpringDamperSpec, mass_spring_damper
 from ..document import load_system
 from ..errors import ConfigError, LPVError
 from ..lft import LFTSystem
-from .fixed_structure import METHODS
+from .fixed_structure import ENGINE_REVISION, METHODS
 from .reductor import STRUCTURES
 from .structure import Structure, structure_from_mapping
 
@@ -75,7 +75,8 @@ class ReductionConfig:
                                                                                                    "sha256": _file_hash(self.model_file)},
             "reduction": {"order": self.order, "structure": self.structure, "channels": self.channels,
                           "fixed_feedthrough": self.fixed_feedthrough, "method": self.method, "tol": self.tol,
-                          "maxit": self.maxit, "frozen_points": self.frozen_points, "starts": self.starts, "seed": self.seed},
+                          "maxit": self.maxit, "frozen_points": self.frozen_points, "starts": self.starts, "seed": self.seed,
+                          "engine_revision": ENGINE_REVISION},
         }
 
     def settings_hash(self) -> str:

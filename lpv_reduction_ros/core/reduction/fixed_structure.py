@@ -44,6 +44,15 @@ __all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "MET
 
 METHODS = ("barrier", "hybrid")
 
+# Bumped whenever a change of the optimisers changes their results. It is part of the reduction
+# settings hash (config.ReductionConfig.settings_dict), so results cached by an older engine are not
+# reused. 2: trace caps on the multipliers and the longer first barrier stage.
+ENGINE_REVISION = 2
+
+# Barrier method defaults (measured on the N = 10 benchmark: bench/bench_barrier_settings.py):
+MULTIPLIER_CAP = 100.0      # tr X < 100 nx, tr D_j < 100 r_j in the start's coordinates (X = I, D = I)
+FIRST_STAGE_FACTOR = 5      # Newton budget of the first barrier stage, in per-stage budgets
+
 
 @dataclass(frozen=True)
 class IterationRecord:
@@ -100,6 +109,28 @@ class _Packer:
         self.lengths = [self.n_theta, len(self.iu_x[0])] + [len(i[0]) for i in self.iu_d] + [len(i[0]) for i in self.iu_g] + [1]
         self.offsets = np.cumsum([0] + self.lengths)
         self.q = sum(block_sizes)
+        # positions of the diagonal entries inside the packed X and D_j (for the trace caps)
+        self.diag_x = np.flatnonzero(self.iu_x[0] == self.iu_x[1])
+        self.diag_d = [np.flatnonzero(i[0] == i[1]) for i in self.iu_d]
+
+    def set_caps(self, factor: float | None) -> None:
+        """Bound the multipliers: ``tr X < factor * nx`` and ``tr D_j < factor * r_j`` (None: unbounded)."""
+        self.cap_factor = None if factor is None else float(factor)
+
+    def cap_terms(self, X, D):
+        """``(sum of log(cap - trace), [(packed indices of the diagonal, 1/slack), ...])``.
+
+        The log-sum is ``-inf`` when a trace reaches its cap (outside the domain).
+        """
+        factor = getattr(self, "cap_factor", None)
+        if factor is None:
+            return 0.0, []
+        o = self.offsets
+        slacks = [(factor * self.nx - float(np.trace(X)), o[1] + self.diag_x)]
+        slacks += [(factor * r - float(np.trace(d)), o[2 + j] + dj) for j, (r, d, dj) in enumerate(zip(self.sizes, D, self.diag_d))]
+        if any(sl <= 0 for sl, _ in slacks):
+            return -math.inf, []
+        return float(sum(math.log(sl) for sl, _ in slacks)), [(idx, 1.0 / sl) for sl, idx in slacks]
 
     def pack(self, theta, X, D, G, gamma) -> np.ndarray:
         parts = [self.structure.free_values(theta), X[self.iu_x]]
@@ -224,7 +255,8 @@ class FixedStructureSynthesis:
     # -------------------------------------------------------------- public optimiser
     def optimise(self, initial: LFTSystem, *, method: str = "barrier", tol: float = 1e-4, maxit: int = 400,
                  steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
-                 initial_bound: L2Bound | None = None) -> SynthesisResult:
+                 initial_bound: L2Bound | None = None, multiplier_cap: float | None = MULTIPLIER_CAP,
+                 first_stage_factor: int = FIRST_STAGE_FACTOR) -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
         Parameters
@@ -244,6 +276,13 @@ class FixedStructureSynthesis:
             Called with each :class:`IterationRecord`.
         initial_bound : L2Bound, optional
             The verified bound of ``initial`` if the caller already has it.
+        multiplier_cap : float or None
+            Barrier method: upper bounds ``tr X < cap * nx`` and ``tr D_j < cap * r_j`` in the
+            coordinates where the start's certificate is ``X = I, D = I`` (``None``: no bound;
+            the barrier problem can then be unbounded, see docs/reduction.md).
+        first_stage_factor : int
+            Barrier method with Newton steps: the first stage (largest ``mu``) may take this many
+            times the per-stage iteration budget ``min(maxit, 60)``.
 
         Raises
         ------
@@ -258,6 +297,11 @@ class FixedStructureSynthesis:
             raise ModelValidationError(f"tol: must be a positive number, got {tol!r}")
         if isinstance(maxit, bool) or not isinstance(maxit, int) or maxit < 1:
             raise ModelValidationError(f"maxit: must be a positive integer, got {maxit!r}")
+        if multiplier_cap is not None and (isinstance(multiplier_cap, bool) or not isinstance(multiplier_cap, (int, float))
+                                           or not math.isfinite(multiplier_cap) or multiplier_cap <= 1):
+            raise ModelValidationError(f"multiplier_cap: must be a number above 1 (the start has tr X = nx) or None, got {multiplier_cap!r}")
+        if isinstance(first_stage_factor, bool) or not isinstance(first_stage_factor, int) or first_stage_factor < 1:
+            raise ModelValidationError(f"first_stage_factor: must be a positive integer, got {first_stage_factor!r}")
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
         b0 = initial_bound if initial_bound is not None else certified_l2_bound(self.map.closed_loop_system(theta0))
@@ -265,8 +309,9 @@ class FixedStructureSynthesis:
             # The barrier loop factorises small matrices thousands of times: multi-threaded BLAS
             # only adds synchronisation cost there (10x slower on a loaded 2-core machine).
             with threadpool_limits(limits=1, user_api="blas"):
-                theta, cert_gamma, history, n_eval, notes, converged = self._barrier(theta0, b0, tol=tol, maxit=maxit,
-                                                                                     steps=steps, progress=progress, t0=t0)
+                theta, cert_gamma, history, n_eval, notes, converged = self._barrier(
+                    theta0, b0, tol=tol, maxit=maxit, steps=steps, progress=progress, t0=t0,
+                    multiplier_cap=multiplier_cap, first_stage_factor=first_stage_factor)
             n_sdp = 1
         else:
             theta, cert_gamma, history, n_eval, notes, converged = self._hybrid(theta0, b0, tol=tol, maxit=maxit, progress=progress, t0=t0)
@@ -289,7 +334,7 @@ class FixedStructureSynthesis:
                                converged=converged, notes=tuple(notes))
 
     # -------------------------------------------------------------- barrier method
-    def _barrier(self, theta0, b0: L2Bound, *, tol, maxit, steps, progress, t0):
+    def _barrier(self, theta0, b0: L2Bound, *, tol, maxit, steps, progress, t0, multiplier_cap, first_stage_factor):
         m = self.map
         cert = b0.certificate
         # precondition: starting certificate becomes X = I, D = I
@@ -299,6 +344,13 @@ class FixedStructureSynthesis:
         X, D, G = m.to_preconditioned(cert.X, list(cert.D), list(cert.G))
         sizes = [b.size for b in m.blocks]
         packer = _Packer(self.structure, m.nx, sizes)
+        # Without an upper bound the barrier problem is unbounded below along recession
+        # directions of the multipliers (closed-loop states or channels that hardly reach the
+        # performance output): log det(-F) + log det X keeps growing with X and D at no cost in
+        # gamma. On the modal benchmark the largest eigenvalue of X went 38 -> 2400 over the first
+        # stage while gamma rose, and Newton never converged. In these coordinates the start is
+        # X = I, D = I, so the caps leave a factor of 100 of room.
+        packer.set_caps(multiplier_cap)
         gamma_scale = b0.gamma
         q = m.q
         n_eval = [0]
@@ -325,7 +377,10 @@ class FixedStructureSynthesis:
                 ldd += l
                 Ldl.append(Ld)
             mu = mu_box[0]
-            f = gam / gamma_scale - mu * (ldf + ldx + ldd)
+            ldc, caps = packer.cap_terms(Xv, Dv)
+            if not np.isfinite(ldc):
+                return math.inf, None
+            f = gam / gamma_scale - mu * (ldf + ldx + ldd + ldc)
             W = _chol_inv(Lf)
             gth, gX, gD, gG, gg = m.gradients(W, theta, Xv, Dm, Gm)
             # d(-logdet(-F)) = tr(W dF); d(-logdet X) = -tr(X^-1 dX)
@@ -333,6 +388,8 @@ class FixedStructureSynthesis:
             Dinv = sla.block_diag(*[_chol_inv(L) for L in Ldl]) if Ldl else np.zeros((0, 0))
             gD = mu * gD - mu * Dinv
             grad = packer.pack_gradient(mu * gth, gX, gD, mu * gG, mu * gg + 1.0 / gamma_scale)
+            for idx, inv_slack in caps:
+                grad[idx] += mu * inv_slack
             return f, grad
 
         # start slightly inside: raise gamma until -F is comfortably positive definite
@@ -356,7 +413,10 @@ class FixedStructureSynthesis:
             theta_t, Xt, Dt, Gt, gam_t = packer.unpack(zz)
             Dm_t = sla.block_diag(*Dt) if Dt else np.zeros((0, 0))
             Gm_t = sla.block_diag(*Gt) if Gt else np.zeros((0, 0))
-            total = 0.0
+            n_eval[0] += 1
+            total, _ = packer.cap_terms(Xt, Dt)
+            if not np.isfinite(total):
+                return math.inf
             for M in [-m.lmi(theta_t, Xt, Dm_t, Gm_t, gam_t), Xt, *Dt]:
                 _, ld = _chol_logdet(M)
                 if not np.isfinite(ld):
@@ -365,10 +425,16 @@ class FixedStructureSynthesis:
             return gam_t / gamma_scale - mu_box[0] * total
 
         use_newton = steps == "newton" or (steps == "auto" and packer.offsets[-1] <= 2000)
+        stage_budget = min(maxit, 60)
         for stage, mu in enumerate(mus):
             mu_box[0] = mu
             if use_newton:
-                z, info = _newton_stage(m, packer, z, mu, gamma_scale, maxit=min(maxit, 60), fval=fval)
+                # The first stage, at the largest mu, decides which basin the path ends in: given
+                # five times the budget, three modal starts that used to end at 0.0048-0.014 all
+                # reach 0.0045 (see docs/reduction.md).
+                budget = first_stage_factor * stage_budget if stage == 0 else stage_budget
+                z, info = _newton_stage(m, packer, z, mu, gamma_scale, maxit=budget, fval=fval)
+                n_eval[0] += info["evaluations"]
             else:
                 z, info = _lbfgs(fg, z, maxit=maxit, ftol=1e-10, on_iter=None)
             gam_now = float(z[-1])
@@ -584,6 +650,17 @@ def _sym_pairs_tensor(T: np.ndarray, iu) -> np.ndarray:
     return S + np.swapaxes(S, 1, 2)
 
 
+_UPPER_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _upper_triangle_weights(N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices of the upper triangle of an N x N matrix, weights 1 (diagonal) and sqrt(2)."""
+    if N not in _UPPER_CACHE:
+        r, c = np.triu_indices(N)
+        _UPPER_CACHE[N] = (r * N + c, np.where(r == c, 1.0, math.sqrt(2.0)))
+    return _UPPER_CACHE[N]
+
+
 def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float, gamma_scale: float, *,
                    exact_hessian: bool = True):
     """Value, gradient and Gauss-Newton Hessian of ``gamma/gamma_scale + mu * phi``.
@@ -608,7 +685,10 @@ def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float
             return math.inf, None, None
         ldd += l
         LD.append(Ld)
-    f = gam / gamma_scale - mu * (ldf + ldx + ldd)
+    ldc, caps = packer.cap_terms(X, D)
+    if not np.isfinite(ldc):
+        return math.inf, None, None
+    f = gam / gamma_scale - mu * (ldf + ldx + ldd + ldc)
     nx, q, nd, nz = m.nx, m.q, m.nd, m.nz
     n = nx + q + nd
     N = n + nz
@@ -661,7 +741,11 @@ def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float
     rows.append(-(C[idx].T @ C[idx])[None])
     VF = np.concatenate([r.reshape(r.shape[0], -1) for r in rows], axis=0)
     grad = VF.reshape(VF.shape[0], N, N).trace(axis1=1, axis2=2).copy()
-    H = VF @ VF.T
+    # Every row of VF is a symmetric N x N matrix: tr(A B) = sum over the upper triangle with
+    # off-diagonal entries counted twice, so the Gram matrix needs only N(N+1)/2 columns.
+    iu, weights = _upper_triangle_weights(N)
+    VFu = VF[:, iu] * weights
+    H = VFu @ VFu.T
     # --- barriers of X > 0 and D_j > 0 (their own blocks)
     o = packer.offsets
     Cx = sla.solve_triangular(Lx, np.eye(nx), lower=True).T  # Cx Cx' = X^-1
@@ -676,6 +760,10 @@ def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float
         sl = slice(o[2 + j], o[3 + j])
         grad[sl] -= Vd.reshape(-1, r, r).trace(axis1=1, axis2=2)
         H[sl, sl] += Vd @ Vd.T
+    for idx, inv_slack in caps:
+        # -log(cap - tr M): gradient 1/slack on the diagonal entries, Hessian (1/slack^2) e e'
+        grad[idx] += inv_slack
+        H[np.ix_(idx, idx)] += inv_slack ** 2
     if exact_hessian:
         H += _bilinear_curvature(m, packer, theta, Dm, C @ C.T, Lmap, Rmap, Mv)
     grad *= mu
@@ -736,7 +824,11 @@ def _bilinear_curvature(m, packer, theta, Dm, W, Lmap, Rmap, Mv) -> np.ndarray:
 
 
 def _newton_stage(m, packer, z, mu, gamma_scale, *, maxit: int, fval):
-    """Damped Gauss-Newton iterations of the barrier problem at fixed ``mu``."""
+    """Damped Newton iterations of the barrier problem at fixed ``mu``.
+
+    ``info["evaluations"]`` counts the value-gradient-Hessian evaluations (line-search trials
+    through ``fval`` are counted by the caller's ``fval``).
+    """
     lam = 1e-6
     it = 0
     last_step = 0.0
@@ -776,4 +868,4 @@ def _newton_stage(m, packer, z, mu, gamma_scale, *, maxit: int, fval):
         lam = max(lam * (0.3 if step == 1.0 else 3.0), 1e-10)
         if decrement < 1e-9:
             break
-    return z, {"iterations": it, "last_step": last_step}
+    return z, {"iterations": it, "last_step": last_step, "evaluations": it}

@@ -62,13 +62,19 @@ def _refactor_affine(K: LFTSystem, q_max: int | None = None) -> LFTSystem:
     return out
 
 
-def _modal_start(K: LFTSystem, structure: Structure) -> LFTSystem:
-    """A modal-structured start from an affine one-parameter model: 2x2 real modal form of A0."""
+def _modal_start(K: LFTSystem, structure: Structure, *, basis_delta: float = 0.0) -> LFTSystem:
+    """A modal-structured start from an affine one-parameter model.
+
+    The state basis is the real modal form of ``A(basis_delta) = A0 + basis_delta * A1``
+    (normalised delta; 0 is the centre of the parameter box); in it the off-block-diagonal
+    parts of ``A0`` and ``A1`` are dropped.
+    """
     (p,) = K.parameters
     Kn = K.merged()
     A0 = Kn.A
     n = A0.shape[0]
-    w, V = np.linalg.eig(A0)
+    A1_merged = (np.vstack([Kn.Bw, Kn.Dyw]) @ np.hstack([Kn.Cv, Kn.Dvu]))[:n, :n]
+    w, V = np.linalg.eig(A0 + basis_delta * A1_merged)
     order = np.argsort(-w.real)  # slowest modes first
     cols, used = [], set()
     for i in order:
