@@ -1,0 +1,86 @@
+"""Why the barrier method caps the multipliers: one barrier stage with and without the trace caps.
+
+Usage::
+
+    .venv/bin/python bench/bench_barrier_unbounded.py
+
+On the modal start (real modal basis of ``A(0.1)`` of the balanced-truncation model, N=10,
+n_rho=1, order 4) it runs Newton iterations of the barrier problem at ``mu = 1e-2`` in chunks of
+100 and prints, after each chunk, the barrier value, gamma, the largest eigenvalues of ``X`` and
+``D`` and the Newton decrement. Without caps ``X`` and ``D`` keep growing while the barrier value
+keeps falling (an unbounded direction); with the caps the stage settles. Writes
+bench/results/barrier_unbounded.json.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg as sla
+from threadpoolctl import threadpool_limits
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from lpv_reduction_ros.core import mass_spring_damper  # noqa: E402
+from lpv_reduction_ros.core.analysis import certified_l2_bound  # noqa: E402
+from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
+from lpv_reduction_ros.core.reduction import FixedStructureReductor, FixedStructureSynthesis  # noqa: E402
+from lpv_reduction_ros.core.reduction import fixed_structure as fs  # noqa: E402
+from lpv_reduction_ros.core.reduction.reductor import _modal_start, _refactor_affine, to_structure  # noqa: E402
+
+MU = 1e-2
+CHUNKS = 10
+CHUNK = 100
+
+
+def newton_decrement(m, packer, z, mu, gamma_scale) -> float:
+    """``g' (H + shift I)^{-1} g`` with the shift rule of the engine's Newton stage."""
+    _, g, H = fs._barrier_parts(m, packer, z, mu, gamma_scale)
+    ev_min = float(sla.eigh(H, eigvals_only=True, subset_by_index=[0, 0])[0])
+    shift = max(0.0, -ev_min) * 1.01 + 1e-10 * float(np.mean(np.abs(np.diag(H))))
+    return float(g @ np.linalg.solve(H + shift * np.eye(len(g)), g))
+
+
+def run(cap) -> list[dict]:
+    G = mass_spring_damper(n_masses=10, n_rho=1)
+    red = FixedStructureReductor(G)
+    struct = to_structure(G, 4, "modal")
+    start = _modal_start(_refactor_affine(red.baseline(4).reduced), struct, basis_delta=0.1)
+    engine = FixedStructureSynthesis(red.plant, struct)
+    b0 = certified_l2_bound(engine.closed_loop(start))
+    m = engine.map
+    cert = b0.certificate
+    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(cert.X)), [fs._sym_sqrt(d) for d in cert.D])
+    X, D, Gm = m.to_preconditioned(cert.X, list(cert.D), list(cert.G))
+    packer = fs._Packer(struct, m.nx, [b.size for b in m.blocks])
+    packer.set_caps(cap)
+    theta0 = struct.project(start.system_matrix())
+    z = packer.pack(theta0, X, D, Gm, b0.gamma * 1.02)
+    while not np.isfinite(fs._barrier_parts(m, packer, z, MU, b0.gamma)[0]):
+        z[-1] *= 1.1
+    fval = lambda zz: fs._barrier_parts(m, packer, zz, MU, b0.gamma)[0]  # noqa: E731
+    rows = []
+    for k in range(1, CHUNKS + 1):
+        z, _ = fs._newton_stage(m, packer, z, MU, b0.gamma, maxit=CHUNK, fval=fval)
+        _, Xc, Dc, _, gam = packer.unpack(z)
+        row = {"multiplier_cap": cap, "iterations": k * CHUNK, "barrier_value": fval(z), "gamma": gam,
+               "max_eig_X": float(np.linalg.eigvalsh(Xc)[-1]), "max_eig_D": float(max(np.linalg.eigvalsh(d)[-1] for d in Dc)),
+               "newton_decrement": newton_decrement(m, packer, z, MU, b0.gamma)}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def main() -> int:
+    with threadpool_limits(limits=1, user_api="blas"):
+        rows = run(None) + run(fs.MULTIPLIER_CAP)
+    atomic_write_text(ROOT / "bench" / "results" / "barrier_unbounded.json", json.dumps({"mu": MU, "rows": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
