@@ -42,7 +42,11 @@ def run_demo(out: Path, cache_dir: Path, quick: bool) -> dict:
             "cached": {n: r["cached"] for n, r in summary["reductions"].items()},
             "controllers_cached": {n: r["cached"] for n, r in (syn.get("controllers") or {}).items()},
             "synthesis_timings": timings.get("synthesis"), "ros_loop_timings": timings.get("ros_loops"),
-            "stage_status": {n: s["status"] for n, s in summary["stages"].items()}}
+            "stage_status": {n: s["status"] for n, s in summary["stages"].items()},
+            "stage_reasons": {n: s.get("reason", "") for n, s in summary["stages"].items() if s["status"] != "ok"},
+            # loops that had to be run again (incomplete recording, a node that did not stop)
+            "ros_loop_retries": {c: loop["incomplete_recordings"] for c, loop in
+                                 ((summary.get("ros_loops") or {}).get("loops") or {}).items() if loop.get("incomplete_recordings")}}
 
 
 def main() -> int:
@@ -59,15 +63,19 @@ def main() -> int:
             print(f"{label}: process wall time {r['wall_time_process']:.1f} s (reductions cached: {r['cached']}, "
                   f"controllers cached: {r['controllers_cached']})")
             for stage, sec in r["stages"].items():
-                print(f"  {stage:24s} {sec:8.2f} s  {r['stage_status'][stage]}")
+                print(f"  {stage:24s} {sec:8.2f} s  {r['stage_status'][stage]}  {r['stage_reasons'].get(stage, '')}")
             for c, t in (r["synthesis_timings"] or {}).items():
                 print(f"    {c:12s} design/cache {t['synthesis_or_cache']:7.2f} s  evaluation {t['evaluation']:7.2f} s")
             for c, t in (r["ros_loop_timings"] or {}).items():
                 print(f"    {c:12s} ROS loop {t['wall_time']:7.2f} s (plant run {t['loop_wall_time']:.2f} s)")
+            for c, problems in r["ros_loop_retries"].items():
+                print(f"    {c:12s} ROS loop run again: {problems}")
     warm = runs["warm"]
     target = 180.0
+    failed = {label: r["stage_reasons"] for label, r in runs.items() if r["stage_reasons"]}
     print(f"warm run {warm['wall_time_process']:.1f} s vs target {target:.0f} s: "
-          f"{'within' if warm['wall_time_process'] <= target else 'OVER'}")
+          f"{'within' if warm['wall_time_process'] <= target else 'OVER'}"
+          + (f"; FAILED stages (the times are not of a complete run): {failed}" if failed else ""))
     result = {"variant": "quick" if args.quick else "default", "runs": runs, "target_seconds_cached": target,
               "machine": {"python": platform.python_version(), "platform": platform.platform()},
               "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
@@ -75,7 +83,7 @@ def main() -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json.dumps(result, indent=2) + "\n")
     print(f"-> {out}")
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -730,7 +730,9 @@ def _run_ros_loop(cname: str, *, settings: RosLoopSettings, controller_file: Pat
             codes[node.module] = node.stop()
     bad = {m: c for m, c in codes.items() if c != 0}
     if bad:
-        raise RosLoopError(f"{cname}: nodes exited with non-zero codes {bad} (logs in {log_dir})")
+        tails = "; ".join(f"{n.module}: {n._tail()}" for n in nodes if n.module in bad)
+        raise RosLoopError(f"{cname}: nodes exited with non-zero codes {bad} (a negative code is the signal that "
+                           f"ended it; SIGKILL follows 15 s after an unanswered SIGINT); logs in {log_dir}: {tails}")
     return {"bag": str(bag), "wall_time": time.perf_counter() - t0, "loop_wall_time": loop_time,
             "steps_per_second": settings.n_steps / loop_time, "plant_summary": summary[-1].split("summary:", 1)[1].strip()
             if summary else "", "exit_codes": codes}
@@ -781,12 +783,20 @@ def _ros_stage(cfg: DemoConfig, G, synthesis: dict, *, report_dir: Path) -> dict
             for attempt in range(1, 4):
                 if bag.exists():
                     shutil.rmtree(bag)
-                loops[cname] = _run_ros_loop(
-                    cname, settings=settings, controller_file=synthesis["controller_files"][cname],
-                    design_model_file=report_dir / ("G.json" if cname == "K" else
-                                                    f"reductions/{CONTROLLERS[cname][0]}/reduced_model.json"),
-                    model_file=report_dir / "G.json", bag=bag, env=env,
-                    log_dir=log_root / (cname if attempt == 1 else f"{cname}-attempt{attempt}"))
+                try:
+                    loops[cname] = _run_ros_loop(
+                        cname, settings=settings, controller_file=synthesis["controller_files"][cname],
+                        design_model_file=report_dir / ("G.json" if cname == "K" else
+                                                        f"reductions/{CONTROLLERS[cname][0]}/reduced_model.json"),
+                        model_file=report_dir / "G.json", bag=bag, env=env,
+                        log_dir=log_root / (cname if attempt == 1 else f"{cname}-attempt{attempt}"))
+                except RosLoopError as exc:
+                    # A loop whose processes did not all start or stop cleanly (seen once in about
+                    # ten demo runs: a node needed SIGKILL after SIGINT) is run again like an
+                    # incomplete recording; the reason stays in the report.
+                    problems.append(f"attempt {attempt}: {exc}")
+                    _say(f"  [{i}/{len(synthesis['docs'])}] {cname}: {exc}; running the loop again")
+                    continue
                 try:
                     run = load_loop_run(bag, label=cname)
                     if run.t.size == settings.n_steps:
