@@ -1,7 +1,10 @@
-"""read_joint_field: the checks every node applies to a received loop message (no DDS needed)."""
+"""Node helpers without DDS: read_joint_field (the checks every node applies to a received loop
+message) and the teardown watchdog of run_node."""
 
 import array
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -39,3 +42,21 @@ def test_values_are_bit_exact():
 def test_malformed_message_raises_value_error_naming_the_problem(kwargs, field, problem):
     with pytest.raises(ValueError, match=problem):
         read_joint_field(JointState(**kwargs), field, ["y"])
+
+
+def test_teardown_watchdog_exits_with_the_decided_code_when_teardown_hangs():
+    # A hanging ROS/DDS teardown must end the process with the node's own exit code (not leave
+    # it to be killed); a quick teardown leaves no trace.
+    code = (
+        "import time\n"
+        "from lpv_reduction_ros.nodes.common import teardown_watchdog\n"
+        "with teardown_watchdog('demo_node', 0, 5.0):\n"
+        "    pass\n"
+        "with teardown_watchdog('demo_node', 3, 0.3):\n"
+        "    time.sleep(30)\n"
+        "print('not reached')\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
+    assert p.returncode == 3
+    assert "not reached" not in p.stdout
+    assert p.stderr.strip() == "demo_node: ROS teardown did not finish within 0.3 s; exiting with code 3 without it"

@@ -6,10 +6,12 @@ Topic names, types and QoS are documented in docs/topics.md; keep both in sync.
 from __future__ import annotations
 
 import array
+import contextlib
 import math
 import os
 import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -246,6 +248,27 @@ class _StopFlag:
         self.signal = signum
 
 
+TEARDOWN_TIMEOUT_S = 8.0
+
+
+@contextlib.contextmanager
+def teardown_watchdog(node_name: str, code: int, timeout: float):
+    """Ends the process with ``code`` if the enclosed ROS teardown outlasts ``timeout`` seconds."""
+    def expire() -> None:
+        sys.stderr.write(f"{node_name}: ROS teardown did not finish within {timeout:g} s; exiting with code {code} without it\n")
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(code)
+
+    timer = threading.Timer(timeout, expire)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+
+
 def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
     """Create the node with ``factory(context=...)``, spin it, and return the exit code.
 
@@ -284,6 +307,8 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
             print(f"{node_name}: cannot start ROS: {exc}", file=sys.stderr)
             return 1
         node = None
+        executor = None
+        code = 1  # an exception out of the loop
         try:
             try:
                 executor = _make_executor(context)
@@ -291,10 +316,11 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
             except Exception as exc:
                 if _is_parameter_error(exc):
                     print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
-                    return 2
+                    code = 2
+                    return code
                 print(f"{node_name}: failed to start: {exc}", file=sys.stderr)
                 traceback.print_exc()
-                return 1
+                return code
             executor.add_node(node)
             done = getattr(node, "done", None)
             try:
@@ -302,16 +328,24 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
                     executor.spin_once(timeout_sec=0.1)
             except ExternalShutdownException:
                 pass
-            finally:
-                executor.shutdown()
-            return int(getattr(node, "exit_code", 0))
+            code = int(getattr(node, "exit_code", 0))
+            return code
         finally:
+            # The node's own exit work (summary, files) runs unguarded; the ROS/DDS teardown around
+            # it is guarded: a teardown that hangs (seen about once in ten demo runs: a node
+            # needed SIGKILL 15 s after SIGINT; DDS teardown hangs are a known class of bug) must
+            # not turn a finished node into a killed one.
+            if executor is not None:
+                with teardown_watchdog(node_name, code, TEARDOWN_TIMEOUT_S):
+                    executor.shutdown()
             if node is not None:
                 on_exit = getattr(node, "on_exit", None)
                 if on_exit is not None:
                     on_exit()
-                node.destroy_node()
-            rclpy.try_shutdown(context=context)
+            with teardown_watchdog(node_name, code, TEARDOWN_TIMEOUT_S):
+                if node is not None:
+                    node.destroy_node()
+                rclpy.try_shutdown(context=context)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -41,7 +41,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..core.bags import DOCUMENT_TOPICS, JOINT_STATE, LOOP_TOPICS, STRING
 from ..core.errors import ConfigError
-from .common import declare
+from .common import TEARDOWN_TIMEOUT_S, declare, teardown_watchdog
 
 NODE_NAME = "recorder_node"
 
@@ -322,12 +322,14 @@ def main(args=None) -> int:
         print(f"{NODE_NAME}: cannot start ROS: {exc}", file=sys.stderr)
         return 1
     node = None
+    code = 1  # an exception out of the loop
     try:
         try:
             node = RecorderNode(context=context)
         except (ConfigError, ParameterException, ValueError, TypeError) as exc:
             print(f"{NODE_NAME}: configuration error: {exc}", file=sys.stderr)
-            return 2
+            code = 2
+            return code
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
@@ -339,12 +341,16 @@ def main(args=None) -> int:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             executor.shutdown()
-        return node.finish()
+        code = node.finish()
+        return code
     finally:
         if node is not None:
             node.finish()
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        # the bag is closed by now; a hanging DDS teardown must not get the recorder killed
+        with teardown_watchdog(NODE_NAME, code, TEARDOWN_TIMEOUT_S):
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown(context=context)
 
 
 if __name__ == "__main__":
