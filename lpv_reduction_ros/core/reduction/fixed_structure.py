@@ -52,6 +52,9 @@ ENGINE_REVISION = 2
 # Barrier method defaults (measured on the N = 10 benchmark: bench/bench_barrier_settings.py):
 MULTIPLIER_CAP = 100.0      # tr X < 100 nx, tr D_j < 100 r_j in the start's coordinates (X = I, D = I)
 FIRST_STAGE_FACTOR = 5      # Newton budget of the first barrier stage, in per-stage budgets
+BARRIER_MU0 = 1e-3          # barrier weight of the first stage (gamma is scaled by the start's gamma)
+BARRIER_MU_FACTOR = 0.25    # decrease of mu per stage
+BARRIER_STAGES = 10         # at most this many stages (mu down to about 4e-9)
 
 
 @dataclass(frozen=True)
@@ -406,7 +409,7 @@ class FixedStructureSynthesis:
         history: list[IterationRecord] = []
         notes: list[str] = []
         converged = False
-        mus = [1e-3 * (0.25 ** k) for k in range(10)]
+        mus = [BARRIER_MU0 * (BARRIER_MU_FACTOR ** k) for k in range(BARRIER_STAGES)]
         last_gamma = z[-1]
         def fval(zz):
             """Barrier value only (line-search trials need no gradient)."""
