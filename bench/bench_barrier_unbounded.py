@@ -7,8 +7,9 @@ Usage::
 On the modal start (real modal basis of ``A(0.1)`` of the balanced-truncation model, N=10,
 n_rho=1, order 4) it runs Newton iterations of the barrier problem at ``mu = 1e-2`` in chunks of
 100 and prints, after each chunk, the barrier value, gamma, the largest eigenvalues of ``X`` and
-``D`` and the Newton decrement. Without caps ``X`` and ``D`` keep growing while the barrier value
-keeps falling (an unbounded direction); with the caps the stage settles. Writes
+``D`` and the Newton decrement. Without caps ``X`` and ``D`` grow while gamma rises (the
+barrier trades gamma for a larger log-det along an unbounded direction), then Newton stalls with a
+large decrement; with the caps the decrement keeps falling. Writes
 bench/results/barrier_unbounded.json.
 """
 
@@ -19,7 +20,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,14 +37,6 @@ CHUNKS = 10
 CHUNK = 100
 
 
-def newton_decrement(m, packer, z, mu, gamma_scale) -> float:
-    """``g' (H + shift I)^{-1} g`` with the shift rule of the engine's Newton stage."""
-    _, g, H = fs._barrier_parts(m, packer, z, mu, gamma_scale)
-    ev_min = float(sla.eigh(H, eigvals_only=True, subset_by_index=[0, 0])[0])
-    shift = max(0.0, -ev_min) * 1.01 + 1e-10 * float(np.mean(np.abs(np.diag(H))))
-    return float(g @ np.linalg.solve(H + shift * np.eye(len(g)), g))
-
-
 def run(cap) -> list[dict]:
     G = mass_spring_damper(n_masses=10, n_rho=1)
     red = FixedStructureReductor(G)
@@ -53,23 +45,19 @@ def run(cap) -> list[dict]:
     engine = FixedStructureSynthesis(red.plant, struct)
     b0 = certified_l2_bound(engine.closed_loop(start))
     m = engine.map
-    cert = b0.certificate
-    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(cert.X)), [fs._sym_sqrt(d) for d in cert.D])
-    X, D, Gm = m.to_preconditioned(cert.X, list(cert.D), list(cert.G))
-    packer = fs._Packer(struct, m.nx, [b.size for b in m.blocks])
-    packer.set_caps(cap)
-    theta0 = struct.project(start.system_matrix())
-    z = packer.pack(theta0, X, D, Gm, b0.gamma * 1.02)
-    while not np.isfinite(fs._barrier_parts(m, packer, z, MU, b0.gamma)[0]):
-        z[-1] *= 1.1
-    fval = lambda zz: fs._barrier_parts(m, packer, zz, MU, b0.gamma)[0]  # noqa: E731
+    # the engine's own start: preconditioned coordinates (X = I, D = I), caps, gamma raised
+    packer, z, _ = engine._barrier_start(struct.project(start.system_matrix()), b0, multiplier_cap=cap)
+    fval = lambda zz: fs._barrier_value(m, packer, zz, MU, b0.gamma)  # noqa: E731
     rows = []
     for k in range(1, CHUNKS + 1):
         z, _ = fs._newton_stage(m, packer, z, MU, b0.gamma, maxit=CHUNK, fval=fval)
         _, Xc, Dc, _, gam = packer.unpack(z)
+        _, g, H = fs._barrier_parts(m, packer, z, MU, b0.gamma)
+        # the decrement of the engine's step, at the smallest Levenberg-Marquardt weight
+        decrement = fs._shifted_newton_step(g, H, 1e-10)[1]
         row = {"multiplier_cap": cap, "iterations": k * CHUNK, "barrier_value": fval(z), "gamma": gam,
                "max_eig_X": float(np.linalg.eigvalsh(Xc)[-1]), "max_eig_D": float(max(np.linalg.eigvalsh(d)[-1] for d in Dc)),
-               "newton_decrement": newton_decrement(m, packer, z, MU, b0.gamma)}
+               "newton_decrement": decrement}
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows

@@ -18,7 +18,7 @@ from lpv_reduction_ros.core.lft import difference, lower_lft
 from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, balanced_truncation,
                                               modal, reduction_generalized_plant, structure_from_mapping, to_structure, unstructured)
 from lpv_reduction_ros.core.reduction import fixed_structure as fs
-from lpv_reduction_ros.core.reduction.reductor import _refactor_affine, to_structure
+from lpv_reduction_ros.core.reduction.reductor import _refactor_affine
 
 
 @pytest.fixture(scope="module")

@@ -28,14 +28,14 @@ import math
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
 from ..analysis import BoundCertificate, L2Bound, certified_l2_bound, verify_certificate
-from ..errors import LPVError, ModelValidationError, SolverError, UnstableSystemError, VerificationError
+from ..errors import LPVError, ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .structure import Structure
@@ -115,6 +115,7 @@ class _Packer:
         # positions of the diagonal entries inside the packed X and D_j (for the trace caps)
         self.diag_x = np.flatnonzero(self.iu_x[0] == self.iu_x[1])
         self.diag_d = [np.flatnonzero(i[0] == i[1]) for i in self.iu_d]
+        self.cap_factor: float | None = None
 
     def set_caps(self, factor: float | None) -> None:
         """Bound the multipliers: ``tr X < factor * nx`` and ``tr D_j < factor * r_j`` (None: unbounded)."""
@@ -125,7 +126,7 @@ class _Packer:
 
         The log-sum is ``-inf`` when a trace reaches its cap (outside the domain).
         """
-        factor = getattr(self, "cap_factor", None)
+        factor = self.cap_factor
         if factor is None:
             return 0.0, []
         o = self.offsets
@@ -337,26 +338,38 @@ class FixedStructureSynthesis:
                                converged=converged, notes=tuple(notes))
 
     # -------------------------------------------------------------- barrier method
-    def _barrier(self, theta0, b0: L2Bound, *, tol, maxit, steps, progress, t0, multiplier_cap, first_stage_factor):
+    def _barrier_start(self, theta0, b0: L2Bound, *, multiplier_cap):
+        """Preconditioned coordinates, the packer and a strictly feasible start ``z``.
+
+        Sets the map's preconditioner so that ``b0``'s certificate is ``X = I, D = I``; returns
+        ``(packer, z, trials)`` with ``trials`` the barrier evaluations spent on the start.
+        """
         m = self.map
         cert = b0.certificate
-        # precondition: starting certificate becomes X = I, D = I
-        T = np.linalg.inv(_sym_sqrt(cert.X))
-        S = [_sym_sqrt(d) for d in cert.D]
-        m.set_preconditioner(T, S)
+        m.set_preconditioner(np.linalg.inv(_sym_sqrt(cert.X)), [_sym_sqrt(d) for d in cert.D])
         X, D, G = m.to_preconditioned(cert.X, list(cert.D), list(cert.G))
-        sizes = [b.size for b in m.blocks]
-        packer = _Packer(self.structure, m.nx, sizes)
-        # Without an upper bound the barrier problem is unbounded below along recession
-        # directions of the multipliers (closed-loop states or channels that hardly reach the
-        # performance output): log det(-F) + log det X keeps growing with X and D at no cost in
-        # gamma. On the modal benchmark the largest eigenvalue of X went 38 -> 2400 over the first
-        # stage while gamma rose, and Newton never converged. In these coordinates the start is
-        # X = I, D = I, so the caps leave a factor of 100 of room.
+        packer = _Packer(self.structure, m.nx, [b.size for b in m.blocks])
+        # Without an upper bound the barrier problem at fixed mu need not have a minimiser: along
+        # recession directions of the multipliers (closed-loop states or channels that hardly
+        # reach the performance output) log det(-F) + log det X grows with X and D at no cost in
+        # gamma. bench/bench_barrier_unbounded.py: without caps X and D grew to 302 / 265 while
+        # gamma rose and Newton stalled; with them the stage converged. In these coordinates the
+        # start is X = I, D = I, so the caps leave a factor of 100 of room.
         packer.set_caps(multiplier_cap)
+        # start slightly inside: raise gamma until -F is comfortably positive definite
+        z = packer.pack(theta0, X, D, G, b0.gamma * 1.02)
+        for trials in range(1, 61):
+            if np.isfinite(_barrier_value(m, packer, z, 1e-3, b0.gamma)):
+                return packer, z, trials
+            z[-1] *= 1.1
+        raise VerificationError("barrier start: the initial certificate is not strictly feasible")
+
+    def _barrier(self, theta0, b0: L2Bound, *, tol, maxit, steps, progress, t0, multiplier_cap, first_stage_factor):
+        m = self.map
+        packer, z, trials = self._barrier_start(theta0, b0, multiplier_cap=multiplier_cap)
+        sizes = [b.size for b in m.blocks]
         gamma_scale = b0.gamma
-        q = m.q
-        n_eval = [0]
+        n_eval = [trials]
         mu_box = [0.0]
 
         def fg(z):
@@ -395,17 +408,6 @@ class FixedStructureSynthesis:
                 grad[idx] += mu * inv_slack
             return f, grad
 
-        # start slightly inside: raise gamma until -F is comfortably positive definite
-        gam = b0.gamma * 1.02
-        z = packer.pack(theta0, X, D, G, gam)
-        mu_box[0] = 1e-3
-        for _ in range(60):
-            f, g = fg(z)
-            if np.isfinite(f):
-                break
-            z[-1] *= 1.1
-        else:
-            raise VerificationError("barrier start: the initial certificate is not strictly feasible")
         history: list[IterationRecord] = []
         notes: list[str] = []
         converged = False
@@ -413,19 +415,8 @@ class FixedStructureSynthesis:
         last_gamma = z[-1]
         def fval(zz):
             """Barrier value only (line-search trials need no gradient)."""
-            theta_t, Xt, Dt, Gt, gam_t = packer.unpack(zz)
-            Dm_t = sla.block_diag(*Dt) if Dt else np.zeros((0, 0))
-            Gm_t = sla.block_diag(*Gt) if Gt else np.zeros((0, 0))
             n_eval[0] += 1
-            total, _ = packer.cap_terms(Xt, Dt)
-            if not np.isfinite(total):
-                return math.inf
-            for M in [-m.lmi(theta_t, Xt, Dm_t, Gm_t, gam_t), Xt, *Dt]:
-                _, ld = _chol_logdet(M)
-                if not np.isfinite(ld):
-                    return math.inf
-                total += ld
-            return gam_t / gamma_scale - mu_box[0] * total
+            return _barrier_value(m, packer, zz, mu_box[0], gamma_scale)
 
         use_newton = steps == "newton" or (steps == "auto" and packer.offsets[-1] <= 2000)
         stage_budget = min(maxit, 60)
@@ -433,8 +424,8 @@ class FixedStructureSynthesis:
             mu_box[0] = mu
             if use_newton:
                 # The first stage, at the largest mu, decides which basin the path ends in: given
-                # five times the budget, three modal starts that used to end at 0.0048-0.014 all
-                # reach 0.0045 (see docs/reduction.md).
+                # five times the budget, three modal starts that used to end at 0.0048-0.0146 all
+                # reach 0.0045 (bench/bench_barrier_settings.py, docs/reduction.md).
                 budget = first_stage_factor * stage_budget if stage == 0 else stage_budget
                 z, info = _newton_stage(m, packer, z, mu, gamma_scale, maxit=budget, fval=fval)
                 n_eval[0] += info["evaluations"]
@@ -664,6 +655,22 @@ def _upper_triangle_weights(N: int) -> tuple[np.ndarray, np.ndarray]:
     return _UPPER_CACHE[N]
 
 
+def _barrier_value(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float, gamma_scale: float) -> float:
+    """``gamma/gamma_scale + mu * phi`` (see :func:`_barrier_parts`), ``inf`` outside the domain."""
+    theta, X, D, G, gam = packer.unpack(z)
+    Dm = sla.block_diag(*D) if D else np.zeros((0, 0))
+    Gm = sla.block_diag(*G) if G else np.zeros((0, 0))
+    total, _ = packer.cap_terms(X, D)
+    if not np.isfinite(total):
+        return math.inf
+    for M in [-m.lmi(theta, X, Dm, Gm, gam), X, *D]:
+        _, ld = _chol_logdet(M)
+        if not np.isfinite(ld):
+            return math.inf
+        total += ld
+    return gam / gamma_scale - mu * total
+
+
 def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float, gamma_scale: float, *,
                    exact_hessian: bool = True):
     """Value, gradient and Gauss-Newton Hessian of ``gamma/gamma_scale + mu * phi``.
@@ -698,7 +705,7 @@ def _barrier_parts(m: ClosedLoopMap, packer: "_Packer", z: np.ndarray, mu: float
     # C with C C' = W = (-F)^{-1}: C = L^{-T} for -F = L L'
     C = sla.solve_triangular(Lf, np.eye(N), lower=True).T
     M = m.closed_loop_matrix(theta)
-    Mx, Mv, Mz = M[:nx], M[nx:nx + q], M[nx + q:]
+    Mx, Mv = M[:nx], M[nx:nx + q]
     Cn = C[:n]
     rows = []
     # --- theta (free entries)
@@ -826,6 +833,26 @@ def _bilinear_curvature(m, packer, theta, Dm, W, Lmap, Rmap, Mv) -> np.ndarray:
     return C
 
 
+def _shifted_newton_step(g: np.ndarray, H: np.ndarray, lam: float) -> tuple[np.ndarray, float]:
+    """Newton step ``-(H + shift I)^{-1} g`` and its decrement ``-g' dz``.
+
+    The exact Hessian of the bilinear problem is indefinite: it is shifted to positive
+    definiteness (Levenberg-Marquardt with the smallest eigenvalue as floor, plus ``lam`` times
+    the mean absolute diagonal).
+    """
+    scale = float(np.mean(np.abs(np.diag(H)))) or 1.0
+    ev_min = float(sla.eigh(H, eigvals_only=True, subset_by_index=[0, 0])[0])
+    shift = max(0.0, -ev_min) * 1.01 + lam * scale
+    while True:
+        try:
+            Lh = np.linalg.cholesky(H + shift * np.eye(len(g)))
+            break
+        except np.linalg.LinAlgError:
+            shift = 10.0 * shift + 1e-12 * scale
+    dz = -sla.cho_solve((Lh, True), g)
+    return dz, float(-g @ dz)
+
+
 def _newton_stage(m, packer, z, mu, gamma_scale, *, maxit: int, fval):
     """Damped Newton iterations of the barrier problem at fixed ``mu``.
 
@@ -839,19 +866,7 @@ def _newton_stage(m, packer, z, mu, gamma_scale, *, maxit: int, fval):
         f, g, H = _barrier_parts(m, packer, z, mu, gamma_scale)
         if not np.isfinite(f):
             raise VerificationError("barrier iterate left the feasible set")
-        scale = float(np.mean(np.abs(np.diag(H)))) or 1.0
-        # The exact Hessian of the bilinear problem is indefinite: shift it to positive
-        # definiteness (Levenberg-Marquardt with the smallest eigenvalue as floor).
-        ev_min = float(sla.eigh(H, eigvals_only=True, subset_by_index=[0, 0])[0])
-        shift = max(0.0, -ev_min) * 1.01 + lam * scale
-        while True:
-            try:
-                Lh = np.linalg.cholesky(H + shift * np.eye(len(g)))
-                break
-            except np.linalg.LinAlgError:
-                shift = 10.0 * shift + 1e-12 * scale
-        dz = -sla.cho_solve((Lh, True), g)
-        decrement = float(-g @ dz)
+        dz, decrement = _shifted_newton_step(g, H, lam)
         step = 1.0
         accepted = False
         for _ in range(40):

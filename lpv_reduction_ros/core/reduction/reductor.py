@@ -73,8 +73,10 @@ def _modal_start(K: LFTSystem, structure: Structure, *, basis_delta: float = 0.0
     Kn = K.merged()
     A0 = Kn.A
     n = A0.shape[0]
-    A1_merged = (np.vstack([Kn.Bw, Kn.Dyw]) @ np.hstack([Kn.Cv, Kn.Dvu]))[:n, :n]
-    w, V = np.linalg.eig(A0 + basis_delta * A1_merged)
+    # full affine coefficient in delta: [[A1, B1], [C1, D1]] = L R
+    C1 = np.vstack([Kn.Bw, Kn.Dyw]) @ np.hstack([Kn.Cv, Kn.Dvu])
+    A1, B1, Cc1, D1 = C1[:n, :n], C1[:n, n:], C1[n:, :n], C1[n:, n:]
+    w, V = np.linalg.eig(A0 + basis_delta * A1)
     order = np.argsort(-w.real)  # slowest modes first
     cols, used = [], set()
     for i in order:
@@ -89,11 +91,6 @@ def _modal_start(K: LFTSystem, structure: Structure, *, basis_delta: float = 0.0
             cols.append(V[:, i].real)
     Vr = np.array(cols).T
     Vinv = np.linalg.inv(Vr)
-    # full affine coefficient in delta: [[A1, B1], [C1, D1]] = L R
-    L = np.vstack([Kn.Bw, Kn.Dyw])
-    R = np.hstack([Kn.Cv, Kn.Dvu])
-    C1 = L @ R
-    A1, B1, Cc1, D1 = C1[:n, :n], C1[:n, n:], C1[n:, :n], C1[n:, n:]
     mask = block_diagonal_mask(n, 2)
     Am = np.where(mask, Vinv @ A0 @ Vr, 0.0)
     Bw = np.where(mask, Vinv @ A1 @ Vr, 0.0)
