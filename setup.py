@@ -20,9 +20,9 @@ def _version():
     return root.findtext('version').strip()
 
 
-def _config_files():
+def _config_files(sub=''):
     # Relative paths (setuptools requires them); an empty config/ gives an empty list.
-    return sorted(os.path.relpath(p, HERE) for p in glob.glob(os.path.join(HERE, 'config', '*.yaml')))
+    return sorted(os.path.relpath(p, HERE) for p in glob.glob(os.path.join(HERE, 'config', sub, '*.yaml')))
 
 
 setup(
@@ -33,6 +33,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', _config_files()),
+        ('share/' + PACKAGE_NAME + '/config/quick', _config_files('quick')),
     ],
     python_requires='>=3.10',
     install_requires=[

@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
-from lpv_reduction_ros.tools.demo import DEFAULT_CACHE  # noqa: E402
+from lpv_reduction_ros.core.cache import default_cache_dir  # noqa: E402
 
 
 def run_demo(out: Path, cache_dir: Path, quick: bool) -> dict:
@@ -52,7 +52,7 @@ def run_demo(out: Path, cache_dir: Path, quick: bool) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="bench the --quick variant instead of the default")
-    ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE), help="cache root of reductions and controllers (default: the demo's)")
+    ap.add_argument("--cache-dir", default=str(default_cache_dir()), help="cache root (default: the one of every entry point)")
     ap.add_argument("--warm-only", action="store_true", help="skip the first (cache-filling) run")
     args = ap.parse_args()
     runs = {}

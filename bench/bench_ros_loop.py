@@ -44,7 +44,7 @@ from lpv_reduction_ros.core.lft import LFTSystem  # noqa: E402
 CONFIG = REPO / "config"
 
 # Baseline under the same load: the smallest two-process lockstep (one JointState each way, the
-# EventsExecutor on both sides, as in ros2-here.md's table).
+# EventsExecutor on both sides, as in the table of docs/ros2-notes.md).
 PINGPONG = r'''
 import sys, time, rclpy, array
 from rclpy.experimental import EventsExecutor

@@ -1,7 +1,10 @@
 # Controller designed on the order-4 modal reduced model (G_red_modal); the plant is always the full model.
-# Switching the controller is switching this file:
-#   ros2 run lpv_reduction_ros reduction_node --ros-args --params-file config/modal.yaml
-#   ros2 run lpv_reduction_ros controller_node --ros-args --params-file config/modal.yaml
+# Switching the controller is switching this file. Run here (from the repository, with the venv):
+#   .venv/bin/reduction_node --ros-args --params-file config/modal.yaml
+#   .venv/bin/controller_node --ros-args --params-file config/modal.yaml
+# (with a colcon install and ROS 2 sourced: ros2 run lpv_reduction_ros reduction_node --ros-args --params-file ...)
+# The reduction node designs through the same workflow and cache as lpv-demo and lpv-synthesise,
+# from the same files: the same controller as theirs, computed once.
 reduction_node:
   ros__parameters:
     model_file: ""            # plant source: empty = the benchmark below
@@ -9,10 +12,10 @@ reduction_node:
       n_masses: 10
       n_rho: 1
     design_model: modal
-    order: 4                  # reduced order (ignored for design_model full)
-    structure: modal
-    weights_file: ""          # empty: the built-in paper weights of the synthesis code
-    cache_dir: ""             # empty: no cache
+    reduction_config: reduction_modal.yaml   # lpv-reduce config (a bundled name or a path)
+    synthesis_config: synthesis.yaml    # its weights and synthesis options
+    cache_dir: ""             # empty: the default cache ($LPV_REDUCTION_ROS_CACHE or ~/.cache/lpv_reduction_ros)
+    use_cache: true
     controller_file: ""       # set to publish a precomputed controller document instead
     design_model_file: ""
     bounds_file: ""

@@ -1,5 +1,6 @@
 # Plant node: the full benchmark plant (paper Section IV) integrated exactly at sample time Ts.
-# Run: ros2 run lpv_reduction_ros plant_node --ros-args --params-file config/plant.yaml
+# Run here (from the repository): .venv/bin/plant_node --ros-args --params-file config/plant.yaml
+# (with a colcon install and ROS 2 sourced: ros2 run lpv_reduction_ros plant_node --ros-args --params-file ...)
 plant_node:
   ros__parameters:
     model_file: ""            # empty: the built-in benchmark below

@@ -1,5 +1,6 @@
 # Scheduling source: rho(t) for every plant parameter and the reference r(t).
-# Run: ros2 run lpv_reduction_ros scheduling_node --ros-args --params-file config/scheduling.yaml
+# Run here (from the repository): .venv/bin/scheduling_node --ros-args --params-file config/scheduling.yaml
+# (with a colcon install and ROS 2 sourced: ros2 run lpv_reduction_ros scheduling_node --ros-args --params-file ...)
 # Profile kinds: constant (value), steps (initial, times, levels), sine (offset, amplitude,
 # period, phase), ramps (times, levels = knot values), random (lo, hi, rate_limit,
 # knot_interval, seed, initial). A profile outside the parameter range stops the node at start.

@@ -20,7 +20,7 @@ from pathlib import Path
 
 PACKAGE_NAME = "lpv_reduction_ros"
 
-__all__ = ["PACKAGE_NAME", "config_dir", "config_path", "config_search_path", "list_configs"]
+__all__ = ["PACKAGE_NAME", "config_dir", "config_path", "config_search_path", "list_configs", "find_config"]
 
 
 def _candidate_prefixes() -> list[Path]:
@@ -90,3 +90,19 @@ def config_path(name: str) -> Path:
 def list_configs() -> list[str]:
     """Names of the ``*.yaml`` files in :func:`config_dir`, sorted."""
     return sorted(p.name for p in config_dir().glob("*.yaml"))
+
+
+def find_config(name: str, what: str) -> Path:
+    """:func:`config_path` for a config file named by a parameter or a config entry: a missing file
+    raises :class:`~lpv_reduction_ros.core.errors.ConfigError` naming ``what``.
+
+    The one rule by which the reduction node and the tools find the reduction and synthesis configs
+    named in a node parameter file: an absolute path, a relative path with a folder (from the
+    working directory), or a file name in the config directory.
+    """
+    from .core.errors import ConfigError
+
+    try:
+        return config_path(name)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{what}: {exc}") from None

@@ -1,4 +1,4 @@
-"""Shared fixtures. Helpers for child ROS processes live in rosproc.py (import it in tests)."""
+"""Shared fixtures. Helpers for child ROS processes: lpv_reduction_ros.ros_processes (imported as rosproc)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import rosproc  # noqa: E402
+from lpv_reduction_ros import ros_processes as rosproc  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -25,6 +25,9 @@ def _ros_defaults_for_this_process(tmp_path_factory):
     """Keep in-process rclpy (if a test uses it) on localhost and out of ~/.ros/log."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_LOG_DIR", str(tmp_path_factory.mktemp("roslog-session")))
+    # One result cache for the session (never the user's ~/.cache): every entry point, in-process or
+    # a child process, finds the entries another one stored.
+    os.environ["LPV_REDUCTION_ROS_CACHE"] = str(tmp_path_factory.mktemp("result-cache"))
     yield
 
 

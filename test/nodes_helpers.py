@@ -1,6 +1,6 @@
 """Helpers of the node-suite tests: test controllers, and an in-process probe node.
 
-The probe runs in the test process with its own rclpy context (ros2-here.md) on the test's
+The probe runs in the test process with its own rclpy context (docs/ros2-notes.md) on the test's
 ROS_DOMAIN_ID: it publishes controller documents on the latched topic and records the loop
 signals (measurement, control, state) by sample index.
 """

@@ -11,7 +11,7 @@ from lpv_reduction_ros.core.analysis import certified_l2_bound, frozen_hinf_grid
 
 
 def hand_built_model(rho, *, n, n_rho, m, d, k0, k_rho, coupling):
-    """(A, B, C, D) of the chain written force by force, as in the paper (benchmark.md).
+    """(A, B, C, D) of the chain written force by force, as in the paper (docs/benchmark.md).
 
     Stiffness ``k_i = k0 + rho_{(i mod n_rho)} k_rho`` (0-based i, physical rho). ``paper``:
     ``F_{i,j} = d (v_i - v_j) + k_j (x_i - x_j)``; ``symmetric``: the spring between masses

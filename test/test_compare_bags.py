@@ -172,3 +172,24 @@ def test_bad_simulation_trace(tmp_path, capsys):
                                "u": [0.0] * 4, "r": [0.0, 1.0, 1.0, 1.0]}))
     assert main([str(bag), "--reference-sim", str(sim), "--out", str(tmp_path / "cmp")]) == 2
     assert "share no stamp" in capsys.readouterr().err
+
+
+def test_runs_of_different_lengths_are_scored_on_their_common_window(tmp_path):
+    """A longer recording of the same loop gets the metrics of the shorter one (the common window), and the
+    result files are group-readable."""
+    run = synthetic_loop(tau=0.08, gain=1.0)
+    short = {k: v[:200] for k, v in run.items()}
+    bag_long = write_loop_bag(tmp_path / "long", run)
+    bag_short = write_loop_bag(tmp_path / "short", short)
+    out = tmp_path / "cmp"
+    assert main([str(bag_long), str(bag_short), "--labels", "long", "short", "--out", str(out)]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    long_, short_ = doc["runs"]
+    assert long_["n_samples"] == len(run["t"]) and long_["n_samples_in_window"] == short_["n_samples"] == 200
+    expected = step_metrics(short["t"], short["y"], short["r"], short["u"]).to_dict()
+    for key, value in expected.items():
+        assert long_["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        assert short_["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    assert doc["settings"]["metrics_window"] == [pytest.approx(short["t"][0]), pytest.approx(short["t"][-1])]
+    assert out.stat().st_mode & 0o777 == 0o755
+    assert all(f.stat().st_mode & 0o777 == 0o644 for f in out.iterdir())

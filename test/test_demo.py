@@ -40,11 +40,11 @@ def test_quick_demo_writes_complete_report(quick_report):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "[demo] stage benchmark" in proc.stderr and "[demo] stage reductions" in proc.stderr
     for name in ("report.md", "summary.json", "timings.json", "fig3_sigma_open_loop.png", "fig4_sigma_error.png",
-                 "fig5_step.png", "error_sigma_unstructured.png", "error_sigma_modal.png",
+                 "fig5_step.png", "error_sigma_reduced.png", "error_sigma_modal.png",
                  "fig6_closed_loop_sigma.png", "fig7_closed_loop_step.png", "fig8_controller_sigma.png",
                  "bag_overlay_y.png", "bag_comparison/metrics.json", "bag_comparison/y.png", "G.json",
                  "synthesis/metrics.json", "synthesis/README.md",
-                 "reductions/unstructured/result.json", "reductions/modal/reduced_model.json"):
+                 "reductions/reduced/result.json", "reductions/modal/reduced_model.json"):
         f = out / name
         assert f.is_file() and f.stat().st_size > 0, name
     for png in out.glob("*.png"):
@@ -52,15 +52,15 @@ def test_quick_demo_writes_complete_report(quick_report):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["variant"] == "quick"
     rows = {r["system"]: r for r in summary["bound_table"]}
-    assert set(rows) == {"G", "G - G_red", "G - G_red-modal"}
+    assert set(rows) == {"G", "G - G_red", "G - G_red_modal"}
     for r in rows.values():
         # a certified bound of the LPV system can never be below the frozen-parameter lower bound
         assert r["certified_bound"] >= r["frozen_lower_bound"] > 0, r
         assert r["consistent"] is True
-    assert rows["G - G_red"]["paper_table_I"] == 0.3056 and rows["G - G_red-modal"]["paper_table_I"] == 7.6012
-    assert rows["G - G_red"]["order"] == 2 and rows["G - G_red-modal"]["structure"] == "modal"
+    assert rows["G - G_red"]["paper_table_I"] == 0.3056 and rows["G - G_red_modal"]["paper_table_I"] == 7.6012
+    assert rows["G - G_red"]["order"] == 2 and rows["G - G_red_modal"]["structure"] == "modal"
     # the table is generated from the reduction result folders, not typed
-    res = json.loads((out / "reductions/unstructured/result.json").read_text())
+    res = json.loads((out / "reductions/reduced/result.json").read_text())
     assert rows["G - G_red"]["certified_bound"] == res["summary"]["certified_bound"]
     for stage in ("benchmark", "reductions", "figures", "controller synthesis", "ros closed loops"):
         assert summary["stages"][stage]["status"] == "ok", summary["stages"][stage]
@@ -74,6 +74,14 @@ def test_quick_demo_writes_complete_report(quick_report):
     assert f"{rows['G - G_red']['certified_bound']:.6g}" in report
     for stage, st in summary["stages"].items():
         assert f"| {stage} | {st['status']} |" in report
+    # every figure has its caption under it; paths point into the final folder (relative), files are group-readable
+    for fig in summary["figures"]:
+        assert f"]({fig})\n\n*" in report, fig
+    assert summary["synthesis"]["files"]["K"] == "synthesis/controllers/K.json"
+    assert summary["ros_loops"]["loops"]["K"]["bag"] == "bags/K"
+    assert str(out.parent) not in (out / "summary.json").read_text().replace(str(REPO), "")
+    assert out.stat().st_mode & 0o777 == 0o755
+    assert all(f.stat().st_mode & 0o777 == 0o644 for f in out.iterdir() if f.is_file())
 
 
 @pytest.mark.timeout(320)
@@ -117,7 +125,8 @@ def test_quick_demo_controllers_stabilise_full_plant(quick_report):
 def test_quick_demo_ros_loops_match_offline(quick_report):
     proc, out, _ = quick_report
     _ok(proc)
-    from lpv_reduction_ros.core.bags import load_loop_run
+    from lpv_reduction_ros.core.bags import load_loop_run, read_bag
+    from lpv_reduction_ros.core.document import load_system, loads_system
 
     summary = json.loads((out / "summary.json").read_text())
     ros = summary["ros_loops"]
@@ -134,6 +143,11 @@ def test_quick_demo_ros_loops_match_offline(quick_report):
         assert off["max_abs_y_offline"] > 0.5  # the reference step moved the plant
         assert ros["loops"][name]["exit_codes"] == {m: 0 for m in ros["loops"][name]["exit_codes"]}
         assert len(ros["loops"][name]["exit_codes"]) == 5
+        # the reduction node ran on the design's parameter file (config/quick/*.yaml) through the same workflow:
+        # a cache hit, and the controller in the bag is the demo's, matrix for matrix
+        assert ros["loops"][name]["reduction_node_cache_hit"] is True
+        published = read_bag(out / "bags" / name, topics=["/lpv/controller"]).strings["/lpv/controller"][-1]
+        assert loads_system(published).system.equals(load_system(out / "synthesis" / "controllers" / f"{name}.json").system)
     cmp_ = json.loads((out / "bag_comparison" / "metrics.json").read_text())
     assert [r["label"] for r in cmp_["runs"]] == list(CONTROLLERS)
     assert cmp_["runs"] == ros["bag_comparison"]["runs"]
@@ -148,31 +162,28 @@ def test_quick_demo_ros_loops_match_offline(quick_report):
 
 
 @pytest.mark.timeout(320)
-def test_cache_reused_only_with_matching_settings(quick_report):
+def test_second_run_hits_the_cache_of_the_first(quick_report):
+    """The demo after the demo: every reduction and controller from the cache; a tampered entry is recomputed."""
     proc, out, base = quick_report
     assert proc.returncode == 0, proc.stderr[-3000:]
     first = json.loads((out / "summary.json").read_text())
-    assert first["reductions"]["unstructured"]["cached"] is False
-    # tamper with one cached entry's settings hash: it must be recomputed, the other reused
-    h_modal = first["reductions"]["modal"]["settings_sha256"]
-    rj = base / "cache" / h_modal / "result.json"
-    data = json.loads(rj.read_text())
-    data["settings_sha256"] = "0" * 64
-    rj.write_text(json.dumps(data))
+    assert first["reductions"]["reduced"]["cached"] is False
+    # tamper with one cached reduction's key document: it must be recomputed, the other reused
+    key_modal = first["reductions"]["modal"]["cache_key"]
+    kj = base / "cache" / "reduction" / key_modal / "key.json"
+    kj.write_text(kj.read_text().replace('"maxit":4', '"maxit":5'))
     out2 = base / "report2"
     proc2 = _run(["--quick", "--out", str(out2), "--cache-dir", str(base / "cache")], timeout=300)
     assert proc2.returncode == 0, proc2.stderr[-3000:]
     second = json.loads((out2 / "summary.json").read_text())
-    # controllers: reused on an exact key match (K on the same G, K_red on the reused reduction)
     ctrl2 = second["synthesis"]["controllers"]
     assert ctrl2["K"]["cached"] is True and ctrl2["K_red"]["cached"] is True
     assert ctrl2["K"]["gamma_opt"] == first["synthesis"]["controllers"]["K"]["gamma_opt"]
-    assert (out2 / "synthesis/controllers/K.json").is_file()
-    assert second["reductions"]["unstructured"]["cached"] is True
+    assert second["reductions"]["reduced"]["cached"] is True
     assert second["reductions"]["modal"]["cached"] is False
-    assert (second["reductions"]["unstructured"]["summary"]["certified_bound"]
-            == first["reductions"]["unstructured"]["summary"]["certified_bound"])
-    # an existing --out is refused without --overwrite, with a one-line error
+    assert (second["reductions"]["reduced"]["summary"]["certified_bound"]
+            == first["reductions"]["reduced"]["summary"]["certified_bound"])
+    # an existing --out is refused without --overwrite (the default folder alike), with a one-line error
     proc3 = _run(["--quick", "--out", str(out2), "--cache-dir", str(base / "cache")], timeout=60)
     assert proc3.returncode == 2
     assert proc3.stderr.strip().count("\n") == 0 and "already exists" in proc3.stderr
@@ -188,42 +199,6 @@ def test_bad_option_exits_nonzero_with_one_line(args, needle, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-@pytest.mark.timeout(60)
-def test_controller_cache_key_is_exact(quick_report, tmp_path):
-    """Same design model text + settings: cache hit; any change of either: recomputed (a new key)."""
-    proc, out, base = quick_report
-    _ok(proc)
-    from lpv_reduction_ros.core.control_design import weights_from_config
-    from lpv_reduction_ros.tools.demo import DEFAULT_CONFIG, controller_cache_key, load_demo_config, obtain_controller
-
-    settings = load_demo_config(DEFAULT_CONFIG, variant="quick").synthesis
-    text = (out / "reductions/unstructured/reduced_model.json").read_text()
-    canon, key = controller_cache_key(text, settings)
-    assert (base / "cache" / "controllers" / key / "key.json").read_text() == canon
-    doc, info, cached, certificate = obtain_controller("K_red", text, design_model="reduced", settings=settings,
-                                                       cache_dir=base / "cache")
-    assert cached is True and doc.provenance["cache_key"] == key
-    # the synthesis's certificate is stored with the controller and still proves its bound
-    from lpv_reduction_ros.core.analysis import bound_from_certificate
-    from lpv_reduction_ros.core.control_design import mixed_sensitivity_plant
-    from lpv_reduction_ros.core.document import loads_system
-    from lpv_reduction_ros.core.lft import lower_lft
-    CL = lower_lft(mixed_sensitivity_plant(loads_system(text).system, settings.weights), doc.system, n_meas=1, n_ctrl=1)
-    assert bound_from_certificate(CL, certificate).gamma == pytest.approx(info["certified_bound"]["gamma"], rel=1e-5)
-    assert info["gamma_opt"] == json.loads((out / "summary.json").read_text())["synthesis"]["controllers"]["K_red"]["gamma_opt"]
-    # a different document text or different weights give a different key
-    assert controller_cache_key(text + " ", settings)[1] != key
-    other = type(settings)(source=settings.source, weights=weights_from_config({"W_S": {"gain": 2.0}, "W_KS": {"gain": 0.1}}),
-                           synthesis=settings.synthesis, evaluation=settings.evaluation)
-    assert controller_cache_key(text, other)[1] != key
-    # a damaged entry is never reused: synthesised again (the quick model takes well under a second)
-    (base / "cache" / "controllers" / key / "key.json").write_text(canon.replace("reduced", "REDUCED", 1))
-    doc2, _, cached2, _ = obtain_controller("K_red", text, design_model="reduced", settings=settings,
-                                            cache_dir=base / "cache")
-    assert cached2 is False
-    assert (base / "cache" / "controllers" / key / "key.json").read_text() == canon
-
-
 @pytest.mark.timeout(200)
 def test_failing_ros_stage_is_reported_and_exit_stays_zero(quick_report, tmp_path):
     """A later stage that fails (here: a plant parameter file the plant node rejects) is reported with
@@ -235,11 +210,9 @@ def test_failing_ros_stage_is_reported_and_exit_stays_zero(quick_report, tmp_pat
     plant = yaml.safe_load((REPO / "config/plant.yaml").read_text())
     plant["plant_node"]["ros__parameters"]["mode"] = "no_such_mode"
     (tmp_path / "plant_bad.yaml").write_text(yaml.safe_dump(plant))
-    quick["synthesis"]["config"] = str(REPO / "config/synthesis.yaml")
+    quick["designs"] = {k: str(REPO / "config" / v) for k, v in quick["designs"].items()}
     quick["ros_loops"] = {**quick["ros_loops"], "plant": str(tmp_path / "plant_bad.yaml"),
-                          "scheduling": str(REPO / "config/scheduling.yaml"),
-                          "controllers": {c: str(REPO / "config" / f) for c, f in
-                                          (("K", "full.yaml"), ("K_red", "reduced.yaml"), ("K_red_modal", "modal.yaml"))}}
+                          "scheduling": str(REPO / "config/scheduling.yaml")}
     (tmp_path / "demo.yaml").write_text(yaml.safe_dump({"quick": quick}))
     out = tmp_path / "report"
     p = _run(["--quick", "--config", str(tmp_path / "demo.yaml"), "--out", str(out), "--cache-dir", str(base / "cache")],
@@ -250,32 +223,31 @@ def test_failing_ros_stage_is_reported_and_exit_stays_zero(quick_report, tmp_pat
     assert st["status"] == "failed" and "plant_node" in st["reason"], st
     assert summary["stages"]["controller synthesis"]["status"] == "ok"
     assert summary["ros_loops"] is None
-    assert f"| ros closed loops | failed |" in (out / "report.md").read_text()
+    assert "| ros closed loops | failed |" in (out / "report.md").read_text()
 
 
 def test_report_with_a_failed_controller_names_it():
     """A controller that could not be designed appears with its reason; the others' rows stay."""
-    from lpv_reduction_ros.tools.demo import _synthesis_md
+    from types import SimpleNamespace
 
-    syn = {"rows": {"K": {"cached": True, "rise_time_mean": 3.2, "stable_on_grid": True}}, "comparison": {},
-           "failures": {"K_red": "SolverError: step 1 inaccurate"},
-           "timings": {"K": {"synthesis_or_cache": 0.1, "evaluation": 2.0},
-                       "K_red": {"synthesis_or_cache": 3.0, "evaluation": 0.0}}}
-    text = "\n".join(_synthesis_md(syn))
+    from lpv_reduction_ros.tools.demo.report import synthesis_md
+
+    syn = SimpleNamespace(rows={"K": {"cached": True, "rise_time_mean": 3.2, "stable_on_grid": True}}, comparison={},
+                          failures={"K_red": "SolverError: step 1 inaccurate"},
+                          timings={"K": {"synthesis_or_cache": 0.1, "evaluation": 2.0},
+                                   "K_red": {"synthesis_or_cache": 3.0, "evaluation": 0.0}})
+    text = "\n".join(synthesis_md(syn))
     assert "**K_red could not be designed**: SolverError: step 1 inaccurate" in text
     assert "| rise_time_mean | 3.2 |" in text and "| stable_on_grid | yes |" in text
     assert "K vs K_red: not available" in text and "K_red 3.0 s design (failed)" in text
 
 
-def test_cached_synthesis_failure_is_reused_only_with_the_same_key_and_code(tmp_path):
-    from lpv_reduction_ros.tools import demo
+def test_cached_synthesis_failure_is_reused_only_with_the_same_key(tmp_path):
+    from lpv_reduction_ros.core.cache import ResultCache, cache_key
 
-    entry = tmp_path / "entry"
-    entry.mkdir()
-    (entry / "key.json").write_text("KEY")
-    (entry / "failure.json").write_text(json.dumps({"error": "SolverError: step 2 failed",
-                                                    "synthesis_code_sha256": demo._synthesis_code_hash()}))
-    assert demo._cached_failure(entry, "KEY") == "SolverError: step 2 failed"
-    assert demo._cached_failure(entry, "OTHER KEY") is None
-    (entry / "failure.json").write_text(json.dumps({"error": "x", "synthesis_code_sha256": "0" * 64}))
-    assert demo._cached_failure(entry, "KEY") is None  # the synthesis code changed: try again
+    cache = ResultCache(tmp_path)
+    key = cache_key("controller", revision={"synthesis": 1}, inputs={"design_model_sha256": "0" * 64}, settings={})
+    cache.store_failure(key, "SolverError: step 2 failed")
+    assert cache.failure(key) == "SolverError: step 2 failed" and cache.load(key) is None
+    other = cache_key("controller", revision={"synthesis": 2}, inputs={"design_model_sha256": "0" * 64}, settings={})
+    assert cache.failure(other) is None  # the synthesis revision changed: try again

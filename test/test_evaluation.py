@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from lpv_reduction_ros.core import load_system, mass_spring_damper
-from lpv_reduction_ros.core.control_design import (EvaluationOptions, evaluate_controller, mixed_sensitivity_plant,
+from lpv_reduction_ros.core.control_design import (EvaluationSettings, evaluate_controller, mixed_sensitivity_plant,
                                                    synthesise_lpv, weights_from_config)
 from lpv_reduction_ros.core.control_design.evaluation import closed_loop_tracking
 from lpv_reduction_ros.core.errors import ConfigError, UnstableSystemError
@@ -19,7 +19,7 @@ from lpv_reduction_ros.tools import synthesise
 WEIGHTS = {"W_S": {"num": [0.5, 0.3], "den": [1.0, 3e-4]}, "W_KS": {"gain": 0.1}}
 SSE_TOL = 1e-3
 
-FAST = EvaluationOptions(stability_points=41, omega=tuple(np.logspace(-2, 1, 40).tolist()), t_final=30.0, dt=0.1,
+FAST = EvaluationSettings(stability_points=41, omega=tuple(np.logspace(-2, 1, 40).tolist()), t_final=30.0, dt=0.1,
                          sample_time=0.05,
                          profiles=(("sine", ProfileSpec(kind="sine", amplitude=1.0, period=10.0)),
                                    ("random", ProfileSpec(kind="random", rate_limit=0.5, knot_interval=0.5, seed=3))))
@@ -35,7 +35,7 @@ def setup():
 
 def test_full_order_controller_stabilises_and_tracks(setup):
     G, W, res = setup
-    ev = evaluate_controller(G, res.controller, weights=W, options=FAST)
+    ev = evaluate_controller(G, res.controller, weights=W, settings=FAST)
     assert ev.stable and ev.max_real_part < 0.0
     assert ev.steady_state_error_max < SSE_TOL
     # the true closed loop here is the design closed loop: same certified bound (two SDP solves)
@@ -53,15 +53,15 @@ def test_full_order_controller_stabilises_and_tracks(setup):
 
 def test_synthesis_certificate_is_reused_only_where_it_verifies(setup):
     G, W, res = setup
-    no_sims = EvaluationOptions(stability_points=11, omega=(0.1, 1.0), t_final=5.0, dt=0.1, sample_time=0.05,
+    no_sims = EvaluationSettings(stability_points=11, omega=(0.1, 1.0), t_final=5.0, dt=0.1, sample_time=0.05,
                                 profiles=())
-    ev = evaluate_controller(G, res.controller, weights=W, options=no_sims, certificate=res.bound.certificate)
+    ev = evaluate_controller(G, res.controller, weights=W, settings=no_sims, certificate=res.bound.certificate)
     assert ev.bound.solver.solver == "numpy (given certificate)"
     # verified in the coordinates the certificate balances, the bisection may end a little lower
     assert ev.bound.gamma == pytest.approx(res.bound.gamma, rel=1e-5)
     # a certificate of another loop (other plant) does not verify: the SDP is solved instead
     G2 = mass_spring_damper(n_masses=3, k0=2.0)
-    ev2 = evaluate_controller(G2, res.controller, weights=W, options=no_sims, certificate=res.bound.certificate)
+    ev2 = evaluate_controller(G2, res.controller, weights=W, settings=no_sims, certificate=res.bound.certificate)
     assert ev2.bound.solver.solver != "numpy (given certificate)"
 
 
@@ -80,14 +80,14 @@ def test_destabilising_controller_is_reported(setup):
     G, W, _ = setup
     K = LFTSystem.from_lti(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[-50.0]])  # positive feedback
     with pytest.raises(UnstableSystemError, match="unstable"):
-        evaluate_controller(G, K, weights=W, options=FAST)
+        evaluate_controller(G, K, weights=W, settings=FAST)
 
 
 def _write_config(tmp_path, **over):
     G = mass_spring_damper(n_masses=3)
     from lpv_reduction_ros.core import save_system
     save_system(tmp_path / "red.json", G, kind="reduced_model")  # stand-in design model given by path
-    cfg = {"plant": {"n_masses": 3}, "weights": WEIGHTS, "synthesis": {"backoff": 1.05},
+    cfg = {"plant": {"benchmark": {"n_masses": 3}}, "weights": WEIGHTS, "synthesis": {"backoff": 1.05},
            "controllers": {"K": {"design_model": "full"}, "K_red": {"design_model": {"file": "red.json"}}},
            "evaluation": {"stability_points": 21, "t_final": 20.0, "dt": 0.1, "sample_time": 0.05,
                           "omega": [0.01, 10.0, 30],
@@ -104,7 +104,7 @@ def test_cli_writes_complete_results_folder(tmp_path):
     out = tmp_path / "res"
     assert synthesise.main([str(path), "--out", str(out)]) == 0
     for name in ("metrics.json", "metrics.csv", "README.md", "controllers/K.json", "controllers/K_red.json",
-                 "figures/fig3_open_loop_sigma.png", "figures/fig7_closed_loop_step.png", "figures/fig8_controller_sigma.png"):
+                 "figures/fig3_sigma_open_loop.png", "figures/fig7_closed_loop_step.png", "figures/fig8_controller_sigma.png"):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
     K = load_system(out / "controllers" / "K.json")

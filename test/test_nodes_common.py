@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 
-from lpv_reduction_ros.nodes.common import JointStateWriter, read_joint_field
+from lpv_reduction_ros.nodes.common import JointStateWriter, LockstepBuffer, read_joint_field
 
 
 def test_valid_message_gives_an_independent_float64_copy():
@@ -60,3 +60,13 @@ def test_teardown_watchdog_exits_with_the_decided_code_when_teardown_hangs():
     assert p.returncode == 3
     assert "not reached" not in p.stdout
     assert p.stderr.strip() == "demo_node: ROS teardown did not finish within 0.3 s; exiting with code 3 without it"
+
+
+def test_lockstep_buffer_keeps_the_samples_needed_soonest():
+    """One overflow rule for the plant and the controller: when full, the farthest sample ahead is dropped."""
+    buf = LockstepBuffer(capacity=3)
+    assert all(buf.put(k, k * 10) for k in (5, 7, 6))
+    assert buf.put(9, 90) is False and sorted(buf) == [5, 6, 7]  # the new one is the farthest: dropped
+    assert buf.put(4, 40) is True and sorted(buf) == [4, 5, 6]   # a nearer one replaces the farthest
+    assert buf.put(5, 51) is True and buf[5] == 51 and len(buf) == 3  # an update never drops
+    assert buf.dropped == 2

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-import rosproc
+from lpv_reduction_ros import ros_processes as rosproc
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
 from nodes_helpers import REPO, Probe, assert_matches, controller_text, loop_reference, test_controllers
 

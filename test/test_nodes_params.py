@@ -6,7 +6,7 @@ import signal
 
 import pytest
 
-import rosproc
+from lpv_reduction_ros import ros_processes as rosproc
 from nodes_helpers import CONFIG, node_module
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]

@@ -1,122 +1,128 @@
-"""Reduction node: precomputed documents, the settings-exact cache, latched publication."""
+"""Reduction node: precomputed documents, the design workflow with the shared cache, latched publication.
+
+The node reads the same reduction and synthesis configs as the tools; its controller is the one
+lpv-synthesise (and lpv-demo, test_demo.py) design for the same settings, matrix for matrix.
+"""
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+import os
+import subprocess
+import sys
 
 import pytest
+import yaml
 
-import rosproc
+from lpv_reduction_ros import ros_processes as rosproc
 from lpv_reduction_ros.core.benchmark import MassSpringDamperSpec, mass_spring_damper
-from lpv_reduction_ros.core.document import dumps_system, loads_system
+from lpv_reduction_ros.core.cache import ResultCache
+from lpv_reduction_ros.core.control_design import load_synthesis_settings
+from lpv_reduction_ros.core.document import dumps_system, load_system, loads_system
 from lpv_reduction_ros.core.errors import ConfigError
-from lpv_reduction_ros.nodes.common import PlantSource
-from lpv_reduction_ros.nodes.reduction_node import (DesignResult, ReductionConfig, cache_load, cache_store,
-                                                   canonical_settings, load_precomputed, settings_digest)
-from nodes_helpers import CONFIG, controller_text, node_module, pid_controller, receive_latched
+from lpv_reduction_ros.core.reduction import load_reduction_config
+from lpv_reduction_ros.core.sources import model_source
+from lpv_reduction_ros.core.workflow import DesignWorkflow
+from lpv_reduction_ros.nodes.reduction_node import Publication, ReductionNodeConfig, load_precomputed
+from nodes_helpers import CONFIG, REPO, controller_text, node_module, pid_controller, receive_latched
 
 TOPICS = ["/lpv/controller", "/lpv/design_model", "/lpv/bounds"]
 
 
-def _cfg(**kw) -> ReductionConfig:
-    base = ReductionConfig(plant=PlantSource(model_file="", benchmark=MassSpringDamperSpec()), design_model="reduced",
-                           order=4, structure="unstructured", weights_file="", cache_dir="", controller_file="",
-                           design_model_file="", bounds_file="")
-    return replace(base, **kw)
+def _cfg(**kw) -> ReductionNodeConfig:
+    base = dict(plant=model_source(benchmark=MassSpringDamperSpec()), design_model="reduced",
+                reduction_config="reduction_affine.yaml", synthesis_config="synthesis.yaml", cache_dir="", use_cache=True,
+                controller_file="", design_model_file="", bounds_file="")
+    return ReductionNodeConfig(**{**base, **kw})
 
 
 @pytest.fixture(scope="module")
-def result() -> DesignResult:
+def publication() -> Publication:
     G = mass_spring_damper()
     K = pid_controller(G.parameters[0], kp=1.0, ki=0.6, kd=2.0, tau=0.05, kp_rho=0.3)
-    return DesignResult(controller=loads_system(controller_text(K, "reduced")),
-                        design_model=loads_system(dumps_system(G, kind="reduced_model")),
-                        bounds={"gamma_design": 1.25, "gamma_error": 0.03})
+    return Publication(controller=loads_system(controller_text(K, "reduced")),
+                       design_model=loads_system(dumps_system(G, kind="reduced_model")),
+                       bounds={"gamma_design": 1.25, "gamma_error": 0.03})
 
 
-def test_canonical_settings_are_exact_and_content_based(tmp_path):
-    a = canonical_settings(_cfg())
-    assert a == canonical_settings(_cfg())
-    assert json.loads(a)["plant"]["benchmark"]["n_masses"] == 10
-    assert a != canonical_settings(_cfg(order=5))
-    assert a != canonical_settings(_cfg(plant=PlantSource("", MassSpringDamperSpec(damping=0.7500001))))
-    w1, w2 = tmp_path / "w1.yaml", tmp_path / "sub" / "w1.yaml"
-    w2.parent.mkdir()
-    w1.write_text("S: 1\n")
-    w2.write_text("S: 1\n")
-    # The same weights content in another folder gives the same settings; other content does not.
-    assert canonical_settings(_cfg(weights_file=str(w1))) == canonical_settings(_cfg(weights_file=str(w2)))
-    w2.write_text("S: 2\n")
-    assert canonical_settings(_cfg(weights_file=str(w1))) != canonical_settings(_cfg(weights_file=str(w2)))
-    # For the full model, order and structure do not matter.
-    assert canonical_settings(_cfg(design_model="full", order=3)) == canonical_settings(_cfg(design_model="full"))
-    with pytest.raises(ConfigError, match="weights_file"):
-        canonical_settings(_cfg(weights_file=str(tmp_path / "missing.yaml")))
-
-
-def test_cache_reuses_only_exactly_matching_settings(tmp_path, result):
-    settings = canonical_settings(_cfg())
-    assert cache_load(tmp_path, settings) is None
-    folder = cache_store(tmp_path, settings, result)
-    assert folder.name == settings_digest(settings)
-    assert (folder / "settings.sha256").read_text().strip() == settings_digest(settings)
-    hit = cache_load(tmp_path, settings)
-    assert hit is not None
-    assert hit.controller.system.equals(result.controller.system)
-    assert hit.bounds == result.bounds
-    assert cache_load(tmp_path, canonical_settings(_cfg(order=5))) is None
-    # A stored settings text that differs (e.g. edited by hand) is not a match.
-    (folder / "settings.json").write_text(settings.replace('"order":4', '"order":4 '))
-    assert cache_load(tmp_path, settings) is None
-
-
-def test_precomputed_controller_must_match_the_design_model(tmp_path, result):
+def test_precomputed_controller_must_match_the_design_model(tmp_path, publication):
     path = tmp_path / "K.json"
-    path.write_text(result.controller.dumps())
+    path.write_text(publication.controller.dumps())
     assert load_precomputed(_cfg(controller_file=str(path))).controller.kind == "controller"
     with pytest.raises(ConfigError, match="designed on the 'reduced' model"):
         load_precomputed(_cfg(controller_file=str(path), design_model="modal"))
     model = tmp_path / "G.json"
-    model.write_text(result.design_model.dumps())
+    model.write_text(publication.design_model.dumps())
     with pytest.raises(Exception, match="kind is 'reduced_model'"):
         load_precomputed(_cfg(controller_file=str(model)))
 
 
-@pytest.mark.ros
-@pytest.mark.timeout(60)
-def test_node_publishes_cached_result_latched(tmp_path, result, ros_domain_id, start_node):
-    """A matching cache entry is published without computing; late subscribers get all three."""
-    cache = tmp_path / "cache"
-    cache_store(cache, canonical_settings(_cfg()), result)
-    node = start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file",
-                                             str(CONFIG / "reduced.yaml"), "-p", f"cache_dir:={cache}"))
-    rosproc.wait_for_output(node, "published controller", timeout=30)
-    assert "cache hit" in node.output()
-    got = receive_latched(ros_domain_id, TOPICS)
-    assert loads_system(got["/lpv/controller"]).system.equals(result.controller.system)
-    assert loads_system(got["/lpv/design_model"]).kind == "reduced_model"
-    bounds = json.loads(got["/lpv/bounds"])
-    assert bounds == {"design_model": "reduced", **result.bounds}
-    assert node.stop() == 0
+def _node(start_node, params: str, *extra: str):
+    return start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file", params, *extra))
 
 
 @pytest.mark.ros
-@pytest.mark.timeout(180)
-def test_node_computes_reduction_and_controller_through_the_core(tmp_path, ros_domain_id, start_node):
-    """No cache, no file: the node reduces a small benchmark and synthesises the controller."""
-    cache = tmp_path / "cache"
-    node = start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file",
-                                             str(CONFIG / "reduced.yaml"), "-p", "benchmark.n_masses:=2", "-p", "order:=2",
-                                             "-p", f"cache_dir:={cache}"))
-    rosproc.wait_for_output(node, "published controller", timeout=150)
+@pytest.mark.timeout(120)
+def test_node_publishes_a_cached_design_latched(tmp_path, ros_domain_id, start_node):
+    """The quick design stored by the workflow is published without computing; late subscribers get all three."""
+    cache = ResultCache(tmp_path / "cache")
+    red = load_reduction_config(CONFIG / "quick" / "reduction_affine.yaml")
+    with DesignWorkflow(cache=cache) as wf:
+        design = wf.design(red.model, reduction=red, synthesis=load_synthesis_settings(CONFIG / "synthesis.yaml"))
+    node = _node(start_node, str(CONFIG / "quick" / "reduced.yaml"), "-p", f"cache_dir:={cache.root}")
+    rosproc.wait_for_output(node, "published controller", timeout=60)
+    assert node.output().count("cache hit") == 2 and "from cache" in node.output()
     got = receive_latched(ros_domain_id, TOPICS)
     K = loads_system(got["/lpv/controller"])
-    model = loads_system(got["/lpv/design_model"])
-    assert K.kind == "controller" and K.system.parameter_names == ("rho_1",)
-    assert model.kind == "reduced_model" and model.system.nx == 2
-    bounds = json.loads(got["/lpv/bounds"])
-    assert bounds["reduction"]["certified_bound"] >= bounds["reduction"]["frozen_lower_bound"] > 0
+    assert K.system.equals(design.controller.system) and K.provenance["design_model"] == "reduced"
+    assert loads_system(got["/lpv/design_model"]).system.equals(design.reduction.document.system)
+    assert json.loads(got["/lpv/bounds"]) == {"design_model": "reduced", **design.bounds()}
     assert node.stop() == 0
-    # the result was cached under its exact settings
-    assert any(cache.iterdir())
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(120)
+def test_node_rejects_inconsistent_settings_at_start(tmp_path, start_node):
+    other = tmp_path / "red.yaml"
+    other.write_text(yaml.safe_dump({"model": {"benchmark": {"n_masses": 3}}, "reduction": {"order": 2}}))
+    for extra, needle in ((["-p", "reduction_config:=no_such_file.yaml"], "parameter reduction_config"),
+                          (["-p", "design_model:=full"], "not used with design_model 'full'"),
+                          (["-p", "synthesis_config:=/nonexistent.yaml"], "parameter synthesis_config")):
+        node = _node(start_node, str(CONFIG / "quick" / "reduced.yaml"), *extra)
+        assert node.wait(timeout=60) == 2, node.output()
+        assert needle in node.output(), node.output()
+    node = _node(start_node, str(CONFIG / "quick" / "reduced.yaml"), "-p", f"reduction_config:={other}",
+                 "-p", f"cache_dir:={tmp_path / 'cache'}")
+    assert node.wait(timeout=60) == 1 and "not the plant" in node.output(), node.output()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_shipped_parameter_files_give_the_controllers_of_lpv_synthesise(tmp_path, ros_domain_id, start_node):
+    """reduction_node with config/reduced.yaml and config/modal.yaml (the paper's settings, empty cache),
+    then lpv-synthesise on the same reduction and synthesis configs: a cache hit, the same matrices."""
+    cache = tmp_path / "cache"
+    published = {}
+    for name in ("reduced", "modal"):
+        node = _node(start_node, str(CONFIG / f"{name}.yaml"), "-p", f"cache_dir:={cache}")
+        rosproc.wait_for_output(node, "published controller", timeout=800)
+        assert "from computation" in node.output()
+        published[name] = loads_system(receive_latched(ros_domain_id, ["/lpv/controller"])["/lpv/controller"]).system
+        assert node.stop() == 0
+    syn = yaml.safe_load((CONFIG / "synthesis.yaml").read_text())
+    syn["controllers"] = {"K_red": {"design_model": {"reduction": str(CONFIG / "reduction_affine.yaml")}},
+                          "K_red_modal": {"design_model": {"reduction": str(CONFIG / "reduction_modal.yaml")}}}
+    # a cheap evaluation: it does not enter the controllers
+    syn["evaluation"] = {"stability_points": 11, "t_final": 10.0, "dt": 0.1, "sample_time": 0.05, "omega": [0.1, 1.0, 5],
+                         "profiles": {}}
+    (tmp_path / "syn.yaml").write_text(yaml.safe_dump(syn))
+    proc = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.synthesise", str(tmp_path / "syn.yaml"), "--out",
+                           str(tmp_path / "out"), "--cache-dir", str(cache)], capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ), cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stderr.count("cache hit") == 4, proc.stderr[-3000:]  # two reductions, two controllers
+    for name, cname in (("reduced", "K_red"), ("modal", "K_red_modal")):
+        assert load_system(tmp_path / "out" / "controllers" / f"{cname}.json").system.equals(published[name]), cname
+    rows = json.loads((tmp_path / "out" / "metrics.json").read_text())["controllers"]
+    assert rows["K_red"]["cached"] is True and rows["K_red_modal"]["cached"] is True

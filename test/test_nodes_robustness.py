@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-import rosproc
+from lpv_reduction_ros import ros_processes as rosproc
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
 from lpv_reduction_ros.core.lft import LFTSystem, Parameter
 from nodes_helpers import (CONFIG, Probe, assert_matches, controller_text, loop_reference, node_module,

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-import rosproc
+from lpv_reduction_ros import ros_processes as rosproc
 from lpv_reduction_ros.core.bags import load_loop_run, read_bag
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]

@@ -293,22 +293,6 @@ def test_hybrid_method_gives_a_verified_improvement():
     assert res.synthesis.n_sdp >= 2
 
 
-def test_pipeline_designs_controllers_on_each_design_model():
-    from lpv_reduction_ros.core.pipeline import design_controller
-
-    G = mass_spring_damper(n_masses=2)
-    for dm in ("full", "reduced", "modal"):
-        out = design_controller(G, design_model=dm, order=2 if dm != "full" else 0)
-        K = out.controller.system
-        assert out.controller.kind == "controller" and K.parameter_names == G.parameter_names
-        assert out.bounds["synthesis"]["certified_bound_on_design_model"] > 0
-        if dm != "full":
-            assert out.design_model.kind == "reduced_model" and out.design_model.system.nx == 2
-            assert out.bounds["reduction"]["certified_bound"] >= out.bounds["reduction"]["frozen_lower_bound"]
-    with pytest.raises(ConfigError, match="design_model"):
-        design_controller(G, design_model="tiny")
-
-
 def test_structured_gramians_are_verified_in_numpy():
     from lpv_reduction_ros.core.errors import VerificationError
     from lpv_reduction_ros.core.reduction.balanced import _check_gramian, structured_gramians

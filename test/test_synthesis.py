@@ -187,20 +187,20 @@ def test_remove_feedthrough_closes_the_loop_exactly():
 
 # ------------------------------------------------------------------ construction details
 def test_completion_has_the_required_blocks():
-    from lpv_reduction_ros.core.control_design.lpv_synthesis import _completion
+    from lpv_reduction_ros.core.control_design.synthesis_steps import completion
 
     rng = np.random.default_rng(3)
     M = rng.standard_normal((4, 4))
     R = M @ M.T + 0.5 * np.eye(4)
     S = np.linalg.inv(R) + 0.3 * np.eye(4) + 0.1 * (lambda N: N @ N.T)(rng.standard_normal((4, 4)))
-    X = _completion(R, S)
+    X = completion(R, S)
     assert np.allclose(X, X.T) and np.linalg.eigvalsh(X)[0] > 0
     assert np.allclose(X[:4, :4], S, atol=1e-12)
     assert np.allclose(np.linalg.inv(X)[:4, :4], R, rtol=1e-9, atol=1e-9)
 
 
 def test_balanced_plant_is_the_same_system(weights):
-    from lpv_reduction_ros.core.control_design.lpv_synthesis import _balanced_plant, _balancing
+    from lpv_reduction_ros.core.control_design.synthesis_steps import balanced_plant, balancing
 
     rng = np.random.default_rng(5)
     P = mixed_sensitivity_plant(mass_spring_damper(n_masses=3), weights).merged()
@@ -209,11 +209,11 @@ def test_balanced_plant_is_the_same_system(weights):
         return scale * (M @ M.T + 0.1 * np.eye(n))
     R, S = spd(P.nx, 1e-2), spd(P.nx, 1e3)
     L, J = spd(P.nw, 10.0), spd(P.nw, 0.1)
-    T, Ti = _balancing(R, S)
+    T, Ti = balancing(R, S)
     assert np.allclose(T @ Ti, np.eye(P.nx), atol=1e-9)
     Rb, Sb = T @ R @ T.T, Ti.T @ S @ Ti
     assert np.allclose(Rb, Sb, rtol=1e-8, atol=1e-10) and np.allclose(Rb, np.diag(np.diag(Rb)), atol=1e-8 * Rb.max())
-    Pb = _balanced_plant(P, R, S, L, J)
+    Pb = balanced_plant(P, R, S, L, J)
     for rho in (-1.0, 0.3, 1.0):
         A, B, C, D = P.frozen_matrices([rho])
         Ab, Bb, Cb, Db = Pb.frozen_matrices([rho])

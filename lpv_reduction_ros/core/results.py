@@ -19,13 +19,15 @@ def atomic_result_folder(path: str | os.PathLike, *, overwrite: bool = False):
 
     On any exception the temporary folder is removed and ``path`` is left as it was. An existing
     ``path`` is refused unless ``overwrite``; then it is replaced only after the new folder is
-    complete.
+    complete. The folder is 0755 and the files written with
+    :func:`~lpv_reduction_ros.core.document.atomic_write_text` 0644, like the figures.
     """
     path = Path(path)
     if path.exists() and not overwrite:
         raise ConfigError(f"output folder {path} already exists (choose another, or allow overwriting)")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; a result folder is meant to be read by others
     try:
         yield tmp
     except BaseException:

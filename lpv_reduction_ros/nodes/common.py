@@ -14,7 +14,6 @@ import sys
 import threading
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -25,10 +24,10 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from ..core.benchmark import COUPLINGS, MassSpringDamperSpec, mass_spring_damper
-from ..core.document import load_system
+from ..core.benchmark import COUPLINGS, MassSpringDamperSpec
 from ..core.errors import LPVError
 from ..core.lft import LFTSystem
+from ..core.sources import ModelSource, model_source
 
 __all__ = [
     "TOPIC_CONTROLLER", "TOPIC_DESIGN_MODEL", "TOPIC_BOUNDS", "TOPIC_SCHEDULING", "TOPIC_REFERENCE",
@@ -36,7 +35,7 @@ __all__ = [
     "LATCHED_QOS", "LOOP_QOS", "CLOCK_QOS", "MODES",
     "stamp_from_ns", "ns_from_stamp", "joint_state", "float_array",
     "read_joint_field", "read_loop_sample", "JointStateWriter", "declare", "declare_float_array", "warn_unknown_parameters", "run_node",
-    "NodeConfigError", "PlantSource", "declare_plant_source", "load_plant",
+    "NodeConfigError", "declare_plant_source", "load_plant", "LockstepBuffer", "LOCKSTEP_BUFFER",
 ]
 
 TOPIC_CONTROLLER = "/lpv/controller"
@@ -77,7 +76,7 @@ def ns_from_stamp(stamp: Time) -> int:
 
 
 def float_array(values: np.ndarray) -> array.array:
-    """``array.array('d')`` of a float64 vector (fast path for message fields, ros2-here.md)."""
+    """``array.array('d')`` of a float64 vector (about 8x faster to assign than an ndarray; docs/ros2-notes.md)."""
     return array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes())
 
 
@@ -162,6 +161,36 @@ def read_loop_sample(node: Node, msg: JointState, field: str, names: Sequence[st
                                   f"{ts_ns} ns (is sample_time the same on every node?)")
         return None
     return stamp // ts_ns, values
+
+
+#: Early lockstep samples a node keeps (per signal) before the sample they belong to starts.
+LOCKSTEP_BUFFER = 64
+
+
+class LockstepBuffer(dict):
+    """Early samples of one lockstep signal, by sample index ``k``; the one overflow rule of the nodes.
+
+    The samples needed soonest are kept: when the buffer is full, the one farthest ahead (largest
+    ``k``, possibly the new one) is dropped and counted in :attr:`dropped`. Dropping the nearest one
+    instead would lose the sample the loop waits for next; a far one is needed last and is sent
+    again by the lockstep protocol (the plant re-sends a pending request) by the time it matters.
+    """
+
+    def __init__(self, capacity: int = LOCKSTEP_BUFFER) -> None:
+        super().__init__()
+        self.capacity = int(capacity)
+        self.dropped = 0
+
+    def put(self, k: int, values) -> bool:
+        """Keep ``values`` of sample ``k``; False when it was the one dropped."""
+        if k not in self and len(self) >= self.capacity:
+            farthest = max(self)
+            self.dropped += 1
+            if k >= farthest:
+                return False
+            del self[farthest]
+        self[k] = values
+        return True
 
 
 def declare(node: Node, name: str, default, description: str, *, min_value: float | int | None = None,
@@ -277,6 +306,9 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
     - SIGINT and SIGTERM return 0 after the node's ``on_exit`` (summary) and destruction.
     - A node that finishes on its own (e.g. the plant after ``n_steps``) completes its ``done``
       future (attribute, :class:`rclpy.task.Future`) and the function returns ``node.exit_code``.
+    - ``node.on_exit()`` (optional) runs after the executor stopped, unguarded (the recorder closes
+      its bag there); a non-zero int it returns becomes the exit code. Every node, the recorder
+      included, runs through this one function.
 
     Signals: rclpy's own handlers are disabled and plain Python handlers only set a flag that the
     loop polls between ``spin_once`` calls. Measured here (rclpy 7.1.6): with rclpy's handlers, a
@@ -285,8 +317,8 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
     callback is ever interrupted half-way. ``spin_once(timeout)`` in a loop rather than ``spin()``:
     ``EventsExecutor.spin()`` ran no timers and did not return on SIGINT.
 
-    The events executor is used for its speed (ros2-here.md: about twice the lockstep rate of the
-    single-threaded executor).
+    The events executor is used for its speed (docs/ros2-notes.md: about twice the lockstep rate of
+    the single-threaded executor).
     """
     from rclpy.signals import SignalHandlerOptions
     from threadpoolctl import threadpool_limits
@@ -329,7 +361,6 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
             except ExternalShutdownException:
                 pass
             code = int(getattr(node, "exit_code", 0))
-            return code
         finally:
             # The node's own exit work (summary, files) runs unguarded; the ROS/DDS teardown around
             # it is guarded: a teardown that hangs (seen about once in ten demo runs: a node
@@ -341,11 +372,15 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
             if node is not None:
                 on_exit = getattr(node, "on_exit", None)
                 if on_exit is not None:
-                    on_exit()
+                    # an exit code from the exit work (the recorder's bag could not be closed) wins over 0
+                    exit_work = on_exit()
+                    if isinstance(exit_work, int) and exit_work and code == 0:
+                        code = exit_work
             with teardown_watchdog(node_name, code, TEARDOWN_TIMEOUT_S):
                 if node is not None:
                     node.destroy_node()
                 rclpy.try_shutdown(context=context)
+        return code
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -354,19 +389,8 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
 # ---------------------------------------------------------------------- plant source (shared)
 
 
-@dataclass(frozen=True)
-class PlantSource:
-    """Where the plant model comes from: a model document file, or the benchmark settings."""
-
-    model_file: str
-    benchmark: MassSpringDamperSpec
-
-    def to_dict(self) -> dict:
-        return {"model_file": self.model_file, "benchmark": None if self.model_file else self.benchmark.to_dict()}
-
-
-def declare_plant_source(node: Node) -> PlantSource:
-    """Declare ``model_file`` and the ``benchmark.*`` parameters; return the frozen source."""
+def declare_plant_source(node: Node) -> ModelSource:
+    """Declare ``model_file`` and the ``benchmark.*`` parameters; return the model source (core.sources)."""
     d = MassSpringDamperSpec()
     model_file = declare(node, "model_file", "", "plant model document (JSON); empty: the built-in benchmark")
     spec = MassSpringDamperSpec(
@@ -380,12 +404,10 @@ def declare_plant_source(node: Node) -> PlantSource:
         rho_hi=declare(node, "benchmark.rho_hi", d.rho_hi, "benchmark: upper end of every rho range"),
         coupling=declare(node, "benchmark.coupling", d.coupling, f"benchmark: coupling variant, one of {list(COUPLINGS)}"),
     )
-    return PlantSource(model_file=model_file, benchmark=spec)
+    return model_source(model_file=model_file, benchmark=spec)
 
 
-def load_plant(source: PlantSource) -> LFTSystem:
+def load_plant(source: ModelSource) -> LFTSystem:
     """The plant of ``source`` (a document of any kind holding an LFT system, or the benchmark)."""
-    if source.model_file:
-        return load_system(source.model_file).system
-    return mass_spring_damper(source.benchmark)
+    return source.load()
 

@@ -39,11 +39,10 @@ from ..core.errors import DocumentError, LPVError
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import ControllerStepper
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
-                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare,
+                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, LockstepBuffer, NodeConfigError, declare,
                      read_loop_sample, run_node, warn_unknown_parameters)
 
 NODE_NAME = "controller_node"
-_MAX_BUFFER = 64
 
 __all__ = ["validate_controller_text", "ControllerNode", "main"]
 
@@ -119,9 +118,9 @@ class ControllerNode(Node):
         self.stepper: ControllerStepper | None = None
         self.doc_text: str | None = None
         self.xk = np.zeros(0)
-        self.rho: dict[int, np.ndarray] = {}
-        self.ref: dict[int, np.ndarray] = {}
-        self.meas: dict[int, np.ndarray] = {}
+        self.rho = LockstepBuffer()
+        self.ref = LockstepBuffer()
+        self.meas = LockstepBuffer()
         self.last_k = -1
         self.last_u: np.ndarray | None = None
         self.latest_rho: np.ndarray | None = None
@@ -167,10 +166,7 @@ class ControllerNode(Node):
         if k <= self.last_k:
             self.counts["stale"] += 1
             return False
-        if len(buf) >= _MAX_BUFFER:
-            del buf[min(buf)]
-        buf[k] = values
-        return True
+        return buf.put(k, values)
 
     def _on_scheduling(self, msg: JointState) -> None:
         got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)

@@ -32,12 +32,11 @@ from ..core.errors import ConfigError
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
-                     TOPIC_STATE, JointStateWriter, NodeConfigError, declare, declare_float_array, declare_plant_source,
-                     load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+                     TOPIC_STATE, JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array,
+                     declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 
 NODE_NAME = "plant_node"
 # Buffered early messages are bounded: a misbehaving publisher cannot grow memory without limit.
-_MAX_BUFFER = 64
 
 
 @dataclass(frozen=True)
@@ -100,8 +99,8 @@ class PlantNode(Node):
         self.x = x0
         self.k = 0
         self.rho: np.ndarray | None = None
-        self.early_rho: dict[int, np.ndarray] = {}
-        self.early_u: dict[int, np.ndarray] = {}
+        self.early_rho = LockstepBuffer()
+        self.early_u = LockstepBuffer()
         self.y: np.ndarray | None = None
         self.done = Future()
         self.exit_code = 0
@@ -110,7 +109,7 @@ class PlantNode(Node):
         self.periods: list[float] = []
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
-        if source.model_file or plant.nx % 2:
+        if source.kind == "file" or plant.nx % 2:
             self.state_names = [f"x_{i + 1}" for i in range(plant.nx)]
             self.split_state = False
         else:
@@ -197,8 +196,7 @@ class PlantNode(Node):
             self.counts["stale"] += 1
             return
         if k > self.k:
-            if len(self.early_rho) < _MAX_BUFFER:
-                self.early_rho[k] = rho
+            if self.early_rho.put(k, rho):
                 self._prepare(rho)
             return
         self._start_sample(rho)
@@ -246,8 +244,7 @@ class PlantNode(Node):
             self.counts["stale"] += 1
             return
         if k > self.k or self.rho is None:
-            if len(self.early_u) < _MAX_BUFFER:
-                self.early_u[k] = u
+            self.early_u.put(k, u)
             return
         self._finish_sample(u)
 

@@ -1,17 +1,17 @@
 """Recorder: writes the loop topics to a rosbag2 bag (MCAP or SQLite3) with rosbags.
 
-There is no rosbag2 on these machines (ros2-here.md), so this node is the package's recorder.
+There is no rosbag2 on these machines (docs/ros2-notes.md), so this node is the package's recorder.
 
 * Subscriptions take the raw CDR bytes (``raw=True``) and those bytes go into the bag unchanged;
   nothing is decoded, so a malformed message can never stop the recorder.
 * Every subscription is RELIABLE with a deep queue (``queue_depth`` >= 1000): with depth 10 a
-  Python recorder lost 15 of 50 messages, with 1000 none (ros2-here.md). The latched documents
+  Python recorder lost 15 of 50 messages, with 1000 none (docs/ros2-notes.md). The latched documents
   (``/lpv/controller``, ``/lpv/design_model``, ``/lpv/bounds``) are subscribed TRANSIENT_LOCAL, so a
   recorder started after their publisher still records them.
 * Callbacks only stamp the message with the receive time and put it on an unbounded thread-safe
   queue; a writer thread owns the rosbags Writer. The executor therefore never waits for the disk.
 * The message definitions and RIHS01 type hashes come from rosbags' Jazzy typestore, which
-  matches what rclpy reports on the wire (ros2-here.md), so rosbag2 tools accept the bag.
+  matches what rclpy reports on the wire (docs/ros2-notes.md), so rosbag2 tools accept the bag.
 * SIGINT or SIGTERM stops the executor, the queue is drained, the bag is closed (MCAP summary and
   footer, metadata.yaml), per-topic counts are logged, and the process exits 0. A bag that was never
   closed (the recorder was killed with SIGKILL) has no metadata.yaml, and
@@ -26,22 +26,18 @@ from __future__ import annotations
 
 import importlib
 import queue
-import signal
-import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.bags import DOCUMENT_TOPICS, JOINT_STATE, LOOP_TOPICS, STRING
 from ..core.errors import ConfigError
-from .common import TEARDOWN_TIMEOUT_S, declare, teardown_watchdog
+from .common import declare, run_node
 
 NODE_NAME = "recorder_node"
 
@@ -286,6 +282,10 @@ class RecorderNode(Node):
         self.get_logger().info(f"status: received={sum(self.writer.received.values())} "
                                f"written={sum(self.writer.written.values())} pending={self.writer.pending}")
 
+    def on_exit(self) -> int:
+        """The runner's exit hook: close the bag (:meth:`finish`)."""
+        return self.finish()
+
     def finish(self) -> int:
         """Flush and close the bag, log the counts; returns the exit code (0, or 1 on write errors)."""
         if self._closed:
@@ -306,51 +306,11 @@ def main(args=None) -> int:
     """Entry point (``recorder_node``); returns the process exit code.
 
     0 after SIGINT/SIGTERM with the bag closed, 1 on a write error, 2 on a configuration error
-    (one line on stderr, no traceback).
+    (one line on stderr, no traceback). Run by the nodes' one runner (:func:`.common.run_node`):
+    signals only set a flag, so nothing interrupts the draining of the queue and the closing of
+    the bag (``on_exit``), and a hanging DDS teardown afterwards is cut short by its watchdog.
     """
-    from rclpy.exceptions import ParameterException
-
-    from rclpy.signals import SignalHandlerOptions
-
-    context = rclpy.Context()
-    try:
-        # rclpy installs its SIGINT/SIGTERM handlers only for the default context unless asked;
-        # without them SIGTERM would kill the process before the bag is closed.
-        rclpy.init(args=list(sys.argv if args is None else args), context=context,
-                   signal_handler_options=SignalHandlerOptions.ALL)
-    except Exception as exc:  # bad --ros-args, missing params file
-        print(f"{NODE_NAME}: cannot start ROS: {exc}", file=sys.stderr)
-        return 1
-    node = None
-    code = 1  # an exception out of the loop
-    try:
-        try:
-            node = RecorderNode(context=context)
-        except (ConfigError, ParameterException, ValueError, TypeError) as exc:
-            print(f"{NODE_NAME}: configuration error: {exc}", file=sys.stderr)
-            code = 2
-            return code
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            # A second Ctrl-C while the queue drains would leave a bag without its summary.
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            executor.shutdown()
-        code = node.finish()
-        return code
-    finally:
-        if node is not None:
-            node.finish()
-        # the bag is closed by now; a hanging DDS teardown must not get the recorder killed
-        with teardown_watchdog(NODE_NAME, code, TEARDOWN_TIMEOUT_S):
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown(context=context)
+    return run_node(NODE_NAME, RecorderNode, args)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,10 @@
-"""Reduction/synthesis node: computes or loads the controller and publishes it, latched.
+"""Reduction/synthesis node: designs (or loads) the controller and publishes it, latched.
 
 Publishes (RELIABLE, TRANSIENT_LOCAL, depth 1, docs/topics.md):
 
 - ``/lpv/controller``: the controller document (kind ``controller``);
 - ``/lpv/design_model``: the document of the model the controller was designed on;
-- ``/lpv/bounds``: JSON text with the certified bounds (``{"design_model": ..., "bounds": {...}}``).
+- ``/lpv/bounds``: JSON text with the certified bounds (``{"design_model": ..., "reduction": ..., "synthesis": ...}``).
 
 Two sources, chosen by parameters:
 
@@ -12,44 +12,45 @@ Two sources, chosen by parameters:
    ``design_model_file`` / ``bounds_file`` if set). If the document's provenance names a
    ``design_model``, it must equal the ``design_model`` parameter (so a parameter file cannot
    silently publish the controller of another design model).
-2. otherwise compute through the core with one call, :func:`compute_design`, in a worker thread
-   (the node stays responsive to SIGINT/SIGTERM), with an optional cache: in
-   ``cache_dir/<sha256>/`` the canonical JSON of the settings (``settings.json``) and its
-   ``settings.sha256`` sit next to the results; a cached result is reused only when the stored
-   settings text equals the current canonical settings exactly (plant and weights enter by the
-   sha256 of their content, not by path).
+2. otherwise the design workflow of the core (:class:`~lpv_reduction_ros.core.workflow.DesignWorkflow`)
+   in a worker thread (the node stays responsive to SIGINT/SIGTERM), with the settings of the same
+   YAML files the tools read: ``reduction_config`` (an ``lpv-reduce`` config; not for the full
+   model) and ``synthesis_config`` (the ``weights`` and ``synthesis`` sections of an
+   ``lpv-synthesise`` config). A bare file name is looked up in the package's config directory
+   (:mod:`lpv_reduction_ros.resources`). Results come from and go to the one cache
+   (``cache_dir``, empty: the default one; ``use_cache: false`` computes without it), so the same
+   files give the same controller here as in ``lpv-demo`` and ``lpv-synthesise``.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import String
 
-import lpv_reduction_ros
-
-from ..core.document import SystemDocument, atomic_write_text, load_system
+from ..core.cache import ResultCache, default_cache_dir
+from ..core.control_design import SynthesisSettings, load_synthesis_settings
+from ..core.document import SystemDocument, load_system
 from ..core.errors import ConfigError, DocumentError, LPVError
-from ..core.lft import LFTSystem
-from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, PlantSource,
-                     declare, declare_plant_source, load_plant, run_node, warn_unknown_parameters)
+from ..core.reduction.config import ReductionConfig, load_reduction_config
+from ..core.sources import ModelSource
+from ..core.workflow import DESIGN_MODELS, DesignWorkflow
+from ..resources import find_config
+from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare,
+                     declare_plant_source, run_node, warn_unknown_parameters)
 
 NODE_NAME = "reduction_node"
-DESIGN_MODELS = ("full", "reduced", "modal")
 
-__all__ = ["DesignResult", "ReductionConfig", "compute_design", "canonical_settings", "settings_digest",
-           "cache_load", "cache_store", "ReductionNode", "main"]
+__all__ = ["Publication", "ReductionNodeConfig", "load_precomputed", "ReductionNode", "main"]
 
 
 @dataclass(frozen=True, eq=False)
-class DesignResult:
+class Publication:
     """What the node publishes: controller and design-model documents, bounds (JSON object)."""
 
     controller: SystemDocument
@@ -64,118 +65,22 @@ class DesignResult:
 
 
 @dataclass(frozen=True)
-class ReductionConfig:
-    """Frozen configuration of the reduction node."""
+class ReductionNodeConfig:
+    """Frozen configuration of the reduction node (its declared parameters)."""
 
-    plant: PlantSource
+    plant: ModelSource
     design_model: str
-    order: int
-    structure: str
-    weights_file: str
+    reduction_config: str
+    synthesis_config: str
     cache_dir: str
+    use_cache: bool
     controller_file: str
     design_model_file: str
     bounds_file: str
 
 
-def _file_sha256(path: str, what: str) -> str:
-    try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    except OSError as exc:
-        raise ConfigError(f"{what} {path!r} cannot be read: {exc}") from exc
-
-
-def canonical_settings(cfg: ReductionConfig) -> str:
-    """Canonical JSON text of everything the computed result depends on (sorted keys, no spaces)."""
-    plant = ({"model_file_sha256": _file_sha256(cfg.plant.model_file, "model_file")} if cfg.plant.model_file
-             else {"benchmark": cfg.plant.benchmark.to_dict()})
-    settings = {
-        "software": {"package": "lpv_reduction_ros", "version": lpv_reduction_ros.__version__},
-        "plant": plant,
-        "design_model": cfg.design_model,
-        "order": cfg.order if cfg.design_model != "full" else None,
-        "structure": cfg.structure if cfg.design_model != "full" else None,
-        "weights": {"file_sha256": _file_sha256(cfg.weights_file, "weights_file")} if cfg.weights_file else "default",
-    }
-    return json.dumps(settings, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def settings_digest(settings_text: str) -> str:
-    """sha256 (hex) of the canonical settings text."""
-    return hashlib.sha256(settings_text.encode("utf-8")).hexdigest()
-
-
-def _result_texts(result: DesignResult) -> dict[str, str]:
-    out = {"controller.json": result.controller.dumps(indent=1) + "\n",
-           "bounds.json": json.dumps(result.bounds, indent=1, sort_keys=True, allow_nan=False) + "\n"}
-    if result.design_model is not None:
-        out["design_model.json"] = result.design_model.dumps(indent=1) + "\n"
-    return out
-
-
-def cache_store(cache_dir: str | Path, settings_text: str, result: DesignResult) -> Path:
-    """Store ``result`` under ``cache_dir/<digest>/``; the settings files are written last, so an
-    interrupted store is never taken for a valid entry."""
-    digest = settings_digest(settings_text)
-    folder = Path(cache_dir) / digest
-    for name, text in _result_texts(result).items():
-        atomic_write_text(folder / name, text)
-    atomic_write_text(folder / "settings.json", settings_text)
-    atomic_write_text(folder / "settings.sha256", digest + "\n")
-    return folder
-
-
-def cache_load(cache_dir: str | Path, settings_text: str) -> DesignResult | None:
-    """The cached result for exactly these settings, or ``None`` when there is none.
-
-    An entry counts only if its ``settings.json`` equals ``settings_text`` byte for byte and its
-    ``settings.sha256`` equals the digest; a damaged entry raises :class:`DocumentError`.
-    """
-    digest = settings_digest(settings_text)
-    folder = Path(cache_dir) / digest
-    try:
-        stored = (folder / "settings.json").read_text(encoding="utf-8")
-        stored_digest = (folder / "settings.sha256").read_text(encoding="utf-8").strip()
-    except FileNotFoundError:
-        return None
-    if stored != settings_text or stored_digest != digest:
-        return None
-    controller = load_system(folder / "controller.json")
-    model_path = folder / "design_model.json"
-    design_model = load_system(model_path) if model_path.exists() else None
-    try:
-        bounds = json.loads((folder / "bounds.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DocumentError(f"cache entry {folder}: bounds.json unreadable: {exc}") from exc
-    return DesignResult(controller=controller, design_model=design_model, bounds=bounds)
-
-
-def compute_design(plant: LFTSystem, cfg: ReductionConfig, *, progress: Callable[[str], None]) -> DesignResult:
-    """Reduce (for ``reduced``/``modal``) and synthesise through the core: the single call site.
-
-    It calls ``lpv_reduction_ros.core.pipeline.design_controller(plant, *, design_model, order,
-    structure, weights_file, progress)``, which must return an object with ``controller``
-    (SystemDocument, kind ``controller``), ``design_model`` (SystemDocument) and ``bounds`` (dict).
-
-    Raises
-    ------
-    ConfigError
-        When that core function is not available in this installation.
-    """
-    try:
-        from ..core.pipeline import design_controller
-    except ImportError as exc:
-        raise ConfigError(
-            "computing the design is not available in this installation (lpv_reduction_ros.core.pipeline."
-            f"design_controller: {exc}); set the parameter controller_file to publish a precomputed controller"
-        ) from exc
-    out = design_controller(plant, design_model=cfg.design_model, order=cfg.order, structure=cfg.structure,
-                            weights_file=cfg.weights_file, progress=progress)
-    return DesignResult(controller=out.controller, design_model=out.design_model, bounds=dict(out.bounds))
-
-
-def load_precomputed(cfg: ReductionConfig) -> DesignResult:
-    """The result from ``controller_file`` (+ ``design_model_file``, ``bounds_file``)."""
+def load_precomputed(cfg: ReductionNodeConfig) -> Publication:
+    """The publication from ``controller_file`` (+ ``design_model_file``, ``bounds_file``)."""
     controller = load_system(cfg.controller_file)
     if controller.kind != "controller":
         raise DocumentError(f"controller_file {cfg.controller_file}: kind is {controller.kind!r}, expected 'controller'")
@@ -194,7 +99,7 @@ def load_precomputed(cfg: ReductionConfig) -> DesignResult:
     else:
         # What is known: bounds stored in the controller's provenance, if any (null otherwise).
         bounds = {"source": "controller_file", "bounds": controller.provenance.get("bounds")}
-    return DesignResult(controller=controller, design_model=design_model, bounds=bounds)
+    return Publication(controller=controller, design_model=design_model, bounds=bounds)
 
 
 class ReductionNode(Node):
@@ -202,13 +107,15 @@ class ReductionNode(Node):
 
     def __init__(self, *, context=None) -> None:
         super().__init__(NODE_NAME, context=context)
-        cfg = ReductionConfig(
+        cfg = ReductionNodeConfig(
             plant=declare_plant_source(self),
             design_model=declare(self, "design_model", "full", f"model the controller is designed on: {list(DESIGN_MODELS)}"),
-            order=declare(self, "order", 4, "order of the reduced model (reduced, modal)", min_value=0, max_value=10000),
-            structure=declare(self, "structure", "unstructured", "structure of the reduced model (passed to the reduction)"),
-            weights_file=declare(self, "weights_file", "", "mixed-sensitivity weights YAML; empty: the default weights"),
-            cache_dir=declare(self, "cache_dir", "", "folder of cached results; empty: no cache"),
+            reduction_config=declare(self, "reduction_config", "",
+                                     "lpv-reduce config of the design model (reduced, modal); a path or a bundled config name"),
+            synthesis_config=declare(self, "synthesis_config", "",
+                                     "lpv-synthesise config whose weights and synthesis options are used; empty: the defaults"),
+            cache_dir=declare(self, "cache_dir", "", f"result cache folder; empty: the default ({default_cache_dir()})"),
+            use_cache=declare(self, "use_cache", True, "read and write the result cache"),
             controller_file=declare(self, "controller_file", "", "publish this precomputed controller document"),
             design_model_file=declare(self, "design_model_file", "", "with controller_file: its design model document"),
             bounds_file=declare(self, "bounds_file", "", "with controller_file: bounds JSON to publish"),
@@ -216,8 +123,6 @@ class ReductionNode(Node):
         warn_unknown_parameters(self)
         if cfg.design_model not in DESIGN_MODELS:
             raise NodeConfigError(f"parameter design_model: must be one of {list(DESIGN_MODELS)}, got {cfg.design_model!r}")
-        if cfg.design_model != "full" and cfg.order < 1 and not cfg.controller_file:
-            raise NodeConfigError(f"parameter order: must be at least 1 for design_model {cfg.design_model!r}")
         if (cfg.design_model_file or cfg.bounds_file) and not cfg.controller_file:
             raise NodeConfigError("parameters design_model_file/bounds_file: only used together with controller_file")
         self.cfg = cfg
@@ -228,13 +133,26 @@ class ReductionNode(Node):
         self.pub_bounds = self.create_publisher(String, TOPIC_BOUNDS, LATCHED_QOS)
         if cfg.controller_file:
             self._publish(load_precomputed(cfg), "controller_file")
-        else:
-            self.plant = load_plant(cfg.plant)
-            self.settings_text = canonical_settings(cfg)
-            self.worker = threading.Thread(target=self._work, name="design", daemon=True)
-            self.worker.start()
+            return
+        # every setting is read and checked at start (a bad file is a configuration error, exit 2)
+        self.reduction = self._reduction_settings(cfg)
+        self.synthesis = (load_synthesis_settings(find_config(cfg.synthesis_config, "parameter synthesis_config"))
+                          if cfg.synthesis_config else SynthesisSettings())
+        self.worker = threading.Thread(target=self._work, name="design", daemon=True)
+        self.worker.start()
 
-    def _publish(self, result: DesignResult, origin: str) -> None:
+    @staticmethod
+    def _reduction_settings(cfg: ReductionNodeConfig) -> ReductionConfig | None:
+        if cfg.design_model == "full":
+            if cfg.reduction_config:
+                raise NodeConfigError("parameter reduction_config: not used with design_model 'full' (leave it empty)")
+            return None
+        if not cfg.reduction_config:
+            raise NodeConfigError(f"parameter reduction_config: required for design_model {cfg.design_model!r} "
+                                  "(an lpv-reduce config, e.g. reduction_affine.yaml)")
+        return load_reduction_config(find_config(cfg.reduction_config, "parameter reduction_config"))
+
+    def _publish(self, result: Publication, origin: str) -> None:
         for pub, text in ((self.pub_controller, result.controller.dumps()),
                           (self.pub_model, result.design_model.dumps() if result.design_model is not None else None),
                           (self.pub_bounds, json.dumps({"design_model": self.cfg.design_model, **result.bounds},
@@ -249,22 +167,19 @@ class ReductionNode(Node):
 
     def _work(self) -> None:
         log = self.get_logger()
+        cfg = self.cfg
+        cache = (ResultCache(Path(cfg.cache_dir).expanduser() if cfg.cache_dir else default_cache_dir())
+                 if cfg.use_cache else None)
         try:
-            result = None
-            if self.cfg.cache_dir:
-                result = cache_load(self.cfg.cache_dir, self.settings_text)
-                log.info("cache hit: reusing the stored result" if result is not None else
-                         f"cache miss (settings {settings_digest(self.settings_text)[:12]})")
-            origin = "cache"
-            if result is None:
-                origin = "computation"
-                log.info(f"computing: design model {self.cfg.design_model}, order {self.cfg.order}, "
-                         f"structure {self.cfg.structure}")
-                result = compute_design(self.plant, self.cfg, progress=lambda text: log.info(text))
-                if self.cfg.cache_dir:
-                    folder = cache_store(self.cfg.cache_dir, self.settings_text, result)
-                    log.info(f"stored the result in {folder}")
-            self._publish(result, origin)
+            with DesignWorkflow(cache=cache, progress=lambda text: log.info(text)) as wf:
+                design = wf.design(cfg.plant, reduction=self.reduction, synthesis=self.synthesis, label=cfg.design_model)
+            ctrl = design.controller
+            controller = SystemDocument(ctrl.system, kind="controller", name=f"K ({cfg.design_model})",
+                                        provenance={**ctrl.document.provenance, "design_model": cfg.design_model},
+                                        input_names=("e",), output_names=("F_u",))
+            cached = ctrl.cached and (design.reduction is None or design.reduction.cached)
+            self._publish(Publication(controller=controller, design_model=design.design_model, bounds=design.bounds()),
+                          "cache" if cached else "computation")
         except LPVError as exc:
             log.error(f"design failed: {exc}")
             self.exit_code = 1

@@ -26,8 +26,8 @@ import numpy as np
 
 from .. import __version__
 from ..core.analysis import VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid, parameter_grid
-from ..core.benchmark import mass_spring_damper
 from ..core.document import load_system
+from ..core.sources import model_source
 from ..core.errors import ConfigError
 from ..core.lft import LFTSystem
 from .cli_common import (ArgumentParser, add_benchmark_options, benchmark_options_given, benchmark_spec_from_args,
@@ -185,7 +185,7 @@ def _main(argv: Sequence[str] | None) -> int:
         model = {"source": "document", "file": str(args.model), "kind": doc.kind, "name": doc.name, "benchmark": None}
     else:
         spec = benchmark_spec_from_args(args)
-        system = mass_spring_damper(spec)
+        system = model_source(benchmark=spec).load()
         model = {"source": "benchmark", "file": None, "kind": "plant", "name": "mass_spring_damper",
                  "benchmark": spec.to_dict()}
     t_model = time.perf_counter() - t0

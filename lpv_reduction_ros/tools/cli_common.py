@@ -34,6 +34,9 @@ __all__ = [
     "dumps_json",
     "write_json",
     "stdout_to_stderr",
+    "add_cache_options",
+    "cache_from_args",
+    "copy_result_files",
 ]
 
 EXIT_OK = 0
@@ -169,3 +172,31 @@ def stdout_to_stderr():
         sys.stdout.flush()
         os.dup2(saved, 1)
         os.close(saved)
+
+
+# ---------------------------------------------------------------------- the cache
+def add_cache_options(parser: argparse.ArgumentParser) -> None:
+    """``--cache-dir`` and ``--no-cache`` (every tool that designs uses the one cache, core.cache)."""
+    from ..core.cache import CACHE_ENV, default_cache_dir
+
+    parser.add_argument("--cache-dir", default=None,
+                        help=f"cache root (default ${CACHE_ENV} or {default_cache_dir()})")
+    parser.add_argument("--no-cache", action="store_true", help="compute everything; neither read nor write the cache")
+
+
+def cache_from_args(args: argparse.Namespace):
+    """The :class:`~lpv_reduction_ros.core.cache.ResultCache` of the options, or None with ``--no-cache``."""
+    from ..core.cache import ResultCache, default_cache_dir
+
+    if args.no_cache:
+        return None
+    return ResultCache(Path(args.cache_dir).expanduser() if args.cache_dir else default_cache_dir())
+
+
+def copy_result_files(src: Path, dst: Path, names: Sequence[str]) -> None:
+    """Copy the named files of a stage folder (e.g. a cache entry) into a result folder."""
+    import shutil
+
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        shutil.copyfile(src / name, dst / name)

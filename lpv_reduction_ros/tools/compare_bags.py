@@ -11,10 +11,12 @@ rho are paired by their sample stamp. An offline simulation trace (the JSON of
 step metrics of :mod:`lpv_reduction_ros.core.metrics` are computed, and for every pair of runs the
 RMS and maximum of the y and u differences on their common stamps.
 
-The results folder ``DIR`` holds ``metrics.json`` (everything), ``metrics.csv`` (one row per run),
+The step metrics of runs of different lengths are computed on their common time window. The
+results folder ``DIR`` holds ``metrics.json`` (everything), ``metrics.csv`` (one row per run),
 ``differences.csv`` (one row per pair), ``metrics.md`` (both tables and the figures) and the overlay
-plots ``y.png``, ``u.png``, ``error.png`` and, when scheduling was recorded, ``rho.png``. It is
-written into a temporary folder next to ``DIR`` and renamed, so it appears complete or not at all.
+plots ``y.png``, ``u.png``, ``error.png`` and, when scheduling was recorded, ``rho.png`` (runs drawn
+with decreasing widths and different line styles, so coinciding runs stay visible). It is written
+by :func:`~lpv_reduction_ros.core.results.atomic_result_folder` (complete or not at all).
 
 Exit status (the contract of every ``lpv-*`` tool, tools/cli_common.py): 0 on success; 2 with one
 line ``error: ...`` on stderr and no traceback for a bad option, an unusable bag or trace, data that
@@ -26,17 +28,14 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import shutil
 import sys
-import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-import numpy as np
-
 from ..core.bags import LoopRun, load_loop_run, loop_run_from_trace
-from ..core.errors import BagError, ConfigError, LPVError
+from ..core.document import atomic_write_text
+from ..core.errors import BagError, ConfigError, LPVError, MetricsError
+from ..core.results import atomic_result_folder
 from ..core.metrics import RunDifference, StepMetrics, run_difference, step_metrics
 from .cli_common import ArgumentParser, run_cli
 
@@ -56,6 +55,7 @@ class RunResult:
     run: LoopRun
     kind: str  # "bag" or "simulation"
     metrics: StepMetrics
+    n_window: int = 0  # samples in the common time window the metrics are computed on
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,8 @@ class Comparison:
             "version": FORMAT_VERSION,
             "settings": dict(self.settings),
             "runs": [{"label": r.run.label, "kind": r.kind, "source": r.run.source,
-                      "n_samples": int(r.run.t.size), "t_start": float(r.run.t[0]), "t_end": float(r.run.t[-1]),
+                      "n_samples": int(r.run.t.size), "n_samples_in_window": r.n_window,
+                      "t_start": float(r.run.t[0]), "t_end": float(r.run.t[-1]),
                       "scheduling": list(r.run.rho_names), "metrics": r.metrics.to_dict()} for r in self.runs],
             "differences": [{"a": p.a, "b": p.b, **p.difference.to_dict()} for p in self.pairs],
         }
@@ -105,11 +106,14 @@ def compare_runs(runs: list[tuple[LoopRun, str]], *, step_time: float | None = N
     Returns
     -------
     Comparison
+        The step metrics of every run are computed on the time window common to all runs
+        (``settings["metrics_window"]``), the differences on the common stamps of each pair.
 
     Raises
     ------
     MetricsError
-        If a run cannot be scored or two runs share no stamp (the message names the run).
+        If a run cannot be scored, the runs share no time window, or two runs share no stamp
+        (the message names the run).
     ConfigError
         If labels repeat or no run is given.
     """
@@ -118,13 +122,20 @@ def compare_runs(runs: list[tuple[LoopRun, str]], *, step_time: float | None = N
     labels = [run.label for run, _ in runs]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"run labels must be unique, got {labels}")
+    lo = max(float(run.t[0]) for run, _ in runs if run.t.size)
+    hi = min(float(run.t[-1]) for run, _ in runs if run.t.size)
+    if not hi > lo:
+        raise MetricsError(f"the runs share no stamp in a common time window (latest start {lo:g} s, earliest end {hi:g} s)")
     results = []
-    for run, kind in runs:
+    for full, kind in runs:
+        # Runs of different lengths are scored on their common time window, so that their metrics compare
+        # (an IAE over 20 s is not an IAE over 5 s); the full runs go into the differences and plots.
+        run = common_window(full, lo, hi, tolerance)
         try:
             m = step_metrics(run.t, run.y, run.r, run.u, step_time=step_time, step_amplitude=step_amplitude)
         except LPVError as err:
             raise type(err)(f"run {run.label!r} ({run.source}): {err}") from None
-        results.append(RunResult(run=run, kind=kind, metrics=m))
+        results.append(RunResult(run=full, kind=kind, metrics=m, n_window=int(run.t.size)))
     pairs = []
     for i in range(len(runs)):
         for j in range(i + 1, len(runs)):
@@ -135,8 +146,16 @@ def compare_runs(runs: list[tuple[LoopRun, str]], *, step_time: float | None = N
                 raise type(err)(f"runs {a.label!r} and {b.label!r}: {err}") from None
             pairs.append(PairResult(a=a.label, b=b.label, difference=d))
     settings = {"step_time": step_time, "step_amplitude": step_amplitude, "stamp_tolerance": tolerance,
-                "settling_band": 0.02, "rise_limits": [0.1, 0.9]}
+                "settling_band": 0.02, "rise_limits": [0.1, 0.9], "metrics_window": [lo, hi]}
     return Comparison(runs=tuple(results), pairs=tuple(pairs), settings=settings)
+
+
+def common_window(run: LoopRun, lo: float, hi: float, tolerance: float = 1e-6) -> LoopRun:
+    """The part of ``run`` with ``lo <= t <= hi`` (within ``tolerance``)."""
+    keep = (run.t >= lo - tolerance) & (run.t <= hi + tolerance)
+    if keep.all():
+        return run
+    return replace(run, t=run.t[keep], y=run.y[keep], u=run.u[keep], r=run.r[keep], rho=run.rho[keep])
 
 
 def load_simulation(path, *, label: str) -> LoopRun:
@@ -182,9 +201,14 @@ _MD_METRICS = [("rise_time", "rise time [s]"), ("overshoot_percent", "overshoot 
                ("iae", "IAE"), ("peak_control", "peak abs(u)")]
 
 
+_CAPTIONS = {"y.png": "Output y (and the reference r, dashed)", "u.png": "Control u (held over each sample)",
+             "error.png": "Tracking error e = r - y", "rho.png": "Scheduling parameters"}
+
+
 def _markdown(comparison: Comparison, figures: list[str]) -> str:
     lines = ["# Bag comparison", "",
-             "Step metrics per run (conventions: lpv_reduction_ros/core/metrics.py, docs/bags.md).", "",
+             "Step metrics per run (conventions: lpv_reduction_ros/core/metrics.py, docs/bags.md), on the time window "
+             "common to all runs ({:g} s to {:g} s).".format(*comparison.settings["metrics_window"]), "",
              "| run | kind | samples | " + " | ".join(title for _, title in _MD_METRICS) + " |",
              "|---|---|---|" + "---|" * len(_MD_METRICS)]
     for r in comparison.runs:
@@ -201,7 +225,10 @@ def _markdown(comparison: Comparison, figures: list[str]) -> str:
     lines += ["", "Sources:", ""]
     lines += [f"- {r.run.label}: `{r.run.source}`" for r in comparison.runs]
     if figures:
-        lines += [""] + [f"![{Path(f).stem}]({f})" for f in figures]
+        lines += ["", f"Figures: every run in its own colour and line style, each later one narrower and drawn on top, so "
+                  f"runs that coincide ({', '.join(r.run.label for r in comparison.runs)}) all stay visible.", ""]
+        for f in figures:
+            lines += [f"![{Path(f).stem}]({f})", "", f"*{_CAPTIONS.get(f, Path(f).stem)} of every run.*", ""]
     return "\n".join(lines) + "\n"
 
 
@@ -213,33 +240,39 @@ def _plots(comparison: Comparison, directory: Path) -> list[str]:
 
     runs = [r.run for r in comparison.runs]
     written = []
+    # Runs of nearly equal loops coincide: each later run is drawn narrower and in another style on top of
+    # the earlier ones, so every run stays visible (the tables give the differences).
+    widths, styles = (3.0, 2.0, 1.2, 0.8, 0.6), ("-", "--", "-.", ":", (0, (1, 1)))
+
+    def style(i: int) -> dict:
+        return {"lw": widths[min(i, len(widths) - 1)], "ls": styles[i % len(styles)], "color": f"C{i % 10}"}
 
     def save(fig, name):
         fig.tight_layout()
-        fig.savefig(directory / name, dpi=110)
+        fig.savefig(directory / name, dpi=120)
         plt.close(fig)
         written.append(name)
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(9, 5))
     ax.step(runs[0].t, runs[0].r, where="post", color="k", linestyle="--", linewidth=1.0, label=f"r ({runs[0].label})")
-    for run in runs:
-        ax.plot(run.t, run.y, label=run.label)
-    ax.set(xlabel="t [s]", ylabel="y", title="Output")
+    for i, run in enumerate(runs):
+        ax.plot(run.t, run.y, label=run.label, **style(i))
+    ax.set(xlabel="t [s]", ylabel="y", title="Output (later runs narrower, on top)")
     ax.grid(True, alpha=0.3)
     ax.legend()
     save(fig, "y.png")
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for run in runs:
-        ax.step(run.t, run.u, where="post", label=run.label)  # u is held over each sample period
-    ax.set(xlabel="t [s]", ylabel="u (F_u)", title="Control")
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for i, run in enumerate(runs):
+        ax.step(run.t, run.u, where="post", label=run.label, **style(i))  # u is held over each sample period
+    ax.set(xlabel="t [s]", ylabel="u (F_u)", title="Control (later runs narrower, on top)")
     ax.grid(True, alpha=0.3)
     ax.legend()
     save(fig, "u.png")
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for run in runs:
-        ax.plot(run.t, run.e, label=run.label)
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for i, run in enumerate(runs):
+        ax.plot(run.t, run.e, label=run.label, **style(i))
     ax.axhline(0.0, color="k", linewidth=0.8)
     ax.set(xlabel="t [s]", ylabel="e = r - y", title="Tracking error")
     ax.grid(True, alpha=0.3)
@@ -248,10 +281,10 @@ def _plots(comparison: Comparison, directory: Path) -> list[str]:
 
     with_rho = [run for run in runs if run.rho.shape[1]]
     if with_rho:
-        fig, ax = plt.subplots(figsize=(8, 4.5))
-        for run in with_rho:
+        fig, ax = plt.subplots(figsize=(9, 5))
+        for i, run in enumerate(with_rho):
             for j, name in enumerate(run.rho_names):
-                ax.step(run.t, run.rho[:, j], where="post", label=f"{name} ({run.label})")
+                ax.step(run.t, run.rho[:, j], where="post", label=f"{name} ({run.label})", **style(i))
         ax.set(xlabel="t [s]", ylabel="rho", title="Scheduling parameters")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="small", ncol=2)
@@ -284,32 +317,18 @@ def write_results(comparison: Comparison, out_dir, *, overwrite: bool = False) -
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists already (use --overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with atomic_result_folder(out, overwrite=overwrite) as tmp:
         figures = _plots(comparison, tmp)
         doc = comparison.to_dict()
         doc["figures"] = figures
-        (tmp / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        atomic_write_text(tmp / "metrics.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
         header = ["label", "kind", "source", *METRIC_FIELDS]
         rows = [[r.run.label, r.kind, r.run.source, *(r.metrics.to_dict()[k] for k in METRIC_FIELDS)]
                 for r in comparison.runs]
-        (tmp / "metrics.csv").write_text(_csv_text(header, rows), encoding="utf-8")
+        atomic_write_text(tmp / "metrics.csv", _csv_text(header, rows))
         rows = [[p.a, p.b, *(p.difference.to_dict()[k] for k in DIFFERENCE_FIELDS)] for p in comparison.pairs]
-        (tmp / "differences.csv").write_text(_csv_text(["a", "b", *DIFFERENCE_FIELDS], rows), encoding="utf-8")
-        (tmp / "metrics.md").write_text(_markdown(comparison, figures), encoding="utf-8")
-        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; a results folder is meant to be shared
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            old.rmdir()
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        atomic_write_text(tmp / "differences.csv", _csv_text(["a", "b", *DIFFERENCE_FIELDS], rows))
+        atomic_write_text(tmp / "metrics.md", _markdown(comparison, figures))
     return out
 
 

@@ -1,13 +1,18 @@
-"""``lpv-synthesise CONFIG.yaml --out DIR``: design K, K_red, K_red_modal and evaluate them with the full G.
+"""``lpv-synthesise CONFIG.yaml --out DIR``: design controllers and evaluate them with the full G.
 
-The configuration (see config/synthesis.yaml) names the plant, the weights, the synthesis options,
-the evaluation settings and, per controller, its design model:
+The configuration (see config/synthesis.yaml) names the plant (a model source: ``{benchmark:
+{...}}`` or ``{file: PATH}``), the weights, the synthesis options, the evaluation settings and, per
+controller, its design model:
 
 - ``full``: the full plant;
+- ``{reduction: PATH}``: the reduced model of a reduction config (``lpv-reduce``'s; its model must
+  be the plant), obtained through the design workflow (the cache it shares with the other tools
+  and the reduction node);
 - ``{file: PATH}``: a model document (e.g. written by ``lpv-reduce``), relative to the config file;
-- ``{balanced_truncation: {order: 4}}``: an LPV balanced-truncation stand-in computed here by
-  :func:`lpv_reduction_ros.core.reduction.balanced_truncation`.
+- ``{balanced_truncation: {order: 4}}``: an LPV balanced-truncation model computed here.
 
+Controllers come from the workflow as well (:mod:`lpv_reduction_ros.core.workflow`): the same
+design model and settings give the same controller here, in ``lpv-demo`` and in the reduction node.
 DIR receives controller and design-model documents, ``metrics.json``/``metrics.csv``, PNG figures
 like the paper's Figs. 3-8 and ``README.md`` generated from them; it is written completely or not
 at all (:func:`lpv_reduction_ros.core.results.atomic_result_folder`).
@@ -15,11 +20,9 @@ at all (:func:`lpv_reduction_ros.core.results.atomic_result_folder`).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -27,23 +30,38 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..core import load_system, mass_spring_damper, save_system
-from ..core.benchmark import MassSpringDamperSpec
-from ..core.control_design import (EvaluationOptions, SynthesisOptions, evaluate_controller, mixed_sensitivity_plant,
-                                   synthesise_lpv, weights_from_config)
-from ..core.control_design.evaluation import default_profiles
-from ..core.document import atomic_write_text
-from ..core.errors import ConfigError, LPVError
-from ..core.lft import difference
+from ..core.control_design import EvaluationSettings, SynthesisSettings
+from ..core.document import atomic_write_text, dumps_system
+from ..core.errors import ConfigError
+from ..core.reduction.config import load_reduction_config
 from ..core.results import atomic_result_folder
+from ..core.sources import model_source_from_mapping
+from ..core.workflow import DesignWorkflow, PlantModel, check_reduction_model
+from ..resources import config_path
+from .cli_common import ArgumentParser, add_cache_options, cache_from_args, run_cli
+from .figures import closed_loop_figures, paper_figures
 
-__all__ = ["main", "load_config", "run"]
+__all__ = ["main", "load_config", "run", "compare_controllers", "markdown_page", "resolve_config_file"]
 
 _TOP_KEYS = {"plant", "weights", "synthesis", "evaluation", "controllers"}
 
 
 def _progress(msg: str) -> None:
     print(f"[lpv-synthesise {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def resolve_config_file(value, base_dir: Path, where: str) -> Path:
+    """A file named in a config: absolute, relative to the naming file's folder, or a bundled config name."""
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where}: expected a file path, got {value!r}")
+    p = Path(value)
+    candidate = p if p.is_absolute() else base_dir / p
+    if candidate.is_file():
+        return candidate
+    try:
+        return config_path(value)
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: file {candidate} does not exist") from None
 
 
 def load_config(path: str | Path) -> dict:
@@ -62,203 +80,55 @@ def load_config(path: str | Path) -> dict:
     unknown = set(data) - _TOP_KEYS
     if unknown:
         raise ConfigError(f"config {path}: unknown sections {sorted(unknown)} (known: {sorted(_TOP_KEYS)})")
-    for key in ("weights", "controllers"):
-        if key not in data:
-            raise ConfigError(f"config {path}: missing section {key!r}")
-    if not isinstance(data["controllers"], dict) or not data["controllers"]:
-        raise ConfigError(f"config {path}: 'controllers' must be a non-empty mapping name -> {{design_model: ...}}")
     data["_base_dir"] = path.resolve().parent
     return data
 
 
-def _section(cfg: dict, key: str) -> dict:
-    sec = cfg.get(key) or {}
-    if not isinstance(sec, dict):
-        raise ConfigError(f"config: section {key!r} must be a mapping")
-    return sec
+def _design_model(name: str, entry, plant: PlantModel, cfg: dict, wf: DesignWorkflow):
+    """``(label, document text, info)`` of a controller's design model."""
+    from ..core.document import load_system
+    from ..core.sources import model_document_text
 
-
-def _plant(cfg: dict):
-    sec = _section(cfg, "plant")
-    if "file" in sec:
-        doc = load_system(cfg["_base_dir"] / sec["file"])
-        return doc.system, {"file": str(sec["file"])}
-    try:
-        spec = MassSpringDamperSpec(**sec)
-    except TypeError as exc:
-        raise ConfigError(f"config plant: {exc}") from exc
-    return mass_spring_damper(spec), {"benchmark": spec.to_dict()}
-
-
-def _design_model(name: str, entry, G, cfg: dict):
+    base = cfg["_base_dir"]
+    where = f"config controllers.{name}.design_model"
     if not isinstance(entry, dict) or "design_model" not in entry:
         raise ConfigError(f"config controllers.{name}: expected a mapping with 'design_model'")
     dm = entry["design_model"]
     if dm == "full":
-        return G, {"design_model": "full"}
+        return "full", plant.document_text, {"design_model": "full"}
+    if isinstance(dm, dict) and set(dm) == {"reduction"}:
+        path = resolve_config_file(dm["reduction"], base, f"{where}.reduction")
+        rc = load_reduction_config(path)
+        check_reduction_model(plant, rc.model, where=f"{where}.reduction ({path})")
+        red = wf.reduce(plant, rc.order, rc.settings, label=f"{name} design model")
+        return "reduction", red.document_text, {"design_model": "reduction", "config": str(path), "summary": red.summary,
+                                                "cached": red.cached}
     if isinstance(dm, dict) and set(dm) == {"file"}:
-        path = cfg["_base_dir"] / str(dm["file"])
+        path = base / str(dm["file"])
         if not path.is_file():
-            raise ConfigError(f"config controllers.{name}: design model document {path} does not exist "
-                              "(write it with lpv-reduce first)")
+            raise ConfigError(f"{where}: design model document {path} does not exist (write it with lpv-reduce first)")
         doc = load_system(path)
-        return doc.system, {"design_model": "file", "file": str(path), "provenance": doc.provenance}
+        return "file", model_document_text(doc.system), {"design_model": "file", "file": str(path)}
     if isinstance(dm, dict) and set(dm) == {"balanced_truncation"}:
-        opts = dm["balanced_truncation"] or {}
-        try:
-            from ..core.reduction import balanced_truncation
-        except ImportError as exc:
-            raise ConfigError(f"config controllers.{name}: core.reduction.balanced_truncation is not available; "
-                              "provide the reduced model document with design_model: {file: PATH}") from exc
-        order = opts.get("order")
+        from ..core.reduction import balanced_truncation
+
+        order = (dm["balanced_truncation"] or {}).get("order")
         if isinstance(order, bool) or not isinstance(order, int):
-            raise ConfigError(f"config controllers.{name}.design_model.balanced_truncation.order: expected an integer")
-        bt = balanced_truncation(G, order)
-        return bt.reduced, {"design_model": "balanced_truncation", "order": order,
-                            "a_priori_bound": float(bt.a_priori_bound)}
-    raise ConfigError(f"config controllers.{name}.design_model: expected 'full', {{file: PATH}} or "
+            raise ConfigError(f"{where}.balanced_truncation.order: expected an integer")
+        bt = balanced_truncation(plant.system, order)
+        return "balanced_truncation", model_document_text(bt.reduced), {
+            "design_model": "balanced_truncation", "order": order, "a_priori_bound": float(bt.a_priori_bound)}
+    raise ConfigError(f"{where}: expected 'full', {{reduction: PATH}}, {{file: PATH}} or "
                       f"{{balanced_truncation: {{order: N}}}}, got {dm!r}")
 
 
-def synthesis_options_from_config(cfg: dict) -> SynthesisOptions:
-    """The ``synthesis:`` section of a synthesis config as :class:`SynthesisOptions` (``ConfigError`` on unknown keys)."""
-    sec = dict(_section(cfg, "synthesis"))
-    if "gamma_max" in sec and sec["gamma_max"] is None:
-        sec.pop("gamma_max")
-    try:
-        return SynthesisOptions(**sec)
-    except TypeError as exc:
-        raise ConfigError(f"config synthesis: {exc}") from exc
-
-
-def evaluation_options_from_config(cfg: dict) -> EvaluationOptions:
-    """The ``evaluation:`` section of a synthesis config as :class:`EvaluationOptions`."""
-    from ..core.scheduling import ProfileSpec
-
-    sec = dict(_section(cfg, "evaluation"))
-    profiles = sec.pop("profiles", None)
-    kw = {}
-    if profiles is not None:
-        if not isinstance(profiles, dict):
-            raise ConfigError("config evaluation.profiles: expected a mapping name -> profile spec")
-        try:
-            kw["profiles"] = tuple((str(n), ProfileSpec(**spec)) for n, spec in profiles.items())
-        except TypeError as exc:
-            raise ConfigError(f"config evaluation.profiles: {exc}") from exc
-    else:
-        kw["profiles"] = default_profiles()
-    for key in ("plot_rho",):
-        if key in sec:
-            sec[key] = tuple(float(v) for v in sec[key])
-    if "omega" in sec:
-        lo, hi, n = sec.pop("omega")
-        kw["omega"] = tuple(np.logspace(math.log10(lo), math.log10(hi), int(n)).tolist())
-    try:
-        return EvaluationOptions(**sec, **kw)
-    except TypeError as exc:
-        raise ConfigError(f"config evaluation: {exc}") from exc
-
-
-# ---------------------------------------------------------------------- figures
-_STYLES = {0: ("tab:blue", "-"), 1: ("tab:red", "--"), 2: ("tab:green", "-.")}
-
-
-def _style(i):
-    return _STYLES.get(i, (f"C{i}", ":"))
-
-
-def _families(plot, x, curves: dict, *, first_style: int = 0) -> None:
-    """One style per entry of ``curves`` (name -> array, one row per rho grid point), labelled once."""
-    for i, (name, rows) in enumerate(curves.items(), start=first_style):
-        c, ls = _style(i)
-        for j, row in enumerate(rows):
-            plot(x, row, color=c, ls=ls, label=name if j == 0 else None)
-
-
-def write_figures(folder: Path, G, design_models: dict, evals: dict, eopts: EvaluationOptions) -> list[tuple[str, str]]:
-    """Write the paper's Figs. 3-8 (PNG) for the evaluated controllers into ``folder``; returns ``(file, caption)`` pairs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..core.analysis import frozen_sigma, frozen_step
-
-    figs = []
-    rho = next(iter(evals.values())).rho_plot
-    omega = np.asarray(eopts.omega)
-    t = next(iter(evals.values())).t
-    labels = {"K": "G", "K_red": "G_red", "K_red_modal": "G_red_modal"}
-    models = {labels.get(k, k): m for k, m in design_models.items()}
-
-    def save(fig, name, caption):
-        fig.tight_layout()
-        fig.savefig(folder / "figures" / name, dpi=110)
-        plt.close(fig)
-        figs.append((name, caption))
-
-    # Fig. 3: open-loop sigma
-    fig, ax = plt.subplots(figsize=(6, 4))
-    _families(ax.loglog, omega, {name: frozen_sigma(m, rho, omega)[:, :, 0] for name, m in models.items()})
-    ax.set(xlabel="frequency [rad/s]", ylabel="singular value", title="open loop (rho grid)")
-    ax.legend()
-    save(fig, "fig3_open_loop_sigma.png", "Open-loop frequency response of the design models on the rho grid (paper Fig. 3).")
-    # Fig. 4: error sigma
-    fig, ax = plt.subplots(figsize=(6, 4))
-    _families(ax.loglog, omega, {f"G - {name}": np.maximum(frozen_sigma(difference(G, m), rho, omega)[:, :, 0], 1e-12)
-                                 for name, m in models.items() if m is not G},
-              first_style=1 if any(m is G for m in models.values()) else 0)
-    ax.set(xlabel="frequency [rad/s]", ylabel="singular value", title="error systems")
-    if len(models) > 1:
-        ax.legend()
-    save(fig, "fig4_error_sigma.png", "Frequency response of the error systems G - G_red, G - G_red_modal (paper Fig. 4).")
-    # Fig. 5: open-loop steps
-    fig, ax = plt.subplots(figsize=(6, 4))
-    _families(ax.plot, t, {name: frozen_step(m, rho, t)[:, 0, 0, :] for name, m in models.items()})
-    ax.set(xlabel="time [s]", ylabel="y", title="open-loop step responses")
-    ax.legend()
-    save(fig, "fig5_open_loop_step.png", "Open-loop step responses on the rho grid (paper Fig. 5).")
-    # Fig. 6: closed-loop sigma (T)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    _families(ax.loglog, omega, {name: ev.sigma_T for name, ev in evals.items()})
-    ax.set(xlabel="frequency [rad/s]", ylabel="|T| = |y/r|", title="closed loop with the full G")
-    ax.legend()
-    save(fig, "fig6_closed_loop_sigma.png", "Closed-loop frequency response T = y/r with the full plant (paper Fig. 6).")
-    # Fig. 7: closed-loop steps
-    fig, axs = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
-    for i, (name, ev) in enumerate(evals.items()):
-        c, ls = _style(i)
-        for j in range(len(rho)):
-            axs[0].plot(ev.t, ev.y_step[j], color=c, ls=ls, label=name if j == 0 else None)
-            axs[1].plot(ev.t, ev.u_step[j], color=c, ls=ls)
-    axs[0].set(ylabel="y", title="closed-loop step responses (frozen rho), full G")
-    axs[1].set(xlabel="time [s]", ylabel="u")
-    axs[0].legend()
-    save(fig, "fig7_closed_loop_step.png", "Closed-loop step responses at frozen rho with the full plant (paper Fig. 7).")
-    # Fig. 8: controller sigma
-    fig, ax = plt.subplots(figsize=(6, 4))
-    _families(ax.loglog, omega, {name: ev.sigma_K for name, ev in evals.items()})
-    ax.set(xlabel="frequency [rad/s]", ylabel="|K|", title="controllers")
-    ax.legend()
-    save(fig, "fig8_controller_sigma.png", "Frequency response of the controllers on the rho grid (paper Fig. 8).")
-    # time-varying rho(t)
-    n_prof = len(next(iter(evals.values())).time_varying)
-    if n_prof:
-        fig, axs = plt.subplots(n_prof + 1, 1, figsize=(6, 2.2 * (n_prof + 1)), sharex=True)
-        first = next(iter(evals.values()))
-        for k, run in enumerate(first.time_varying):
-            axs[0].plot(run.trace.t, run.trace.rho[:, 0], label=run.name)
-        axs[0].set(ylabel="rho_1", title="time-varying scheduling (sampled-data loop)")
-        axs[0].legend(fontsize=7)
-        for i, (name, ev) in enumerate(evals.items()):
-            c, ls = _style(i)
-            for k, run in enumerate(ev.time_varying):
-                axs[k + 1].plot(run.trace.t, run.trace.y[:, 0], color=c, ls=ls, label=name)
-                axs[k + 1].set(ylabel=f"y ({run.name})")
-        axs[1].legend(fontsize=7)
-        axs[-1].set(xlabel="time [s]")
-        save(fig, "fig_time_varying_step.png", "Step responses under time-varying rho(t) (sine, ramps, random rate-limited).")
-    return figs
+def settings_from_config(cfg: dict) -> tuple[SynthesisSettings, EvaluationSettings]:
+    """The synthesis and evaluation settings of a synthesis config (its ``weights``, ``synthesis``, ``evaluation``)."""
+    for key in ("weights", "synthesis", "evaluation"):
+        if cfg.get(key) is not None and not isinstance(cfg[key], dict):
+            raise ConfigError(f"config: section {key!r} must be a mapping")
+    return (SynthesisSettings.from_mapping(cfg, where="config"),
+            EvaluationSettings.from_mapping(cfg.get("evaluation") or {}, where="config evaluation"))
 
 
 # ---------------------------------------------------------------------- report
@@ -281,11 +151,11 @@ def compare_controllers(rows: dict) -> dict:
 
 
 def markdown_page(rows: dict, comparison: dict, figs, config_name: str, plant_info: dict) -> str:
-    """The results page (markdown): metric table, qualitative check and figures."""
+    """The results page (markdown): metric table, qualitative check and figures with their captions."""
     keys = ["design_order", "design_blocks", "controller_order", "gamma_opt", "gamma_design", "certified_bound_design",
             "certified_bound_full_G", "stable_on_grid", "max_closed_loop_real_part", "steady_state_error_max",
             "rise_time_mean", "settling_time_mean", "overshoot_percent_max", "iae_mean", "peak_control_max",
-            "synthesis_time"]
+            "synthesis_time", "cached"]
     lines = [f"# LPV controller synthesis results ({config_name})", "",
              "Generated by `lpv-synthesise` from the files in this folder (metrics.json); do not edit by hand.", "",
              f"Plant: `{json.dumps(plant_info)}`", "",
@@ -310,57 +180,66 @@ def markdown_page(rows: dict, comparison: dict, figs, config_name: str, plant_in
                      f"{100 * c['settling_time_rel_diff']:+.2f} %, overshoot {c['overshoot_diff_percent_points']:+.2f} points.")
     lines += ["", "## Figures", ""]
     for name, caption in figs:
-        lines += [f"![{caption}](figures/{name})", "", f"*{caption}*", ""]
+        lines += [f"![{name}](figures/{name})", "", f"*{caption}*", ""]
     return "\n".join(lines) + "\n"
 
 
-def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False) -> dict:
+def metric_row(model_system, controller, evaluation) -> dict:
+    """One controller's row of the metrics table."""
+    s = controller.summary
+    row = {"design_order": model_system.nx, "design_blocks": sum(b.size for b in model_system.blocks),
+           "controller_order": controller.system.nx, "gamma_opt": s["gamma_opt"], "gamma_design": s["gamma_design"],
+           "certified_bound_design": s["certified_bound"]["gamma"], "synthesis_time": s["synthesis_time"],
+           "cached": controller.cached}
+    row.update(evaluation.summary())
+    return row
+
+
+def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False, cache=None) -> dict:
     """Design, evaluate and write the results folder; returns the metrics table."""
+    from ..core.document import loads_system
+
     cfg = load_config(config_path)
-    G, plant_info = _plant(cfg)
-    weights = weights_from_config(cfg["weights"])
-    sopts = synthesis_options_from_config(cfg)
-    eopts = evaluation_options_from_config(cfg)
-    # resolve every design model first, so a missing document fails before any long computation
-    design = {}
-    for name, entry in cfg["controllers"].items():
-        _progress(f"design model for {name}")
-        design[name] = _design_model(name, entry, G, cfg)
-    results, evals, rows = {}, {}, {}
-    n = len(design)
-    for i, (name, (model, info)) in enumerate(design.items(), start=1):
-        _progress(f"[{i}/{n}] synthesising {name} on a model of order {model.nx} with blocks "
-                  f"{[(b.parameter, b.size) for b in model.merged().blocks]}")
-        t0 = time.perf_counter()
-        res = synthesise_lpv(mixed_sensitivity_plant(model, weights), n_meas=1, n_ctrl=1, options=sopts)
-        t_syn = time.perf_counter() - t0
-        _progress(f"[{i}/{n}] {name}: gamma_opt={res.gamma_opt:.4f}, certified bound on the design model "
-                  f"{res.bound.gamma:.4f} ({t_syn:.1f} s); evaluating with the full G")
-        ev = evaluate_controller(G, res.controller, weights=weights, options=eopts)
-        results[name], evals[name] = res, ev
-        row = {"design_order": model.nx, "design_blocks": sum(b.size for b in model.blocks),
-               "controller_order": res.controller.nx, "gamma_opt": res.gamma_opt, "gamma_design": res.gamma_design,
-               "certified_bound_design": res.bound.gamma, "synthesis_time": t_syn}
-        row.update(ev.summary())
-        rows[name] = row
-        _progress(f"[{i}/{n}] {name}: certified bound with full G {row['certified_bound_full_G']}, "
-                  f"max steady-state error {row['steady_state_error_max']:.2e}")
+    if not isinstance(cfg.get("controllers"), dict) or not cfg["controllers"]:
+        raise ConfigError(f"config {config_path}: 'controllers' must be a non-empty mapping name -> {{design_model: ...}}")
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ConfigError(f"output folder {out} already exists (choose another, or pass --overwrite)")
+    settings, evaluation = settings_from_config(cfg)
+    source = model_source_from_mapping(cfg.get("plant") or {"benchmark": {}}, base_dir=cfg["_base_dir"], where="config plant")
+    with DesignWorkflow(cache=cache, progress=_progress) as wf:
+        plant = wf.plant(source)
+        # resolve every design model first, so a missing document fails before any long synthesis
+        design = {name: _design_model(name, entry, plant, cfg, wf) for name, entry in cfg["controllers"].items()}
+        controllers, evals, rows, models = {}, {}, {}, {}
+        n = len(design)
+        for i, (name, (kind, text, info)) in enumerate(design.items(), start=1):
+            _progress(f"[{i}/{n}] {name}: design model {kind}")
+            K = wf.synthesise(text, settings, label=name)
+            t0 = time.perf_counter()
+            ev = wf.evaluate(plant, K, settings, evaluation, designed_on_plant=kind == "full")
+            _progress(f"[{i}/{n}] {name}: evaluated with the full G ({time.perf_counter() - t0:.1f} s)")
+            models[name] = loads_system(text).system
+            controllers[name], evals[name], rows[name] = K, ev, metric_row(models[name], K, ev)
     comparison = compare_controllers(rows)
+    plant_info = source.to_dict()
     with atomic_result_folder(out, overwrite=overwrite) as tmp:
-        (tmp / "controllers").mkdir()
-        (tmp / "design_models").mkdir()
-        (tmp / "figures").mkdir()
-        for name, res in results.items():
-            model, info = design[name]
-            prov = {"tool": "lpv-synthesise", "config": str(config_path), "weights": weights.to_dict(),
-                    "design_model": {k: v for k, v in info.items() if k != "provenance"},
-                    "synthesis": res.to_dict(), "evaluation_full_G": evals[name].to_dict()}
-            save_system(tmp / "controllers" / f"{name}.json", res.controller, kind="controller", name=name, provenance=prov)
+        for sub in ("controllers", "design_models", "figures"):
+            (tmp / sub).mkdir()
+        for name, K in controllers.items():
+            info = design[name][2]
+            prov = {**K.document.provenance, "tool": "lpv-synthesise", "config": str(config_path), "design_model": info,
+                    "evaluation_full_G": evals[name].to_dict()}
+            atomic_write_text(tmp / "controllers" / f"{name}.json", dumps_system(
+                K.system, kind="controller", name=name, provenance=prov, indent=1) + "\n")
             kind = "plant" if info["design_model"] == "full" else "reduced_model"
-            save_system(tmp / "design_models" / f"{name}_design_model.json", model, kind=kind, name=f"design model of {name}",
-                        provenance={"tool": "lpv-synthesise", **{k: v for k, v in info.items() if k != "provenance"}})
-        metrics = {"plant": plant_info, "weights": weights.to_dict(), "synthesis_options": sopts.to_dict(),
-                   "evaluation_options": eopts.to_dict(), "controllers": rows, "comparison": comparison,
+            atomic_write_text(tmp / "design_models" / f"{name}_design_model.json", dumps_system(
+                models[name], kind=kind, name=f"design model of {name}", provenance={"tool": "lpv-synthesise", **info},
+                indent=1) + "\n")
+        metrics = {"plant": plant_info, "settings": settings.to_dict(), "evaluation_settings": evaluation.to_dict(),
+                   "controllers": rows, "comparison": comparison,
+                   "files": {name: {"controller": f"controllers/{name}.json",
+                                    "design_model": f"design_models/{name}_design_model.json"} for name in rows},
                    "details": {name: evals[name].to_dict() for name in evals}}
         atomic_write_text(tmp / "metrics.json", json.dumps(metrics, indent=2, default=float) + "\n")
         cols = sorted({k for r in rows.values() for k in r})
@@ -371,24 +250,32 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False) ->
             w.writerow([name] + [r.get(c, "") for c in cols])
         atomic_write_text(tmp / "metrics.csv", buf.getvalue())
         _progress("figures")
-        figs = write_figures(tmp, G, {k: v[0] for k, v in design.items()}, evals, eopts)
+        labels = {"K": "G", "K_red": "G_red", "K_red_modal": "G_red_modal"}
+        figs = paper_figures(tmp / "figures", plant.system,
+                             {labels.get(k, f"model of {k}"): (plant.system if design[k][0] == "full" else m)
+                              for k, m in models.items()},
+                             rho_normalised=evaluation.plot_rho, omega=np.asarray(evaluation.omega),
+                             t=next(iter(evals.values())).t)
+        figs += closed_loop_figures(tmp / "figures", evals, rho_normalised=evaluation.plot_rho)
         atomic_write_text(tmp / "README.md", markdown_page(rows, comparison, figs, Path(config_path).name, plant_info))
     _progress(f"wrote {out}")
     return {"controllers": rows, "comparison": comparison}
 
 
-def main(args=None) -> int:
-    parser = argparse.ArgumentParser(prog="lpv-synthesise", description=__doc__.splitlines()[0])
+def _main(argv=None) -> int:
+    parser = ArgumentParser(prog="lpv-synthesise", description=__doc__.splitlines()[0])
     parser.add_argument("config", help="synthesis configuration YAML (e.g. config/synthesis.yaml)")
     parser.add_argument("--out", required=True, help="results folder to write (must not exist unless --overwrite)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing results folder")
-    ns = parser.parse_args(args)
-    try:
-        run(ns.config, ns.out, overwrite=ns.overwrite)
-    except LPVError as exc:
-        print(f"lpv-synthesise: error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 2
+    add_cache_options(parser)
+    ns = parser.parse_args(argv)
+    run(ns.config, ns.out, overwrite=ns.overwrite, cache=cache_from_args(ns))
     return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of ``lpv-synthesise`` (exit 0; 2 with one line ``error: ...`` on a bad config or input)."""
+    return run_cli(_main, argv)
 
 
 if __name__ == "__main__":

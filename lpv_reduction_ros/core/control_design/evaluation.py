@@ -32,8 +32,12 @@ from ..simulation import LoopTrace, simulate_sampled_loop
 from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant, tracking_plant
 from .weights import MixedSensitivityWeights
 
-__all__ = ["EvaluationOptions", "ControllerEvaluation", "TimeVaryingRun", "evaluate_controller",
+__all__ = ["EVALUATION_REVISION", "EvaluationSettings", "ControllerEvaluation", "TimeVaryingRun", "evaluate_controller",
            "default_profiles", "closed_loop_tracking", "steady_state_errors"]
+
+
+#: Bumped whenever a change of the evaluation changes its results (part of its cache key, core.cache).
+EVALUATION_REVISION = 1
 
 
 def default_profiles() -> tuple[tuple[str, ProfileSpec], ...]:
@@ -45,8 +49,8 @@ def default_profiles() -> tuple[tuple[str, ProfileSpec], ...]:
     )
 
 
-@dataclass(frozen=True)
-class EvaluationOptions:
+@dataclass(frozen=True, kw_only=True)
+class EvaluationSettings:
     """Settings of :func:`evaluate_controller` (all times in seconds).
 
     ``stability_points`` points per parameter for the stability grid; ``plot_rho`` the frozen grid
@@ -82,6 +86,33 @@ class EvaluationOptions:
                 "omega_range": [min(self.omega), max(self.omega), len(self.omega)], "t_final": self.t_final,
                 "dt": self.dt, "sample_time": self.sample_time,
                 "profiles": {n: s.to_dict() for n, s in self.profiles}, "certify": self.certify}
+
+    @classmethod
+    def from_mapping(cls, data, *, where: str = "evaluation") -> EvaluationSettings:
+        """From YAML: the fields, with ``omega: [lo, hi, n]`` (log-spaced) and ``profiles: {name: spec}``."""
+        from ..errors import ConfigError
+        from ..settings import settings_from_mapping
+
+        sec = dict(data or {})
+        given = {}
+        if "profiles" in sec:
+            profiles = sec.pop("profiles")
+            if not isinstance(profiles, dict):
+                raise ConfigError(f"{where}.profiles: expected a mapping name -> profile spec")
+            try:
+                given["profiles"] = tuple((str(n), ProfileSpec(**spec)) for n, spec in profiles.items())
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{where}.profiles: {exc}") from exc
+        if "omega" in sec:
+            w = sec.pop("omega")
+            try:
+                lo, hi, n = float(w[0]), float(w[1]), int(w[2])
+            except (TypeError, ValueError, IndexError) as exc:
+                raise ConfigError(f"{where}.omega: expected [lo, hi, n], got {w!r}") from exc
+            if not (0 < lo < hi and n >= 2):
+                raise ConfigError(f"{where}.omega: need 0 < lo < hi and n >= 2, got {w!r}")
+            given["omega"] = tuple(np.logspace(math.log10(lo), math.log10(hi), n).tolist())
+        return settings_from_mapping(cls, sec, where=where, **given)
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,7 +218,7 @@ def _plot_grid(G: LFTSystem, plot_rho) -> np.ndarray:
 
 
 def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivityWeights,
-                        options: EvaluationOptions | None = None,
+                        settings: EvaluationSettings | None = None,
                         certificate: BoundCertificate | None = None) -> ControllerEvaluation:
     """Evaluate controller ``K`` in closed loop with the full plant ``G`` (see module docstring).
 
@@ -199,7 +230,7 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
         Controller, input e, output u; parameters among G's (matched by name).
     weights : MixedSensitivityWeights
         The design weights; used for the certified bound of the weighted true closed loop.
-    options : EvaluationOptions, optional
+    settings : EvaluationSettings, optional
     certificate : BoundCertificate, optional
         A certificate for the weighted true closed loop ``F_l(P_G, K)`` computed before (the
         synthesis's own, when K was designed on G itself). It is verified in numpy
@@ -217,7 +248,7 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     UnstableSystemError
         If the closed loop is unstable at a grid point (no bound, no step responses).
     """
-    opts = options or EvaluationOptions()
+    opts = settings or EvaluationSettings()
     timings = {}
     t0 = time.perf_counter()
     CL = closed_loop_tracking(G, K)

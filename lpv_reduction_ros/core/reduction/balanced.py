@@ -20,14 +20,14 @@ a D-scaled parameter channel.
 from __future__ import annotations
 
 import time
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import InfeasibleError, ModelValidationError, SolverError, VerificationError
+from ..errors import InfeasibleError, ModelValidationError, VerificationError
 from ..lft import Block, LFTSystem
+from ..solvers import GRAMIAN_SOLVERS, SolverSettings, solve_sdp
 
 __all__ = ["GeneralizedGramians", "structured_gramians", "balanced_truncation", "BalancedTruncation"]
 
@@ -51,15 +51,14 @@ def _blockdiag_var(cp, sizes):
     return Vs, full
 
 
-def _solve(prob, cp, what: str):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, max_iter=200)
-    if prob.status in ("infeasible", "infeasible_inaccurate"):
-        raise InfeasibleError(f"{what}: no structured Gramian exists (the model is not stable for arbitrarily fast parameter variation)")
-    if prob.status not in ("optimal", "optimal_inaccurate"):
-        raise SolverError(f"{what}: solver status {prob.status!r}")
-    return prob.status == "optimal"
+def _solve(prob, solvers: SolverSettings, what: str) -> bool:
+    """Solve through the solver layer; whether the accepted status is 'optimal' (not merely inaccurate)."""
+    try:
+        result = solve_sdp(prob, solvers, what=what)
+    except InfeasibleError as exc:
+        raise InfeasibleError(f"{what}: no structured Gramian exists (the model is not stable for arbitrarily fast "
+                              f"parameter variation): {exc}") from exc
+    return result.status == "optimal"
 
 
 def _gramian_residual(A, B, Cv, Dvu, Bw, Dvw, P, Pds) -> np.ndarray:
@@ -83,7 +82,7 @@ def _check_gramian(args, P, Pds, what: str) -> None:
                                 f"inequality {lam:.3e}, smallest eigenvalue of the Gramian {low:.3e})")
 
 
-def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str):
+def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str, solvers: SolverSettings):
     """Structured controllability Gramian ``(P, [P_j])`` minimising ``trace(W P) + sum trace(W_j P_j)``.
 
     ``[[A P + P A' + B B' + Bw Pd Bw', P Cv' + B Dvu' + Bw Pd Dvw'],
@@ -102,16 +101,18 @@ def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str
     lmi = 0.5 * (lmi + lmi.T)
     obj = cp.trace(W @ P) + sum(cp.trace(w @ v) for w, v in zip(Wd, Pds))
     cons = [lmi << -eps * np.eye(lmi.shape[0]), P >> eps * np.eye(nx)] + [v >> eps * np.eye(v.shape[0]) for v in Pds]
-    optimal = _solve(cp.Problem(cp.Minimize(obj), cons), cp, what)
+    optimal = _solve(cp.Problem(cp.Minimize(obj), cons), solvers, what)
     return np.array(P.value), [np.array(v.value) for v in Pds], optimal
 
 
-def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-9) -> GeneralizedGramians:
+def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-9,
+                        solvers: SolverSettings = GRAMIAN_SOLVERS) -> GeneralizedGramians:
     """Structured generalized Gramians minimising ``trace(P Q)`` heuristically.
 
     The first pass minimises ``trace(P)`` and ``trace(Q)``; each further pass minimises
     ``trace(Q_prev P)`` and ``trace(P_prev Q)`` (with the channel parts weighted alike), the usual
-    convex heuristic for the non-convex ``trace(P Q)``.
+    convex heuristic for the non-convex ``trace(P Q)``. The SDPs are solved with ``solvers``
+    (core.solvers; an accepted inaccurate solution is used only if it passes the numpy check).
 
     Raises
     ------
@@ -144,8 +145,8 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
     # below; the statuses are recorded in the result.
     statuses = ("", "")
     for _ in range(max(1, iterations)):
-        P_val, Pd_val, ok_p = _gramian_sdp(cp, *ctrl_args, WQ, WQd, sizes, eps, "controllability Gramian")
-        Q_val, Qd_val, ok_q = _gramian_sdp(cp, *obs_args, WP, WPd, sizes, eps, "observability Gramian")
+        P_val, Pd_val, ok_p = _gramian_sdp(cp, *ctrl_args, WQ, WQd, sizes, eps, "controllability Gramian", solvers)
+        Q_val, Qd_val, ok_q = _gramian_sdp(cp, *obs_args, WP, WPd, sizes, eps, "observability Gramian", solvers)
         n_sdp += 2
         statuses = tuple("optimal" if ok else "optimal_inaccurate" for ok in (ok_p, ok_q))
         # weights for the next pass, normalised so that neither term dominates

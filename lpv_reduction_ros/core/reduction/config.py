@@ -1,106 +1,160 @@
-"""Reduction settings from YAML: the model, the structure and the optimiser options.
+"""Reduction settings (:class:`ReductionSettings`) and the reduction config file (:class:`ReductionConfig`).
 
 ::
 
-    model:
+    model:                     # optional (default: the benchmark); see core.sources
       benchmark: {n_masses: 10, n_rho: 1, coupling: paper}   # or  file: path/to/model.json
     reduction:
       order: 4
-      structure: affine        # affine | lft | modal | a mapping (see structure_from_mapping)
-                               #   or a path to a YAML file holding that mapping
-      channels: null           # delta channels of the reduced model per parameter
-      fixed_feedthrough: false
-      method: barrier          # barrier | hybrid
-      tol: 1.0e-4
-      maxit: 40
-      frozen_points: 41
-      starts: 1                # 1 + number of seeded perturbed restarts
-      seed: 0
+      structure: affine        # a name of core.reduction.registry.STRUCTURES (affine | lft | modal),
+                               # a mask mapping (see structure_from_mapping) or a path to a YAML file of one
+      maxit: 40                # ... and any other field of ReductionSettings (its docstring)
+
+Every key of ``reduction:`` other than ``order`` is a field of :class:`ReductionSettings`, read by
+:func:`~lpv_reduction_ros.core.settings.settings_from_mapping` from the field's type.
+
+Adding an engine option
+-----------------------
+One field: ``name: type = field(default=..., metadata=ENGINE)``. Fields marked :data:`ENGINE` are
+passed as keywords to ``FixedStructureSynthesis.optimise`` by the reductor; every field is part of
+the cache key, readable from YAML and recorded in the results.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
+import numpy as np
 import yaml
 
-from ..benchmark import MassSpringDamperSpec, mass_spring_damper
-from ..document import load_system
-from ..errors import ConfigError, LPVError
-from ..lft import LFTSystem
-from .fixed_structure import ENGINE_REVISION, METHODS
-from .reductor import STRUCTURES
-from .structure import Structure, structure_from_mapping
+from ..errors import ConfigError, ModelValidationError
+from ..settings import settings_data, settings_from_mapping
+from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
+from .fixed_structure import FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP
+from .registry import STRUCTURES
+from .structure import Structure
 
-__all__ = ["ReductionConfig", "load_reduction_config", "reduction_config_from_mapping"]
+__all__ = ["ENGINE", "ReductionSettings", "ReductionConfig", "load_reduction_config", "reduction_config_from_mapping"]
 
-_REDUCTION_KEYS = {"order", "structure", "channels", "fixed_feedthrough", "method", "tol", "maxit", "frozen_points",
-                   "starts", "seed"}
+#: Field metadata of the options passed on to the engine (``FixedStructureSynthesis.optimise``).
+ENGINE = MappingProxyType({"engine": True})
 
 
-@dataclass(frozen=True)
-class ReductionConfig:
-    """Validated reduction settings. ``settings_dict()`` is canonical (used for cache keys)."""
+def _positive_int(name: str, value, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ModelValidationError(f"{name}: must be an integer >= {minimum}, got {value!r}")
 
-    benchmark: MassSpringDamperSpec | None
-    model_file: str | None
-    order: int
-    structure: Any  # str or mapping
+
+@dataclass(frozen=True, kw_only=True)
+class ReductionSettings:
+    """Every option of :meth:`FixedStructureReductor.reduce` (the order is its argument).
+
+    Attributes
+    ----------
+    structure : str, mapping or Structure
+        A name of :data:`~lpv_reduction_ros.core.reduction.registry.STRUCTURES`, a mask mapping
+        (:func:`~lpv_reduction_ros.core.reduction.structure.structure_from_mapping`) or a Structure.
+    channels : int, optional
+        Delta channels of the reduced model per parameter (default: the structure's).
+    fixed_feedthrough : bool
+        Fix the reduced model's feedthrough to the model's at the centre of the parameter box.
+    method : {"barrier", "hybrid"}
+        Engine method (``FixedStructureSynthesis.optimise``).
+    tol, maxit : engine stopping rules (relative decrease of gamma; iterations per barrier stage).
+    steps : {"auto", "newton", "lbfgs"}
+        Inner steps of the barrier method.
+    multiplier_cap : float or None
+        Barrier method: trace caps on the multipliers (None: no caps).
+    first_stage_factor : int
+        Barrier method: Newton budget of the first stage, in per-stage budgets.
+    starts : int
+        Number of starts: the structured baseline, then (affine models) frozen balancing
+        projections, then seeded random perturbations of relative size ``perturbation``; the
+        lowest verified bound is kept.
+    seed : int
+        Seed of the perturbations.
+    perturbation : float
+        Relative size of the perturbed starts.
+    frozen_points : int
+        Points per parameter of the frozen-grid lower bound of the error.
+    """
+
+    structure: str | Mapping | Structure = "affine"
     channels: int | None = None
     fixed_feedthrough: bool = False
-    method: str = "barrier"
-    tol: float = 1e-4
-    maxit: int = 40
-    frozen_points: int = 41
+    method: str = field(default="barrier", metadata=ENGINE)
+    tol: float = field(default=1e-4, metadata=ENGINE)
+    maxit: int = field(default=40, metadata=ENGINE)
+    steps: str = field(default="auto", metadata=ENGINE)
+    multiplier_cap: float | None = field(default=MULTIPLIER_CAP, metadata=ENGINE)
+    first_stage_factor: int = field(default=FIRST_STAGE_FACTOR, metadata=ENGINE)
     starts: int = 1
     seed: int = 0
+    perturbation: float = 0.05
+    frozen_points: int = 41
 
-    def model(self) -> LFTSystem:
-        if self.benchmark is not None:
-            return mass_spring_damper(self.benchmark)
-        return load_system(self.model_file).system
-
-    def structure_for(self, G: LFTSystem) -> str | Structure:
+    def __post_init__(self) -> None:
         if isinstance(self.structure, str):
-            return self.structure
-        return structure_from_mapping(self.structure, parameters=G.parameters, n_meas=G.nu, n_ctrl=G.ny)
+            if self.structure not in STRUCTURES:
+                raise ModelValidationError(f"structure: must be one of {list(STRUCTURES)}, a mask mapping or a Structure, "
+                                           f"got {self.structure!r}")
+        elif not isinstance(self.structure, (Mapping, Structure)):
+            raise ModelValidationError(f"structure: expected a name, a mask mapping or a Structure, got {self.structure!r}")
+        if self.channels is not None:
+            _positive_int("channels", self.channels)
+        if not isinstance(self.fixed_feedthrough, bool):
+            raise ModelValidationError(f"fixed_feedthrough: must be true or false, got {self.fixed_feedthrough!r}")
+        if self.method not in METHODS:
+            raise ModelValidationError(f"method: must be one of {METHODS}, got {self.method!r}")
+        if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not self.tol > 0:
+            raise ModelValidationError(f"tol: must be a positive number, got {self.tol!r}")
+        _positive_int("maxit", self.maxit)
+        _positive_int("starts", self.starts)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ModelValidationError(f"seed: must be an integer, got {self.seed!r}")
+        if isinstance(self.perturbation, bool) or not isinstance(self.perturbation, (int, float)) or not self.perturbation >= 0:
+            raise ModelValidationError(f"perturbation: must be a number >= 0, got {self.perturbation!r}")
+        _positive_int("frozen_points", self.frozen_points, 2)
 
-    def settings_dict(self) -> dict:
-        return {
-            "model": {"benchmark": self.benchmark.to_dict()} if self.benchmark is not None else {"file": self.model_file,
-                                                                                                   "sha256": _file_hash(self.model_file)},
-            "reduction": {"order": self.order, "structure": self.structure, "channels": self.channels,
-                          "fixed_feedthrough": self.fixed_feedthrough, "method": self.method, "tol": self.tol,
-                          "maxit": self.maxit, "frozen_points": self.frozen_points, "starts": self.starts, "seed": self.seed,
-                          "engine_revision": ENGINE_REVISION},
-        }
+    def engine_options(self) -> dict[str, Any]:
+        """The keywords of ``FixedStructureSynthesis.optimise`` (fields marked :data:`ENGINE`)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.metadata.get("engine")}
 
-    def settings_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.settings_dict(), sort_keys=True).encode()).hexdigest()
+    def to_dict(self) -> dict:
+        return settings_data(self)
 
 
-def _file_hash(path: str | None) -> str | None:
-    if path is None:
-        return None
-    try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    except OSError as exc:
-        raise ConfigError(f"model.file: cannot read {path}: {exc}") from exc
+@dataclass(frozen=True, kw_only=True)
+class ReductionConfig:
+    """A reduction config file: the model to reduce, the order and the settings."""
+
+    model: ModelSource
+    order: int
+    settings: ReductionSettings
+
+    def __post_init__(self) -> None:
+        _positive_int("order", self.order)
 
 
-def _typed(section: dict, key: str, types, default, where: str):
-    if key not in section or section[key] is None:
-        return default
-    v = section[key]
-    if isinstance(v, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
-        raise ConfigError(f"{where}.{key}: expected {types}, got {v!r}")
-    if not isinstance(v, types):
-        raise ConfigError(f"{where}.{key}: expected {getattr(types, '__name__', types)}, got {v!r}")
-    return v
+def _structure_value(value, base_dir: Path | None):
+    """A structure name, mask mapping, or a path to a YAML file holding a mask mapping."""
+    if isinstance(value, str) and value not in STRUCTURES:
+        p = Path(value)
+        p = p if p.is_absolute() or base_dir is None else base_dir / p
+        try:
+            value = yaml.safe_load(p.read_text())
+        except OSError as exc:
+            raise ConfigError(f"reduction.structure: {value!r} is neither one of {list(STRUCTURES)} nor a readable "
+                              f"mask file ({exc})") from exc
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"reduction.structure: mask file {p} is not valid YAML: {exc}") from exc
+        if not isinstance(value, dict):
+            raise ConfigError(f"reduction.structure: mask file {p} must hold a mapping")
+    return value
 
 
 def reduction_config_from_mapping(data: Any, *, base_dir: Path | None = None) -> ReductionConfig:
@@ -110,71 +164,19 @@ def reduction_config_from_mapping(data: Any, *, base_dir: Path | None = None) ->
     unknown = set(data) - {"model", "reduction"}
     if unknown:
         raise ConfigError(f"config: unknown sections {sorted(unknown)}")
-    model = data.get("model") or {"benchmark": {}}
-    if not isinstance(model, dict) or len(set(model) & {"benchmark", "file"}) != 1 or set(model) - {"benchmark", "file"}:
-        raise ConfigError("model: give exactly one of 'benchmark' (a mapping) or 'file' (a model document path)")
-    bench = None
-    mfile = None
-    if "benchmark" in model:
-        spec = model["benchmark"] or {}
-        if not isinstance(spec, dict):
-            raise ConfigError("model.benchmark: expected a mapping of benchmark settings")
-        try:
-            bench = MassSpringDamperSpec(**spec)
-        except TypeError as exc:
-            raise ConfigError(f"model.benchmark: {exc}") from exc
-        except LPVError as exc:
-            raise ConfigError(f"model.benchmark: {exc}") from exc
-    else:
-        if not isinstance(model["file"], str):
-            raise ConfigError("model.file: expected a path")
-        p = Path(model["file"])
-        mfile = str(p if p.is_absolute() or base_dir is None else (base_dir / p))
+    model = (model_source_from_mapping(data["model"], base_dir=base_dir, where="model") if data.get("model")
+             else BenchmarkSource.from_mapping({}, base_dir=None, where="model"))
     red = data.get("reduction")
     if not isinstance(red, dict):
         raise ConfigError("reduction: missing or not a mapping")
-    unknown = set(red) - _REDUCTION_KEYS
-    if unknown:
-        raise ConfigError(f"reduction: unknown keys {sorted(unknown)} (known: {sorted(_REDUCTION_KEYS)})")
-    order = _typed(red, "order", int, None, "reduction")
-    if order is None:
-        raise ConfigError("reduction.order: missing")
-    structure = red.get("structure", "affine")
-    if isinstance(structure, str) and structure not in STRUCTURES:
-        p = Path(structure)
-        p = p if p.is_absolute() or base_dir is None else base_dir / p
-        try:
-            structure = yaml.safe_load(p.read_text())
-        except OSError as exc:
-            raise ConfigError(f"reduction.structure: {structure!r} is neither one of {STRUCTURES} nor a readable mask file ({exc})") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"reduction.structure: mask file {p} is not valid YAML: {exc}") from exc
-        if not isinstance(structure, dict):
-            raise ConfigError(f"reduction.structure: mask file {p} must hold a mapping")
-    elif not isinstance(structure, (str, dict)):
-        raise ConfigError("reduction.structure: expected a name, a mapping or a file path")
-    method = _typed(red, "method", str, "barrier", "reduction")
-    if method not in METHODS:
-        raise ConfigError(f"reduction.method: must be one of {METHODS}, got {method!r}")
-    tol = float(_typed(red, "tol", (int, float), 1e-4, "reduction"))
-    if not tol > 0:
-        raise ConfigError(f"reduction.tol: must be positive, got {tol}")
-    maxit = _typed(red, "maxit", int, 40, "reduction")
-    if maxit < 1:
-        raise ConfigError(f"reduction.maxit: must be at least 1, got {maxit}")
-    channels = _typed(red, "channels", int, None, "reduction")
-    if channels is not None and channels < 1:
-        raise ConfigError(f"reduction.channels: must be at least 1, got {channels}")
-    fp = _typed(red, "frozen_points", int, 41, "reduction")
-    if fp < 2:
-        raise ConfigError(f"reduction.frozen_points: must be at least 2, got {fp}")
-    ff = _typed(red, "fixed_feedthrough", bool, False, "reduction")
-    starts = _typed(red, "starts", int, 1, "reduction")
-    if starts < 1:
-        raise ConfigError(f"reduction.starts: must be at least 1, got {starts}")
-    seed = _typed(red, "seed", int, 0, "reduction")
-    return ReductionConfig(benchmark=bench, model_file=mfile, order=order, structure=structure, channels=channels,
-                           fixed_feedthrough=ff, method=method, tol=tol, maxit=maxit, frozen_points=fp, starts=starts, seed=seed)
+    red = dict(red)
+    order = red.pop("order", None)
+    if isinstance(order, bool) or not isinstance(order, int) or order < 1:
+        raise ConfigError(f"reduction.order: required, a positive integer, got {order!r}")
+    if "structure" in red:
+        red["structure"] = _structure_value(red["structure"], base_dir)
+    settings = settings_from_mapping(ReductionSettings, red, where="reduction")
+    return ReductionConfig(model=model, order=order, settings=settings)
 
 
 def load_reduction_config(path: str | Path) -> ReductionConfig:
@@ -187,4 +189,7 @@ def load_reduction_config(path: str | Path) -> ReductionConfig:
         raise ConfigError(f"config file {path} cannot be read: {exc}") from exc
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
-    return reduction_config_from_mapping(data, base_dir=path.parent)
+    try:
+        return reduction_config_from_mapping(data, base_dir=path.parent)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, ModelValidationError
-from ..lft import MATRIX_NAMES, Block, LFTSystem, Parameter
+from ..lft import MATRIX_NAMES, Block, Parameter
 from .closed_loop import ControllerShape
 
 __all__ = ["Structure", "unstructured", "modal", "structure_from_mapping", "block_diagonal_mask"]
@@ -43,6 +43,7 @@ class Structure:
     free: np.ndarray     # bool, theta_shape
     values: np.ndarray   # float, theta_shape (used where not free)
     name: str = "custom"
+    kind: str = "custom"  # the registry entry it was made by (core.reduction.registry.STRUCTURES)
 
     def __post_init__(self) -> None:
         free = np.asarray(self.free, dtype=bool)
@@ -89,7 +90,8 @@ class Structure:
         return self.free[rs, cs]
 
     def to_dict(self) -> dict:
-        out = {"name": self.name, "order": self.shape.order, "blocks": [{"parameter": b.parameter, "size": b.size} for b in self.shape.blocks]}
+        out = {"name": self.name, "kind": self.kind, "order": self.shape.order,
+               "blocks": [{"parameter": b.parameter, "size": b.size} for b in self.shape.blocks]}
         sl = _slices(self.shape)
         out["free"] = {k: self.free[sl[k]].astype(int).tolist() for k in MATRIX_NAMES}
         out["fixed_values"] = {k: self.values[sl[k]].tolist() for k in MATRIX_NAMES}
@@ -130,7 +132,7 @@ def unstructured(order: int, *, parameters, channels: Mapping[str, int], n_meas:
         values[sl["Dyu"]] = Dk
         free[sl["Dyw"]] = False
     name = f"{parameterization}" + ("+fixed_D" if fixed_feedthrough is not None else "")
-    return Structure(shape=shape, free=free, values=values, name=name)
+    return Structure(shape=shape, free=free, values=values, name=name, kind=parameterization)
 
 
 def modal(order: int, *, parameter: Parameter, n_meas: int = 1, n_ctrl: int = 1,
@@ -166,7 +168,8 @@ def modal(order: int, *, parameter: Parameter, n_meas: int = 1, n_ctrl: int = 1,
         free[sl["Dyu"]] = False
         values[sl["Dyu"]] = Dk
         free[sl["Dyw"]] = False
-    return Structure(shape=shape, free=free, values=values, name="modal" + ("+fixed_D" if fixed_feedthrough is not None else ""))
+    return Structure(shape=shape, free=free, values=values, name="modal" + ("+fixed_D" if fixed_feedthrough is not None else ""),
+                     kind="modal")
 
 
 def structure_from_mapping(data: Mapping, *, parameters, n_meas: int = 1, n_ctrl: int = 1) -> Structure:

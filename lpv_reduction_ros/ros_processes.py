@@ -1,6 +1,7 @@
-"""Helpers for tests that run ROS 2 nodes as child processes (no rclpy import here).
+"""ROS 2 nodes as child processes: domain lease, isolated environment, start, wait, stop (no rclpy here).
 
-Typical use (via the fixtures in conftest.py)::
+Used by ``lpv-demo`` (its ROS closed loops) and by the tests (the fixtures of test/conftest.py), so
+both isolate and stop nodes the same way. Typical use in a test::
 
     def test_plant(ros_env, start_node):
         plant = start_node(node_command("plant_node", "--ros-args", "-p", "Ts:=0.01"))
@@ -12,9 +13,9 @@ or by hand::
     with NodeGroup() as nodes:
         proc = nodes.start(args, env)
 
-Facts this relies on (docs in /work/shared/design/ros2-here.md): isolate with a ROS_DOMAIN_ID in
-1..100 and LOCALHOST discovery, pass ``{**os.environ, ...}`` (never an empty env), stop nodes with
-SIGINT (SIGKILL leaves Fast DDS shared-memory files in /dev/shm).
+Facts this relies on (docs/ros2-notes.md): isolate with a ROS_DOMAIN_ID in 1..100 and LOCALHOST
+discovery, pass ``{**os.environ, ...}`` (never an empty env), stop nodes with SIGINT (SIGKILL leaves
+Fast DDS shared-memory files in /dev/shm). Failures raise :class:`RosProcessError` with the log tail.
 """
 
 from __future__ import annotations
@@ -32,11 +33,20 @@ import time
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from .core.errors import LPVError
+
+__all__ = ["RosProcessError", "DomainLease", "acquire_domain_id", "make_ros_env", "node_command", "module_command",
+           "NodeProcess", "start_node", "stop_node", "wait_for_output", "NodeGroup"]
+
 DOMAIN_MIN = 1
 DOMAIN_MAX = 100
 _LOCK_DIR = Path(tempfile.gettempdir()) / "lpv_reduction_ros-ros-domains"
 _domain_counter = itertools.count()
 _log_counter = itertools.count()
+
+
+class RosProcessError(LPVError, RuntimeError):
+    """A node process did not start, did not print what was awaited in time, or did not stop."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -88,7 +98,7 @@ def acquire_domain_id() -> DomainLease:
             os.close(fd)
             continue
         return DomainLease(domain_id, fd)
-    raise RuntimeError(f"all ROS domain ids {DOMAIN_MIN}..{DOMAIN_MAX} are in use")
+    raise RosProcessError(f"all ROS domain ids {DOMAIN_MIN}..{DOMAIN_MAX} are in use")
 
 
 def make_ros_env(domain_id: int, log_dir: os.PathLike | str,
@@ -148,6 +158,10 @@ class NodeProcess(subprocess.Popen):
         if self.log_path is None or not self.log_path.exists():
             return ""
         return self.log_path.read_text(errors="replace")
+
+    def tail(self, lines: int = 5) -> str:
+        """The last lines of the log on one line (for error messages)."""
+        return " | ".join(self.output().strip().splitlines()[-lines:])
 
     def stop(self, timeout: float = 10.0) -> int:
         return stop_node(self, timeout=timeout)
@@ -212,7 +226,7 @@ def wait_for_output(proc: NodeProcess, pattern: str, timeout: float = 10.0,
                     *, regex: bool = False, poll: float = 0.05) -> str:
     """Wait until the process log contains ``pattern``; returns the log so far.
 
-    Raises AssertionError (with the log) on timeout or when the process exits first.
+    Raises :class:`RosProcessError` (with the log) on timeout or when the process exits first.
     """
     if proc.log_path is None:
         raise ValueError("process output is not logged to a file")
@@ -227,10 +241,10 @@ def wait_for_output(proc: NodeProcess, pattern: str, timeout: float = 10.0,
             text = proc.output()
             if found(text):
                 return text
-            raise AssertionError(f"{proc.args[0]} exited with {proc.returncode} before printing "
+            raise RosProcessError(f"{proc.args[0]} exited with {proc.returncode} before printing "
                                  f"{pattern!r}; output:\n{text}")
         if time.monotonic() > deadline:
-            raise AssertionError(f"{pattern!r} not printed within {timeout} s; output:\n{text}")
+            raise RosProcessError(f"{pattern!r} not printed within {timeout} s; output:\n{text}")
         time.sleep(poll)
 
 

@@ -1,0 +1,96 @@
+"""The controller design of the workflow: mixed-sensitivity weights + LPV synthesis, one call.
+
+:class:`SynthesisSettings` holds everything a designed controller depends on besides its design
+model (the weights and :class:`~.lpv_synthesis.SynthesisOptions`); :func:`design_controller` is
+the one place where the generalized plant is built and synthesised on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cached_property
+
+from ..errors import ConfigError
+from ..lft import LFTSystem
+from ..settings import settings_data, settings_from_mapping
+from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant
+from .lpv_synthesis import LPVSynthesisResult, SynthesisOptions, synthesise_lpv
+from .weights import PAPER_WEIGHTS, MixedSensitivityWeights, WeightSpec, _parse_spec, weight_from_spec
+
+__all__ = ["SynthesisSettings", "design_controller", "load_synthesis_settings"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SynthesisSettings:
+    """Weights and options of the controller synthesis (every field is part of the controller's cache key).
+
+    Attributes
+    ----------
+    W_S, W_KS : WeightSpec
+        The mixed-sensitivity weights on e and on u (default: the paper's, :data:`PAPER_WEIGHTS`).
+    options : SynthesisOptions
+        Options of :func:`~.lpv_synthesis.synthesise_lpv`.
+
+    Examples
+    --------
+    >>> s = SynthesisSettings.from_mapping({"weights": {"W_S": {"num": [0.5, 0.3], "den": [1.0, 3e-4]},
+    ...                                                 "W_KS": {"gain": 0.1}}, "synthesis": {"backoff": 1.05}})
+    >>> s.options.backoff, s.weights.W_KS.Dyu[0, 0]
+    (1.05, 0.1)
+    """
+
+    W_S: WeightSpec = _parse_spec(PAPER_WEIGHTS["W_S"], "W_S")
+    W_KS: WeightSpec = _parse_spec(PAPER_WEIGHTS["W_KS"], "W_KS")
+    options: SynthesisOptions = SynthesisOptions()
+
+    def __post_init__(self) -> None:
+        for name in ("W_S", "W_KS"):
+            if not isinstance(getattr(self, name), WeightSpec):
+                raise ConfigError(f"synthesis: {name} must be a WeightSpec, got {getattr(self, name)!r}")
+        if not isinstance(self.options, SynthesisOptions):
+            raise ConfigError(f"synthesis: options must be SynthesisOptions, got {self.options!r}")
+        _ = self.weights  # a weight that is not proper and stable fails here, not at the first design
+
+    @cached_property
+    def weights(self) -> MixedSensitivityWeights:
+        return MixedSensitivityWeights(W_S=weight_from_spec(self.W_S, name="W_S"), W_KS=weight_from_spec(self.W_KS, name="W_KS"),
+                                       spec_S=self.W_S, spec_KS=self.W_KS)
+
+    def to_dict(self) -> dict:
+        return settings_data(self)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping, *, where: str = "synthesis config") -> SynthesisSettings:
+        """From the ``weights:`` and ``synthesis:`` sections of a synthesis config (other keys are ignored)."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: expected a mapping")
+        weights = data.get("weights") or PAPER_WEIGHTS
+        if not isinstance(weights, Mapping) or set(weights) != {"W_S", "W_KS"}:
+            raise ConfigError(f"{where}.weights: expected exactly the keys W_S and W_KS")
+        sec = dict(data.get("synthesis") or {})
+        if "gamma_max" in sec and sec["gamma_max"] is None:
+            sec.pop("gamma_max")
+        options = settings_from_mapping(SynthesisOptions, sec, where=f"{where}.synthesis")
+        return cls(W_S=_parse_spec(weights["W_S"], "W_S"), W_KS=_parse_spec(weights["W_KS"], "W_KS"), options=options)
+
+
+def design_controller(model: LFTSystem, settings: SynthesisSettings) -> LPVSynthesisResult:
+    """The LPV controller of ``model`` with the mixed-sensitivity weights of ``settings`` (paper IV-B)."""
+    return synthesise_lpv(mixed_sensitivity_plant(model, settings.weights), n_meas=N_MEAS, n_ctrl=N_CTRL,
+                          options=settings.options)
+
+
+def load_synthesis_settings(path) -> SynthesisSettings:
+    """The settings of the ``weights`` and ``synthesis`` sections of a synthesis config file (lpv-synthesise's)."""
+    from pathlib import Path
+
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"synthesis config {path}: cannot read ({exc})") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"synthesis config {path}: malformed YAML ({exc})") from exc
+    return SynthesisSettings.from_mapping(data if data is not None else {}, where=f"synthesis config {path}")
