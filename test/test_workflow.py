@@ -263,3 +263,27 @@ def test_solver_layer_reports_infeasibility():
     assert SYNTHESIS_SOLVERS.primary().chain == SYNTHESIS_SOLVERS.chain[:2]
     tight = SYNTHESIS_SOLVERS.with_options("clarabel", max_iter=5)
     assert all(a.options["max_iter"] == 5 for a in tight.chain if a.solver == "clarabel")
+
+
+def test_lpv_reduce_after_the_workflow_hits_the_cache(tmp_path, capsys):
+    """lpv-reduce on the quick reduction config after the workflow (any other entry point) reduced it."""
+    from lpv_reduction_ros.core.reduction import load_reduction_config
+    from lpv_reduction_ros.resources import config_path
+    from lpv_reduction_ros.tools import reduce as lpv_reduce
+
+    path = config_path("quick/reduction_affine.yaml")
+    cfg = load_reduction_config(path)
+    cache = ResultCache(tmp_path / "cache")
+    with DesignWorkflow(cache=cache) as wf:
+        stored = wf.reduce(wf.plant(cfg.model), cfg.order, cfg.settings)
+    out = tmp_path / "out"
+    assert lpv_reduce.main([str(path), "--out", str(out), "--cache-dir", str(cache.root), "--quiet"]) == 0
+    assert "(cached)" in capsys.readouterr().out
+    from lpv_reduction_ros.core.document import load_system
+
+    assert load_system(out / "reduced_model.json").system.equals(stored.document.system)
+    assert (out / "error_sigma.png").is_file()
+    # --no-cache computes again, to the same model
+    assert lpv_reduce.main([str(path), "--out", str(tmp_path / "out2"), "--no-cache", "--quiet"]) == 0
+    assert "(cached)" not in capsys.readouterr().out
+    assert load_system(tmp_path / "out2" / "reduced_model.json").system.equals(stored.document.system)

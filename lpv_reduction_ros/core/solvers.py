@@ -34,25 +34,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 
+# What a solver reported (solver, status, iterations, times, objective, passes). Defined in analysis.py
+# until the certified-bound SDP moves onto this layer; the class then moves here (one name, one place).
+from .analysis import SolverStats
 from .errors import InfeasibleError, ModelValidationError, SolverError
 
 __all__ = ["SolverAttempt", "SolverSettings", "SolverStats", "AttemptRecord", "SolveResult", "solve_sdp",
            "CLARABEL_THEN_SCS", "SYNTHESIS_SOLVERS", "GRAMIAN_SOLVERS", "BOUND_SOLVERS", "HYBRID_SOLVERS"]
 
 INFEASIBLE_STATUSES = ("infeasible", "infeasible_inaccurate")
-
-
-@dataclass(frozen=True)
-class SolverStats:
-    """What the SDP solver reported for the accepted solve."""
-
-    solver: str
-    status: str
-    iterations: int
-    solve_time: float
-    setup_time: float
-    objective: float
-    passes: int = 1
 
 
 @dataclass(frozen=True, kw_only=True)
