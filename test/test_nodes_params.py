@@ -23,7 +23,7 @@ BAD = [
     ("controller_node", ["-p", "parameter_names:=[1, 2]"], "expecting type 'STRING_ARRAY'"),
     ("controller_node", ["-p", "saturate:=true", "-p", "u_min:=2.0", "-p", "u_max:=1.0"], "need finite u_min < u_max"),
     ("reduction_node", ["-p", "design_model:=huge"], "parameter design_model: must be one of"),
-    ("reduction_node", ["-p", "order:=2.5"], "expecting type 'INTEGER'"),
+    ("reduction_node", ["-p", "use_cache:=2.5"], "expecting type 'BOOL'"),
     ("reduction_node", ["-p", "controller_file:=/nonexistent/K.json"], "document file not found"),
 ]
 

@@ -204,6 +204,8 @@ def test_colcon_build_installs_entry_point_modules(colcon_build):
     for name, target in declared_console_scripts().items():
         parts = target.split(":")[0].split(".")
         rel = Path(*parts).with_suffix(".py")
+        if not (REPO / rel).is_file() and (REPO / Path(*parts) / "__init__.py").is_file():
+            rel = Path(*parts) / "__init__.py"  # the entry point's module is a package (tools/demo/)
         if (site / rel).is_file():
             continue
         if not (REPO / rel).is_file():

@@ -7,7 +7,7 @@ Conventions of every figure here:
 - where curves of different models may coincide (G and G_red, K and K_red), the first is drawn
   widest and each later one narrower on top, so a coinciding curve shows as a thin line inside a
   wide one; the captions say so;
-- 8 x 5 inches at 120 dpi.
+- 9.5 x 5 inches at 120 dpi, the legends outside the axes (no legend hides a curve).
 
 Each writer returns ``(file name, caption)`` pairs; the reports put the caption under the figure.
 """
@@ -21,7 +21,7 @@ import numpy as np
 __all__ = ["RHO_STYLES", "COLOURS", "paper_figures", "closed_loop_figures", "reduction_error_figure", "rho_grid",
            "COINCIDE_NOTE"]
 
-FIGSIZE = (8.0, 5.0)
+FIGSIZE = (9.5, 5.0)
 DPI = 120
 COLOURS = ("k", "tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 RHO_STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
@@ -62,9 +62,10 @@ def family_plot(ax, plot: str, x, curves: dict, rho: np.ndarray) -> None:
         handles.append(Line2D([], [], color=c, lw=max(w, 1.5), label=name))
     styles = [Line2D([], [], color="0.35", lw=1.3, ls=RHO_STYLES[j % len(RHO_STYLES)], label=_rho_label(r))
               for j, r in enumerate(rho)]
-    first = ax.legend(handles=handles, loc="upper right" if plot != "plot" else "lower right", fontsize=8, title="model")
+    # both legends outside the axes, so that no legend hides a curve
+    first = ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="model")
     ax.add_artist(first)
-    ax.legend(handles=styles, loc="lower left" if plot != "plot" else "upper right", fontsize=8, title="frozen")
+    ax.legend(handles=styles, loc="lower left", bbox_to_anchor=(1.01, 0.0), fontsize=8, title="frozen")
     ax.grid(True, which="both", alpha=0.25)
 
 
