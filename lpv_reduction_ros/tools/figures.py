@@ -71,7 +71,7 @@ def family_plot(ax, plot: str, x, curves: dict, rho: np.ndarray) -> None:
 
 def _save(fig, folder: Path, name: str, caption: str, out: list) -> None:
     fig.tight_layout()
-    fig.savefig(folder / name, dpi=DPI)
+    fig.savefig(folder / name, dpi=DPI, bbox_inches="tight")  # the legends outside the axes included
     _plt().close(fig)
     out.append((name, caption))
 
@@ -178,7 +178,7 @@ def reduction_error_figure(path: Path, G, reduction) -> str:
     ax.set(xlabel="frequency [rad/s]", ylabel="max singular value",
            title=f"error system, order {s['order']}, {s['structure']}")
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
     plt.close(fig)
     return (f"Error of the order-{s['order']} {s['structure']} model (black) and of its balanced-truncation start "
             f"(red) at frozen rho (style); the dashed line is the certified bound {s['certified_bound']:.3g}.")
