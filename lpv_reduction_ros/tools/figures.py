@@ -62,10 +62,9 @@ def family_plot(ax, plot: str, x, curves: dict, rho: np.ndarray) -> None:
         handles.append(Line2D([], [], color=c, lw=max(w, 1.5), label=name))
     styles = [Line2D([], [], color="0.35", lw=1.3, ls=RHO_STYLES[j % len(RHO_STYLES)], label=_rho_label(r))
               for j, r in enumerate(rho)]
-    # both legends outside the axes, so that no legend hides a curve
-    first = ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="model")
-    ax.add_artist(first)
-    ax.legend(handles=styles, loc="lower left", bbox_to_anchor=(1.01, 0.0), fontsize=8, title="frozen")
+    # one legend (models by colour, then the frozen rho values by style) outside the axes: it hides no curve
+    header = Line2D([], [], lw=0, label="frozen:")
+    ax.legend(handles=handles + [header] + styles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.grid(True, which="both", alpha=0.25)
 
 
