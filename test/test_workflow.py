@@ -204,6 +204,18 @@ def test_second_run_hits_the_cache_with_the_same_matrices(tmp_path, small):
     other = dataclasses.replace(reduction, settings=dataclasses.replace(reduction.settings, maxit=4))
     with DesignWorkflow(cache=cache) as wf:
         assert not wf.design(source, reduction=other, synthesis=synthesis).reduction.cached
+    # the evaluation is cached too: the second one is read back bit for bit
+    cheap = EvaluationSettings(stability_points=5, omega=(0.1, 1.0), t_final=4.0, dt=0.1, sample_time=0.05,
+                               profiles=(("sine", ProfileSpec(kind="sine", amplitude=0.5, period=2.0)),))
+    lines.clear()
+    with DesignWorkflow(cache=cache, progress=lines.append) as wf:
+        ev1 = wf.evaluate(first.plant, first.controller, synthesis, cheap)
+        ev2 = wf.evaluate(first.plant, first.controller, synthesis, cheap)
+    assert sum("cache hit" in line for line in lines) == 1
+    assert ev2.summary() == ev1.summary() and ev2.bound.gamma == ev1.bound.gamma
+    for name in ("sigma_T", "sigma_K", "y_step", "u_step", "rho_plot"):
+        assert np.array_equal(getattr(ev1, name), getattr(ev2, name)), name
+    assert np.array_equal(ev1.time_varying[0].trace.y, ev2.time_varying[0].trace.y)
 
 
 def test_designs_on_each_design_model(small):

@@ -1,8 +1,8 @@
 """The one content-addressed result cache, used by every entry point (nodes and tools).
 
 A key is the sha256 of a canonical JSON document holding: the stage (``reduction``,
-``controller``), the revision of the code that computes it (``ENGINE_REVISION``,
-``SYNTHESIS_REVISION``), the hashes of its input model documents, and the data of every field of
+``controller``, ``evaluation``), the revision of the code that computes it (``ENGINE_REVISION``,
+``SYNTHESIS_REVISION``, ``EVALUATION_REVISION``), the hashes of its input model documents, and the data of every field of
 its settings objects (:func:`~lpv_reduction_ros.core.settings.settings_data`: a new field joins the
 key by itself). An entry is the folder ``<root>/<stage>/<sha256>/``, written in a temporary folder
 and renamed into place (complete or absent); its ``key.json`` holds the key document, and an entry

@@ -149,10 +149,12 @@ def controller_key(design_model_sha256: str, settings: SynthesisSettings) -> Cac
 
 
 def evaluation_key(plant_sha256: str, controller_sha256: str, settings: SynthesisSettings,
-                   evaluation: EvaluationSettings) -> CacheKey:
-    """The key of an evaluation (used to name it; evaluations are recomputed, not stored)."""
+                   evaluation: EvaluationSettings, *, certificate_hint: bool = False) -> CacheKey:
+    """The cache key of an evaluation of a controller with the plant (only the weights of ``settings`` enter);
+    ``certificate_hint``: the synthesis certificate was offered (it may give the bound without an SDP)."""
     return cache_key("evaluation", revision={"evaluation": EVALUATION_REVISION},
-                     inputs={"model_sha256": plant_sha256, "controller_sha256": controller_sha256},
+                     inputs={"model_sha256": plant_sha256, "controller_sha256": controller_sha256,
+                             "certificate_hint": bool(certificate_hint)},
                      settings={"weights": {"W_S": settings_data(settings.W_S), "W_KS": settings_data(settings.W_KS)},
                                "evaluation": settings_data(evaluation)})
 
@@ -308,11 +310,28 @@ class DesignWorkflow:
                                   key=key, cached=False)
 
     def evaluate(self, plant: PlantModel, controller: DesignedController, settings: SynthesisSettings,
-                 evaluation: EvaluationSettings, *, designed_on_plant: bool = False) -> ControllerEvaluation:
-        """The controller in closed loop with the full plant (the synthesis certificate is reused when
-        the controller was designed on the plant itself: verified in numpy instead of solving again)."""
-        return evaluate_controller(plant.system, controller.system, weights=settings.weights, settings=evaluation,
-                                   certificate=controller.certificate if designed_on_plant else None)
+                 evaluation: EvaluationSettings, *, designed_on_plant: bool = False, label: str = "") -> ControllerEvaluation:
+        """The controller in closed loop with the full plant, from the cache on an exact key match (the
+        synthesis certificate is reused when the controller was designed on the plant itself: verified in
+        numpy instead of solving that SDP again)."""
+        hint = controller.certificate if designed_on_plant else None
+        key = evaluation_key(plant.sha256, model_sha256(controller.system), settings, evaluation,
+                             certificate_hint=hint is not None)
+        name = label or "evaluation"
+        if self.cache is not None:
+            folder = self.cache.load(key)
+            if folder is not None:
+                try:
+                    ev = ControllerEvaluation.load(folder)
+                    self.say(f"{name}: cache hit {key.short}")
+                    return ev
+                except (OSError, ValueError, KeyError, TypeError, LPVError) as exc:
+                    self.say(f"{name}: damaged cache entry {folder} ({exc}); evaluating again")
+        ev = evaluate_controller(plant.system, controller.system, weights=settings.weights, settings=evaluation,
+                                 certificate=hint)
+        if self.cache is not None:
+            self.cache.store(key, ev.save)
+        return ev
 
     def design(self, source: ModelSource, *, reduction: ReductionConfig | None, synthesis: SynthesisSettings,
                label: str = "") -> ControllerDesign:

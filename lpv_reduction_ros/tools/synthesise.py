@@ -217,7 +217,7 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False, ca
             _progress(f"[{i}/{n}] {name}: design model {kind}")
             K = wf.synthesise(text, settings, label=name)
             t0 = time.perf_counter()
-            ev = wf.evaluate(plant, K, settings, evaluation, designed_on_plant=kind == "full")
+            ev = wf.evaluate(plant, K, settings, evaluation, designed_on_plant=kind == "full", label=name)
             _progress(f"[{i}/{n}] {name}: evaluated with the full G ({time.perf_counter() - t0:.1f} s)")
             models[name] = loads_system(text).system
             controllers[name], evals[name], rows[name] = K, ev, metric_row(models[name], K, ev)

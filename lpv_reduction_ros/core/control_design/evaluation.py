@@ -172,6 +172,61 @@ class ControllerEvaluation:
             out[f"tv_{run.name}_peak_control"] = m.peak_control
         return out
 
+    # ------------------------------------------------------------------ files (the result cache)
+    _ARRAYS = ("worst_rho", "rho_plot", "steady_state_error", "omega", "sigma_T", "sigma_S", "sigma_K", "t", "y_step", "u_step")
+    _TRACE = ("t", "rho", "r", "y", "u", "e", "x", "xk", "x_final", "xk_final")
+
+    def save(self, folder) -> None:
+        """Write ``evaluation.json`` (scalars) and ``evaluation.npz`` (arrays) into ``folder``; :meth:`load` reads them."""
+        import json
+        from pathlib import Path
+
+        from ..analysis import certificate_arrays
+        from ..document import atomic_write_text
+
+        arrays = {name: np.asarray(getattr(self, name)) for name in self._ARRAYS}
+        for i, run in enumerate(self.time_varying):
+            arrays.update({f"tv{i}_{name}": np.asarray(getattr(run.trace, name)) for name in self._TRACE})
+        if self.bound is not None:
+            arrays.update({f"cert_{k}": v for k, v in certificate_arrays(self.bound.certificate).items()})
+        bound = None if self.bound is None else {
+            "gamma": self.bound.gamma, "max_eigenvalue": self.bound.max_eigenvalue, "margin": self.bound.margin,
+            "solver": dict(self.bound.solver.__dict__), "wall_time": self.bound.wall_time}
+        data = {"bound": bound, "stable": self.stable, "max_real_part": self.max_real_part,
+                "n_stability_points": self.n_stability_points, "steady_state_error_max": self.steady_state_error_max,
+                "frozen_metrics": [m.to_dict() for m in self.frozen_metrics], "timings": dict(self.timings),
+                "time_varying": [{"name": r.name, "metrics": r.metrics.to_dict(), "sample_time": r.trace.sample_time,
+                                  "names": list(r.trace.names), "n_saturated": r.trace.n_saturated} for r in self.time_varying]}
+        folder = Path(folder)
+        np.savez(folder / "evaluation.npz", **arrays)
+        atomic_write_text(folder / "evaluation.json", json.dumps(data, allow_nan=True) + "\n")
+
+    @classmethod
+    def load(cls, folder) -> ControllerEvaluation:
+        """The evaluation written by :meth:`save` (the same numbers, bit for bit)."""
+        import json
+        from pathlib import Path
+
+        from ..analysis import SolverStats, certificate_from_arrays
+
+        folder = Path(folder)
+        data = json.loads((folder / "evaluation.json").read_text(encoding="utf-8"))
+        with np.load(folder / "evaluation.npz", allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        bound = None
+        if data["bound"] is not None:
+            b = data["bound"]
+            cert = certificate_from_arrays({k[5:]: v for k, v in arrays.items() if k.startswith("cert_")})
+            bound = L2Bound(gamma=b["gamma"], certificate=cert, max_eigenvalue=b["max_eigenvalue"], margin=b["margin"],
+                            solver=SolverStats(**b["solver"]), wall_time=b["wall_time"])
+        runs = tuple(TimeVaryingRun(name=r["name"], metrics=StepMetrics(**r["metrics"]), trace=LoopTrace(
+            **{n: arrays[f"tv{i}_{n}"] for n in cls._TRACE}, sample_time=r["sample_time"], names=tuple(r["names"]),
+            n_saturated=r["n_saturated"])) for i, r in enumerate(data["time_varying"]))
+        return cls(bound=bound, stable=data["stable"], max_real_part=data["max_real_part"],
+                   n_stability_points=data["n_stability_points"], steady_state_error_max=data["steady_state_error_max"],
+                   frozen_metrics=tuple(StepMetrics(**m) for m in data["frozen_metrics"]), time_varying=runs,
+                   timings=data["timings"], **{name: arrays[name] for name in cls._ARRAYS})
+
     def to_dict(self) -> dict:
         return {
             "summary": self.summary(),

@@ -173,7 +173,7 @@ def synthesis_stage(cfg: DemoSettings, wf: DesignWorkflow, bench: BenchmarkResul
             say(f"  [{i}/{n}] {cname}: evaluating with the full G")
             # K's design model is G itself: the synthesis's certificate of F_l(P_G, K) is verified in
             # numpy instead of solving that SDP (the most expensive step of the evaluation) again.
-            ev = wf.evaluate(bench.plant, K, spec.synthesis, cfg.evaluation, designed_on_plant=red is None)
+            ev = wf.evaluate(bench.plant, K, spec.synthesis, cfg.evaluation, designed_on_plant=red is None, label=cname)
         except LPVError as exc:
             # One controller that cannot be designed does not hide the others: it is reported with its
             # reason, the remaining ones go on to the ROS loops.
