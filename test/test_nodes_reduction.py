@@ -81,6 +81,24 @@ def test_node_publishes_a_cached_design_latched(tmp_path, ros_domain_id, start_n
 
 
 @pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_node_computes_what_the_workflow_computes(tmp_path, ros_domain_id, start_node):
+    """With empty caches, the node (one BLAS thread for its loop) and this process (the default threads)
+    design the same controller from config/quick/reduced.yaml, matrix for matrix: the workflow pins its
+    BLAS threads, whose rounding would otherwise change the optimiser's path."""
+    node = _node(start_node, str(CONFIG / "quick" / "reduced.yaml"), "-p", f"cache_dir:={tmp_path / 'node-cache'}")
+    red = load_reduction_config(CONFIG / "quick" / "reduction_affine.yaml")
+    with DesignWorkflow(cache=ResultCache(tmp_path / "own-cache")) as wf:
+        design = wf.design(red.model, reduction=red, synthesis=load_synthesis_settings(CONFIG / "synthesis.yaml"))
+    rosproc.wait_for_output(node, "published controller", timeout=150)
+    assert "from computation" in node.output()
+    got = receive_latched(ros_domain_id, TOPICS)
+    assert loads_system(got["/lpv/controller"]).system.equals(design.controller.system)
+    assert loads_system(got["/lpv/design_model"]).system.equals(design.reduction.document.system)
+    assert node.stop() == 0
+
+
+@pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_node_rejects_inconsistent_settings_at_start(tmp_path, start_node):
     other = tmp_path / "red.yaml"
@@ -126,3 +144,8 @@ def test_shipped_parameter_files_give_the_controllers_of_lpv_synthesise(tmp_path
         assert load_system(tmp_path / "out" / "controllers" / f"{cname}.json").system.equals(published[name]), cname
     rows = json.loads((tmp_path / "out" / "metrics.json").read_text())["controllers"]
     assert rows["K_red"]["cached"] is True and rows["K_red_modal"]["cached"] is True
+    # and computed independently here (another empty cache, this process's BLAS threads): the same controller
+    red = load_reduction_config(CONFIG / "reduction_affine.yaml")
+    with DesignWorkflow(cache=None) as wf:
+        design = wf.design(red.model, reduction=red, synthesis=load_synthesis_settings(CONFIG / "synthesis.yaml"))
+    assert design.controller.system.equals(published["reduced"])

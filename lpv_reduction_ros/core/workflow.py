@@ -15,7 +15,12 @@ evaluation      plant, controller, weights, :class:`EvaluationSettings` ``Contro
 ==============  ====================================================  ===========================
 
 Designs are synthesised on the model parsed from its canonical document text, so a reduced model
-computed now and the same model read from the cache give the same controller.
+computed now and the same model read from the cache give the same controller. The stages compute
+with BLAS pinned to :data:`BLAS_THREADS` threads, whatever the process had set: the rounding of
+the multi-threaded kernels changes the optimiser's path (measured here: the affine order-4
+reduction ends at 0.00336374 with 2 threads and at 0.00336386 with 1, and the controller then
+designed on it has gamma_opt 0.574 against 2.6), and the nodes run with one BLAS thread for their
+loop. Pinned, the reduction node computes what the tools compute.
 
 Examples
 --------
@@ -51,8 +56,19 @@ from .reduction import ENGINE_REVISION, FixedStructureReductor, ReductionConfig,
 from .settings import settings_data
 from .sources import ModelSource, model_document_text, model_sha256
 
-__all__ = ["DESIGN_MODELS", "PlantModel", "ReducedModel", "DesignedController", "ControllerDesign", "DesignWorkflow",
+__all__ = ["BLAS_THREADS", "DESIGN_MODELS", "PlantModel", "ReducedModel", "DesignedController", "ControllerDesign", "DesignWorkflow",
            "reduction_key", "controller_key", "evaluation_key", "check_reduction_model"]
+
+#: BLAS threads of every computing stage (module docstring); part of every cache key. 2: what the
+#: tools used on the 2-core machines the committed results were measured on.
+BLAS_THREADS = 2
+
+
+def _pinned_blas():
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=BLAS_THREADS, user_api="blas")
+
 
 #: The design models of the paper's experiment: the controller is designed on the full model, on
 #: the affine ("unstructured") reduced model, or on the modal reduced model.
@@ -138,13 +154,13 @@ class ControllerDesign:
 
 def reduction_key(plant_sha256: str, order: int, settings: ReductionSettings) -> CacheKey:
     """The cache key of a reduction of the model with document hash ``plant_sha256``."""
-    return cache_key("reduction", revision={"engine": ENGINE_REVISION}, inputs={"model_sha256": plant_sha256},
+    return cache_key("reduction", revision={"engine": ENGINE_REVISION, "blas_threads": BLAS_THREADS}, inputs={"model_sha256": plant_sha256},
                      settings={"order": int(order), "reduction": settings_data(settings)})
 
 
 def controller_key(design_model_sha256: str, settings: SynthesisSettings) -> CacheKey:
     """The cache key of a controller designed on the model with document hash ``design_model_sha256``."""
-    return cache_key("controller", revision={"synthesis": SYNTHESIS_REVISION},
+    return cache_key("controller", revision={"synthesis": SYNTHESIS_REVISION, "blas_threads": BLAS_THREADS},
                      inputs={"design_model_sha256": design_model_sha256}, settings={"synthesis": settings_data(settings)})
 
 
@@ -152,7 +168,7 @@ def evaluation_key(plant_sha256: str, controller_sha256: str, settings: Synthesi
                    evaluation: EvaluationSettings, *, certificate_hint: bool = False) -> CacheKey:
     """The cache key of an evaluation of a controller with the plant (only the weights of ``settings`` enter);
     ``certificate_hint``: the synthesis certificate was offered (it may give the bound without an SDP)."""
-    return cache_key("evaluation", revision={"evaluation": EVALUATION_REVISION},
+    return cache_key("evaluation", revision={"evaluation": EVALUATION_REVISION, "blas_threads": BLAS_THREADS},
                      inputs={"model_sha256": plant_sha256, "controller_sha256": controller_sha256,
                              "certificate_hint": bool(certificate_hint)},
                      settings={"weights": {"W_S": settings_data(settings.W_S), "W_KS": settings_data(settings.W_KS)},
@@ -256,7 +272,8 @@ class DesignWorkflow:
             self.say(f"{name}: stage {rec.stage} it {rec.iteration} bound {rec.gamma:.6g} "
                      f"({rec.evaluations} evaluations, {rec.elapsed:.1f} s)")
 
-        result = FixedStructureReductor(plant.system).reduce(order, settings=settings, progress=progress)
+        with _pinned_blas():
+            result = FixedStructureReductor(plant.system).reduce(order, settings=settings, progress=progress)
         self.say(f"{name}: certified error bound {result.bound.gamma:.6g} ({result.wall_time:.1f} s)")
         if self.cache is None:
             folder = self._scratch_folder(key)
@@ -288,7 +305,8 @@ class DesignWorkflow:
             self.say(f"{name}: cache miss {key.short}; synthesising on a design model of order {model.nx}")
         t0 = time.perf_counter()
         try:
-            res = design_controller(loads_system(text).system, settings)
+            with _pinned_blas():
+                res = design_controller(loads_system(text).system, settings)
         except LPVError as exc:
             if self.cache is not None:
                 self.cache.store_failure(key, f"{type(exc).__name__}: {exc}")
@@ -327,8 +345,9 @@ class DesignWorkflow:
                     return ev
                 except (OSError, ValueError, KeyError, TypeError, LPVError) as exc:
                     self.say(f"{name}: damaged cache entry {folder} ({exc}); evaluating again")
-        ev = evaluate_controller(plant.system, controller.system, weights=settings.weights, settings=evaluation,
-                                 certificate=hint)
+        with _pinned_blas():
+            ev = evaluate_controller(plant.system, controller.system, weights=settings.weights, settings=evaluation,
+                                     certificate=hint)
         if self.cache is not None:
             self.cache.store(key, ev.save)
         return ev
