@@ -34,8 +34,10 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import os
 import shutil
 import tempfile
 import time
@@ -57,17 +59,28 @@ from .settings import settings_data
 from .sources import ModelSource, model_document_text, model_sha256
 
 __all__ = ["BLAS_THREADS", "DESIGN_MODELS", "PlantModel", "ReducedModel", "DesignedController", "ControllerDesign", "DesignWorkflow",
-           "reduction_key", "controller_key", "evaluation_key", "check_reduction_model"]
+           "reduction_key", "controller_key", "evaluation_key", "check_reduction_model", "DesignProcess"]
 
 #: BLAS threads of every computing stage (module docstring); part of every cache key. 2: what the
 #: tools used on the 2-core machines the committed results were measured on.
 BLAS_THREADS = 2
 
 
+@contextlib.contextmanager
 def _pinned_blas():
-    from threadpoolctl import threadpool_limits
+    """BLAS at :data:`BLAS_THREADS` threads within the block (checked: OpenBLAS ignores a thread count set
+    from any thread but the main one, so a worker thread must find it set already, see reduction_node)."""
+    from threadpoolctl import threadpool_info, threadpool_limits
 
-    return threadpool_limits(limits=BLAS_THREADS, user_api="blas")
+    with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+        # (a library built single-threaded, as SCS's bundled OpenBLAS, stays at 1; a machine with fewer
+        # cores cannot reach the count; no library at the count means the setting did not take effect)
+        got = [i["num_threads"] for i in threadpool_info() if i.get("user_api") == "blas"]
+        want = min(BLAS_THREADS, os.cpu_count() or 1)
+        if got and max(got) < want:
+            raise ConfigError(f"the design workflow computes with {BLAS_THREADS} BLAS threads, but this thread has {sorted(got)} "
+                              "(OpenBLAS takes a thread count only from a process's main thread; see DesignProcess)")
+        yield
 
 
 #: The design models of the paper's experiment: the controller is designed on the full model, on
@@ -366,6 +379,82 @@ class DesignWorkflow:
         text = red.document_text if red is not None else plant.document_text
         ctrl = self.synthesise(text, synthesis, label=f"{label} controller".strip())
         return ControllerDesign(plant=plant, reduction=red, controller=ctrl)
+
+
+class DesignProcess:
+    """:meth:`DesignWorkflow.design` in a fresh process, for a caller that must not compute in its own
+    (the reduction node: its design runs beside the executor, in a worker thread).
+
+    Why a process: the results depend on the BLAS thread count (module docstring), and OpenBLAS takes
+    a thread count only from a process's main thread, so neither the node's one BLAS thread nor the
+    engine's own single-thread setting for its barrier would hold in a worker thread (measured: a
+    worker-thread design took 210 s instead of 30 s and ended at another bound). The child (spawned,
+    no ROS) computes in its main thread exactly as the tools do and stores the results in the cache
+    at ``cache_root``; :meth:`run` then reads them from there (cache hits) and returns the design.
+    """
+
+    def __init__(self, cache_root: str | Path, source: ModelSource, *, reduction: ReductionConfig | None,
+                 synthesis: SynthesisSettings, label: str = "") -> None:
+        self.cache_root = Path(cache_root)
+        self.args = (source, reduction, synthesis, label)
+        self._process = None
+        self.computed = False  # whether the child computed a stage (False: everything was in the cache)
+
+    def run(self, progress: Callable[[str], None]) -> ControllerDesign:
+        """Start the child, forward its progress lines, wait; the design read from the cache (typed errors re-raised)."""
+        import multiprocessing
+        import queue
+
+        from . import errors
+
+        ctx = multiprocessing.get_context("spawn")
+        messages = ctx.Queue()
+        self._process = ctx.Process(target=_design_job, args=(str(self.cache_root), *self.args, messages),
+                                    name="lpv-design", daemon=True)
+        self._process.start()
+        failure = None
+        while True:
+            try:
+                kind, text = messages.get(timeout=0.2)
+            except queue.Empty:
+                if self._process.is_alive():
+                    continue
+                break
+            if kind == "done":
+                self.computed = bool(text)
+                break
+            if kind == "error":
+                failure = text
+            else:
+                progress(text)
+        self._process.join()
+        if failure is not None:
+            name, message = failure
+            cls = getattr(errors, name, None)
+            raise (cls if isinstance(cls, type) and issubclass(cls, LPVError) else LPVError)(message)
+        if self._process.exitcode != 0:
+            raise LPVError(f"the design process ended with exit code {self._process.exitcode}")
+        source, reduction, synthesis, label = self.args
+        with DesignWorkflow(cache=ResultCache(self.cache_root)) as wf:  # read back: cache hits only, silent
+            return wf.design(source, reduction=reduction, synthesis=synthesis, label=label)
+
+    def stop(self) -> None:
+        """End the child (SIGTERM) if it still runs."""
+        if self._process is not None and self._process.is_alive():
+            self._process.terminate()
+            self._process.join(timeout=10.0)
+
+
+def _design_job(cache_root: str, source, reduction, synthesis, label, messages) -> None:
+    """The child of :class:`DesignProcess`: the design into the cache, progress and errors as messages."""
+    computed = False
+    try:
+        with DesignWorkflow(cache=ResultCache(cache_root), progress=lambda m: messages.put(("progress", m))) as wf:
+            d = wf.design(source, reduction=reduction, synthesis=synthesis, label=label)
+        computed = not (d.controller.cached and (d.reduction is None or d.reduction.cached))
+    except LPVError as exc:
+        messages.put(("error", (type(exc).__name__, str(exc))))
+    messages.put(("done", computed))
 
 
 def check_reduction_model(plant: PlantModel, config_model: ModelSource, *, where: str) -> None:

@@ -24,7 +24,9 @@ Two sources, chosen by parameters:
 
 from __future__ import annotations
 
+import contextlib
 import json
+import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +41,7 @@ from ..core.document import SystemDocument, load_system
 from ..core.errors import ConfigError, DocumentError, LPVError
 from ..core.reduction.config import ReductionConfig, load_reduction_config
 from ..core.sources import ModelSource
-from ..core.workflow import DESIGN_MODELS, DesignWorkflow
+from ..core.workflow import DESIGN_MODELS, DesignProcess
 from ..resources import find_config
 from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare,
                      declare_plant_source, run_node, warn_unknown_parameters)
@@ -138,6 +140,7 @@ class ReductionNode(Node):
         self.reduction = self._reduction_settings(cfg)
         self.synthesis = (load_synthesis_settings(find_config(cfg.synthesis_config, "parameter synthesis_config"))
                           if cfg.synthesis_config else SynthesisSettings())
+        self.job: DesignProcess | None = None
         self.worker = threading.Thread(target=self._work, name="design", daemon=True)
         self.worker.start()
 
@@ -165,21 +168,30 @@ class ReductionNode(Node):
         self.get_logger().info(f"published controller ({self.cfg.design_model} design model, from {origin}, "
                                f"nx={result.controller.system.nx}) {model} design model document")
 
+    def on_exit(self) -> None:
+        """The runner's exit hook: a design still computing in its child process is ended."""
+        if self.job is not None:
+            self.job.stop()
+
     def _work(self) -> None:
         log = self.get_logger()
         cfg = self.cfg
         cache = (ResultCache(Path(cfg.cache_dir).expanduser() if cfg.cache_dir else default_cache_dir())
                  if cfg.use_cache else None)
         try:
-            with DesignWorkflow(cache=cache, progress=lambda text: log.info(text)) as wf:
-                design = wf.design(cfg.plant, reduction=self.reduction, synthesis=self.synthesis, label=cfg.design_model)
+            # The design is computed in a child process (DesignProcess: its main thread computes as the
+            # tools do) into the cache, or into a scratch cache without use_cache; the node reads it back.
+            with contextlib.ExitStack() as stack:
+                root = cache.root if cache is not None else stack.enter_context(tempfile.TemporaryDirectory(prefix="lpv-design-"))
+                self.job = DesignProcess(root, cfg.plant, reduction=self.reduction, synthesis=self.synthesis,
+                                         label=cfg.design_model)
+                design = self.job.run(progress=lambda text: log.info(text))
             ctrl = design.controller
             controller = SystemDocument(ctrl.system, kind="controller", name=f"K ({cfg.design_model})",
                                         provenance={**ctrl.document.provenance, "design_model": cfg.design_model},
                                         input_names=("e",), output_names=("F_u",))
-            cached = ctrl.cached and (design.reduction is None or design.reduction.cached)
             self._publish(Publication(controller=controller, design_model=design.design_model, bounds=design.bounds()),
-                          "cache" if cached else "computation")
+                          "computation" if self.job.computed else "cache")
         except LPVError as exc:
             log.error(f"design failed: {exc}")
             self.exit_code = 1
