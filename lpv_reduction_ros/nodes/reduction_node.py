@@ -13,7 +13,9 @@ Two sources, chosen by parameters:
    ``design_model``, it must equal the ``design_model`` parameter (so a parameter file cannot
    silently publish the controller of another design model).
 2. otherwise the design workflow of the core (:class:`~lpv_reduction_ros.core.workflow.DesignWorkflow`)
-   in a worker thread (the node stays responsive to SIGINT/SIGTERM), with the settings of the same
+   in a child process (:class:`~lpv_reduction_ros.core.workflow.DesignProcess`: its main thread computes
+   exactly as the tools do; the node waits in a worker thread and stays responsive to SIGINT/SIGTERM,
+   which end the child too), with the settings of the same
    YAML files the tools read: ``reduction_config`` (an ``lpv-reduce`` config; not for the full
    model) and ``synthesis_config`` (the ``weights`` and ``synthesis`` sections of an
    ``lpv-synthesise`` config). A bare file name is looked up in the package's config directory
@@ -128,6 +130,7 @@ class ReductionNode(Node):
         if (cfg.design_model_file or cfg.bounds_file) and not cfg.controller_file:
             raise NodeConfigError("parameters design_model_file/bounds_file: only used together with controller_file")
         self.cfg = cfg
+        self.job: DesignProcess | None = None  # the child process computing the design, if any
         self.done = Future()
         self.exit_code = 0
         self.pub_controller = self.create_publisher(String, TOPIC_CONTROLLER, LATCHED_QOS)
@@ -140,7 +143,6 @@ class ReductionNode(Node):
         self.reduction = self._reduction_settings(cfg)
         self.synthesis = (load_synthesis_settings(find_config(cfg.synthesis_config, "parameter synthesis_config"))
                           if cfg.synthesis_config else SynthesisSettings())
-        self.job: DesignProcess | None = None
         self.worker = threading.Thread(target=self._work, name="design", daemon=True)
         self.worker.start()
 
