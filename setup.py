@@ -50,7 +50,7 @@ setup(
         'threadpoolctl',
     ],
     extras_require={
-        'test': ['pytest', 'pytest-timeout'],
+        'test': ['pytest', 'pytest-timeout', 'hypothesis'],
     },
     zip_safe=False,
     maintainer='lpv_reduction_ros maintainers',

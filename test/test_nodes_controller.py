@@ -29,6 +29,7 @@ def test_valid_document_is_accepted(good):
 
 def test_each_invalid_field_is_named(good):
     data = json.loads(good)
+    data.pop("integrity")  # the mutated documents below are rejected for their fields, not their hash
     cases = {
         "kind: expected 'controller'": json.dumps(dict(data, kind="plant")),
         "unknown document version 2": json.dumps(dict(data, version=2)),

@@ -84,6 +84,7 @@ def test_controller_restart_resumes_control_with_zero_state(plant, ros_domain_id
 def _invalid_documents(plant, K):
     text = controller_text(K, "full")
     data = json.loads(text)
+    data.pop("integrity")  # rejected for the mutated field, not for the hash that no longer matches
     wrong_kind = dict(data, kind="plant")
     wrong_version = dict(data, version=99)
     two_inputs = controller_text(LFTSystem.from_lti([[-1.0]], [[1.0, 1.0]], [[1.0]], [[0.0, 0.0]]).replace(

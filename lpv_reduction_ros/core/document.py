@@ -12,16 +12,24 @@ A document is a JSON object::
       "signals": {"inputs": ["F_u"], "outputs": ["y"]},    # optional names, lengths nu / ny
       "dimensions": {"nx": 20, "nw": 10, "nu": 1, "ny": 1},
       "matrices": {"A": [[...], ...], "Bw": ..., ..., "Dyu": ...},   # row-major nested lists
-      "provenance": {...}                    # what produced it, settings, bounds (free JSON object)
+      "provenance": {...},                   # what produced it, settings, bounds (free JSON object)
+      "integrity": {"sha256": "..."}         # content hash, optionally an HMAC (core/integrity.py)
     }
 
 Floats are written with ``repr`` precision (17 significant digits), so a save/load round trip is
 exact. Empty matrices are written as ``[]`` with their shape given by ``dimensions``.
 The same text travels on the latched ROS topics (std_msgs/String).
+
+Reading is the package's validation boundary for documents: the text is parsed strictly within
+:class:`~lpv_reduction_ros.core.document_limits.DocumentLimits` (size, nesting, integer length,
+duplicate keys, valid Unicode), then every field is checked against the same limits (dimensions,
+parameter count, entry magnitudes, the cost of the well-posedness check) *before* a matrix is
+allocated. Every failure is a :class:`DocumentError` naming the field.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -32,7 +40,9 @@ from typing import Any
 
 import numpy as np
 
+from .document_limits import DEFAULT_LIMITS, DocumentLimits, OutOfRangeNumber, check_text, parse_strict_json
 from .errors import DocumentError, ModelValidationError
+from .integrity import check_integrity, with_integrity
 from .lft import MATRIX_NAMES, Block, LFTSystem, Parameter
 
 __all__ = [
@@ -47,6 +57,8 @@ __all__ = [
     "save_system",
     "load_system",
     "atomic_write_text",
+    "DocumentLimits",
+    "DEFAULT_LIMITS",
 ]
 
 FORMAT_NAME = "lpv-lft-system"
@@ -64,6 +76,8 @@ class SystemDocument:
     provenance: dict = field(default_factory=dict)
     input_names: tuple[str, ...] = ()
     output_names: tuple[str, ...] = ()
+    #: sha256 (hex) of the document's content as read (core/integrity.py); empty if not read from text.
+    content_sha256: str = ""
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -98,6 +112,8 @@ def _jsonable(value: Any, where: str) -> Any:
         if not math.isfinite(float(value)):
             raise DocumentError(f"{where}: non-finite number {value!r} cannot be stored")
         return float(value)
+    if isinstance(value, OutOfRangeNumber):
+        raise DocumentError(f"{where}: {value.describe()}")
     if value is None or isinstance(value, str):
         return value
     raise DocumentError(f"{where}: value of type {type(value).__name__} is not JSON data")
@@ -121,20 +137,35 @@ def system_to_dict(system: LFTSystem, *, kind: str = "plant", name: str = "", pr
     }
     if doc.input_names or doc.output_names:
         out["signals"] = {"inputs": list(doc.input_names), "outputs": list(doc.output_names)}
-    return out
+    return with_integrity(out)
 
 
 def _require(obj: dict, key: str, typ, where: str):
     if key not in obj:
         raise DocumentError(f"{where}{key}: missing")
     val = obj[key]
-    if not isinstance(val, typ) or (typ is int and isinstance(val, bool)):
+    if not isinstance(val, typ) or (isinstance(val, bool) and bool not in (typ if isinstance(typ, tuple) else (typ,))):
         tname = typ.__name__ if isinstance(typ, type) else "/".join(t.__name__ for t in typ)
-        raise DocumentError(f"{where}{key}: expected {tname}, got {type(val).__name__}")
+        got = val.describe() if isinstance(val, OutOfRangeNumber) else type(val).__name__
+        raise DocumentError(f"{where}{key}: expected {tname}, got {got}")
     return val
 
 
-def _matrix_from(value, shape: tuple[int, int], where: str) -> np.ndarray:
+def _number(value, where: str, max_abs: float) -> float:
+    """A finite JSON number of magnitude at most ``max_abs`` (booleans are not numbers)."""
+    if isinstance(value, OutOfRangeNumber):
+        raise DocumentError(f"{where}: {value.describe()}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DocumentError(f"{where}: expected a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise DocumentError(f"{where}: non-finite value {value!r}")
+    if abs(x) > max_abs:
+        raise DocumentError(f"{where}: magnitude {abs(x):.3g} exceeds the limit {max_abs:.3g}")
+    return x
+
+
+def _matrix_from(value, shape: tuple[int, int], where: str, limits: DocumentLimits) -> np.ndarray:
     if not isinstance(value, list):
         raise DocumentError(f"{where}: expected a list of rows, got {type(value).__name__}")
     rows, cols = shape
@@ -146,64 +177,104 @@ def _matrix_from(value, shape: tuple[int, int], where: str) -> np.ndarray:
         return np.zeros(shape)
     if len(value) != rows:
         raise DocumentError(f"{where}: expected {rows} rows, got {len(value)}")
-    out = np.empty(shape)
+    # The shape of the nested lists is checked before the array is allocated.
     for i, row in enumerate(value):
         if not isinstance(row, list) or len(row) != cols:
             got = len(row) if isinstance(row, list) else type(row).__name__
             raise DocumentError(f"{where}: row {i} must be a list of {cols} numbers, got {got}")
+    out = np.empty(shape)
+    bound = limits.max_abs_entry
+    for i, row in enumerate(value):
         for j, x in enumerate(row):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise DocumentError(f"{where}[{i}][{j}]: expected a number, got {x!r}")
-            if not math.isfinite(x):
-                raise DocumentError(f"{where}[{i}][{j}]: non-finite value {x!r}")
-            out[i, j] = x
+            if type(x) is float and -bound <= x <= bound:  # the common case, without a call
+                out[i, j] = x
+            else:
+                out[i, j] = _number(x, f"{where}[{i}][{j}]", bound)
     return out
 
 
-def system_from_dict(data: Any) -> SystemDocument:
-    """Parse and validate a document dict; every malformed field raises :class:`DocumentError`."""
+def _well_posed_points(n_parameters: int) -> int:
+    """Number of points of the grid of ``LFTSystem.check_well_posed`` (9 per parameter up to 3)."""
+    if n_parameters <= 3:
+        return 9 ** n_parameters
+    return min(2 ** n_parameters, 4096)
+
+
+def _parameter_from(p, i: int, limits: DocumentLimits) -> Parameter:
+    where = f"parameters[{i}]."
+    if not isinstance(p, dict):
+        raise DocumentError(f"parameters[{i}]: expected an object")
+    pname = check_text(_require(p, "name", str, where), f"{where}name", max_length=limits.max_name_length)
+    for key in ("lo", "hi"):
+        _require(p, key, (int, float), where)
+    lo = _number(p["lo"], f"{where}lo", limits.max_abs_range)
+    hi = _number(p["hi"], f"{where}hi", limits.max_abs_range)
+    try:
+        param = Parameter(pname, lo, hi)
+    except ModelValidationError as exc:
+        raise DocumentError(f"parameters[{i}]: {exc}") from exc
+    # A range narrower than this cannot be normalised without losing every digit (hi = 5e-324
+    # made the frozen evaluation raise LinAlgError).
+    if hi - lo <= limits.min_relative_width * max(1.0, abs(lo), abs(hi)):
+        raise DocumentError(f"parameters[{i}]: range [{lo!r}, {hi!r}] is too narrow (width must exceed "
+                            f"{limits.min_relative_width:g} x max(1, |lo|, |hi|))")
+    return param
+
+
+def system_from_dict(data: Any, *, limits: DocumentLimits = DEFAULT_LIMITS) -> SystemDocument:
+    """Parse and validate a document dict; every malformed field raises :class:`DocumentError`.
+
+    The declared sizes are checked against ``limits`` before any matrix is allocated; the
+    ``integrity`` field, when present, is checked last (after the fields, so that the error names
+    the field that is wrong rather than the hash that no longer matches).
+    """
     if not isinstance(data, dict):
         raise DocumentError(f"document: expected a JSON object, got {type(data).__name__}")
     fmt = data.get("format")
     if fmt != FORMAT_NAME:
-        raise DocumentError(f"format: expected {FORMAT_NAME!r}, got {fmt!r}")
+        fmt_text = check_text(fmt, "format") if isinstance(fmt, str) else fmt
+        raise DocumentError(f"format: expected {FORMAT_NAME!r}, got {fmt_text!r:.80}")
     version = data.get("version")
     if isinstance(version, bool) or not isinstance(version, int):
-        raise DocumentError(f"version: expected an integer, got {version!r}")
+        raise DocumentError(f"version: expected an integer, got {version!r:.80}")
     if version != FORMAT_VERSION:
         raise DocumentError(f"version: unknown document version {version} (this software reads version {FORMAT_VERSION})")
-    kind = _require(data, "kind", str, "")
+    kind = check_text(_require(data, "kind", str, ""), "kind", max_length=limits.max_name_length)
+    if kind not in KINDS:
+        raise DocumentError(f"kind: must be one of {KINDS}, got {kind!r}")
     name = data.get("name", "")
     if not isinstance(name, str):
         raise DocumentError("name: expected a string")
+    check_text(name, "name", max_length=limits.max_name_length)
     params_raw = _require(data, "parameters", list, "")
-    params = []
-    for i, p in enumerate(params_raw):
-        where = f"parameters[{i}]."
-        if not isinstance(p, dict):
-            raise DocumentError(f"parameters[{i}]: expected an object")
-        pname = _require(p, "name", str, where)
-        lo = _require(p, "lo", (int, float), where)
-        hi = _require(p, "hi", (int, float), where)
-        try:
-            params.append(Parameter(pname, lo, hi))
-        except ModelValidationError as exc:
-            raise DocumentError(f"parameters[{i}]: {exc}") from exc
+    if len(params_raw) > limits.max_parameters:
+        raise DocumentError(f"parameters: {len(params_raw)} parameters exceed the limit of {limits.max_parameters}")
+    params = [_parameter_from(p, i, limits) for i, p in enumerate(params_raw)]
+    dims = _require(data, "dimensions", dict, "")
+    sizes = {}
+    for key, top, least in (("nx", limits.max_states, 0), ("nw", limits.max_channels, 0),
+                            ("nu", limits.max_signals, 1), ("ny", limits.max_signals, 1)):
+        v = _require(dims, key, int, "dimensions.")
+        if v < least:
+            raise DocumentError(f"dimensions.{key}: must be at least {least}, got {v}" if least else
+                                f"dimensions.{key}: must be non-negative, got {v}")
+        if v > top:
+            raise DocumentError(f"dimensions.{key}: {v} exceeds the limit of {top}")
+        sizes[key] = v
+    nx, nw, nu, ny = sizes["nx"], sizes["nw"], sizes["nu"], sizes["ny"]
     blocks_raw = _require(data, "blocks", list, "")
+    if len(blocks_raw) > limits.max_channels:
+        raise DocumentError(f"blocks: {len(blocks_raw)} blocks exceed the limit of {limits.max_channels}")
     blocks = []
     for i, b in enumerate(blocks_raw):
         where = f"blocks[{i}]."
         if not isinstance(b, dict):
             raise DocumentError(f"blocks[{i}]: expected an object")
         try:
-            blocks.append(Block(_require(b, "parameter", str, where), _require(b, "size", int, where)))
+            blocks.append(Block(check_text(_require(b, "parameter", str, where), f"{where}parameter"),
+                                _require(b, "size", int, where)))
         except ModelValidationError as exc:
             raise DocumentError(f"blocks[{i}]: {exc}") from exc
-    dims = _require(data, "dimensions", dict, "")
-    nx, nw, nu, ny = (_require(dims, k, int, "dimensions.") for k in ("nx", "nw", "nu", "ny"))
-    for k, v in (("nx", nx), ("nw", nw), ("nu", nu), ("ny", ny)):
-        if v < 0:
-            raise DocumentError(f"dimensions.{k}: must be non-negative, got {v}")
     if sum(b.size for b in blocks) != nw:
         raise DocumentError(f"blocks: sizes add up to {sum(b.size for b in blocks)} but dimensions.nw is {nw}")
     mats_raw = _require(data, "matrices", dict, "")
@@ -216,7 +287,13 @@ def system_from_dict(data: Any) -> SystemDocument:
     for n in MATRIX_NAMES:
         if n not in mats_raw:
             raise DocumentError(f"matrices.{n}: missing")
-        mats[n] = _matrix_from(mats_raw[n], shapes[n], f"matrices.{n}")
+        mats[n] = _matrix_from(mats_raw[n], shapes[n], f"matrices.{n}", limits)
+    if nw and np.any(mats["Dvw"] != 0.0):
+        work = _well_posed_points(len(params)) * float(nw) ** 3
+        if work > limits.max_well_posed_work:
+            raise DocumentError(f"matrices.Dvw: the well-posedness check of nw={nw} channels over "
+                                f"{len(params)} parameters needs {work:.2g} operations, over the limit "
+                                f"{limits.max_well_posed_work:.2g}")
     prov = data.get("provenance", {})
     if not isinstance(prov, dict):
         raise DocumentError("provenance: expected a JSON object")
@@ -229,12 +306,19 @@ def system_from_dict(data: Any) -> SystemDocument:
     for label, names in (("inputs", in_names), ("outputs", out_names)):
         if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
             raise DocumentError(f"signals.{label}: expected a list of strings")
+        if len(names) > limits.max_signals:
+            raise DocumentError(f"signals.{label}: {len(names)} names exceed the limit of {limits.max_signals}")
+        for i, s in enumerate(names):
+            check_text(s, f"signals.{label}[{i}]", max_length=limits.max_name_length)
     try:
         system = LFTSystem(**mats, parameters=tuple(params), blocks=tuple(blocks))
     except ModelValidationError as exc:
         raise DocumentError(f"document does not describe a valid LFT system: {exc}") from exc
-    return SystemDocument(system, kind=kind, name=name, provenance=prov,
-                          input_names=tuple(in_names), output_names=tuple(out_names))
+    except (ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:  # numpy on extreme data
+        raise DocumentError(f"document does not describe a usable LFT system: {type(exc).__name__}: {exc}") from exc
+    doc = SystemDocument(system, kind=kind, name=name, provenance=prov,
+                         input_names=tuple(in_names), output_names=tuple(out_names))
+    return dataclasses.replace(doc, content_sha256=check_integrity(data))
 
 
 def _dumps(obj: dict, *, indent: int | None) -> str:
@@ -249,26 +333,16 @@ def dumps_system(system: LFTSystem, *, kind: str = "plant", name: str = "", prov
                                  input_names=input_names, output_names=output_names), indent=indent)
 
 
-def _parse_constant(token: str) -> float:
-    # NaN / Infinity are not JSON, but Python's parser accepts them; read them as floats so that
-    # the field checks below reject them with the field's name (as they do for 1e999 -> inf).
-    return float(token)
+def loads_system(text: str | bytes, *, limits: DocumentLimits = DEFAULT_LIMITS) -> SystemDocument:
+    """Parse JSON document text (from a file or a ROS message) within ``limits``.
 
-
-def loads_system(text: str | bytes) -> SystemDocument:
-    """Parse JSON document text (from a file or a ROS message)."""
-    if isinstance(text, bytes):
-        try:
-            text = text.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise DocumentError(f"document: not UTF-8 text ({exc})") from exc
-    if not isinstance(text, str):
-        raise DocumentError(f"document: expected text, got {type(text).__name__}")
-    try:
-        data = json.loads(text, parse_constant=_parse_constant)
-    except json.JSONDecodeError as exc:
-        raise DocumentError(f"document: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from exc
-    return system_from_dict(data)
+    Raises
+    ------
+    DocumentError
+        For every malformed, oversized or non-JSON input (core/document_limits.py), naming the
+        field; no other exception escapes for any input text.
+    """
+    return system_from_dict(parse_strict_json(text, limits=limits), limits=limits)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -299,16 +373,23 @@ def save_system(path: str | os.PathLike, system: LFTSystem, *, kind: str = "plan
     return atomic_write_text(path, text + "\n")
 
 
-def load_system(path: str | os.PathLike) -> SystemDocument:
-    """Load a document file; a missing or unreadable file raises :class:`DocumentError`."""
+def load_system(path: str | os.PathLike, *, limits: DocumentLimits = DEFAULT_LIMITS) -> SystemDocument:
+    """Load a document file; a missing, unreadable or oversized file raises :class:`DocumentError`.
+
+    The file's size is checked before it is read; at most ``limits.max_bytes + 1`` bytes are read.
+    """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > limits.max_bytes:
+                raise DocumentError(f"{path}: {size} bytes exceed the limit of {limits.max_bytes} bytes")
+            raw = fh.read(limits.max_bytes + 1)
     except FileNotFoundError as exc:
         raise DocumentError(f"document file not found: {path}") from exc
     except OSError as exc:
         raise DocumentError(f"document file {path} cannot be read: {exc}") from exc
     try:
-        return loads_system(text)
+        return loads_system(raw, limits=limits)
     except DocumentError as exc:
         raise DocumentError(f"{path}: {exc}") from exc
