@@ -10,6 +10,7 @@ import pytest
 
 import rosproc
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
+from lpv_reduction_ros.core.integrity import with_integrity
 from lpv_reduction_ros.core.lft import LFTSystem, Parameter
 from nodes_helpers import (CONFIG, Probe, assert_matches, controller_text, loop_reference, node_module,
                            pid_controller, test_controllers)
@@ -84,9 +85,9 @@ def test_controller_restart_resumes_control_with_zero_state(plant, ros_domain_id
 def _invalid_documents(plant, K):
     text = controller_text(K, "full")
     data = json.loads(text)
-    data.pop("integrity")  # rejected for the mutated field, not for the hash that no longer matches
-    wrong_kind = dict(data, kind="plant")
-    wrong_version = dict(data, version=99)
+    # with a matching hash: rejected for the mutated field
+    wrong_kind = with_integrity(dict(data, kind="plant"))
+    wrong_version = with_integrity(dict(data, version=99))
     two_inputs = controller_text(LFTSystem.from_lti([[-1.0]], [[1.0, 1.0]], [[1.0]], [[0.0, 0.0]]).replace(
         parameters=plant.parameters), "full")
     other_param = controller_text(pid_controller(Parameter("theta", -1, 1), kp=1, ki=1, kd=0,

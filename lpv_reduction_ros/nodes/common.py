@@ -95,9 +95,11 @@ class JointStateWriter:
     because ``Publisher.publish`` serialises the message before it returns.
     """
 
-    def __init__(self, names: Sequence[str]) -> None:
+    def __init__(self, names: Sequence[str], *, frame_id: str = "") -> None:
         self.msg = JointState()
         self.msg.name = list(names)
+        # The loop's run identity (nodes/loop_identity.py); set once, like the names.
+        self.msg.header.frame_id = frame_id
 
     def __call__(self, stamp_ns: int, *, position: np.ndarray | None = None, velocity: np.ndarray | None = None,
                  effort: np.ndarray | None = None) -> JointState:

@@ -1,12 +1,17 @@
 """Scheduled controller node: evaluates the latched LFT controller at the received rho.
 
 The controller document arrives on ``/lpv/controller`` (RELIABLE, TRANSIENT_LOCAL, depth 1, so a
-node started late or restarted still receives it). A new document replaces the current controller
-only after :func:`validate_controller_text` accepts it (format and version, kind ``controller``,
-one input and one output, parameter names equal to the scheduling names, finite values, well-posed
-and evaluable at the centre of the parameter box). An invalid one is logged as an error and
-ignored; the loop continues with the last valid controller. The identical text received again
-(e.g. a republishing reduction node) is ignored.
+node started late or restarted still receives it). The node is the loop's last line of defence
+(nodes/controller_guard.py, docs/reliability.md): a new document replaces the current controller
+only after :func:`~lpv_reduction_ros.nodes.controller_guard.validate_controller_text` accepts it
+(a valid document within the controller limits with a matching content hash, and an HMAC
+signature when ``key_file`` is set; kind ``controller``, one input and one output, the scheduling
+names, parameter ranges covering the scheduling ranges of the plant source, a stable
+discretisation on a grid of the scheduling box unless ``allow_unstable``). Anything else, whatever
+the text, is logged in one line and ignored; no exception from a document ever reaches the
+executor. The identical text received again is ignored. The accepted text is written atomically
+to ``persist_file`` (if set) and restored from it at start, so a restarted node controls at once
+even when the latched document is now invalid.
 
 Until the first valid controller arrives, the node publishes nothing: there is no control law to
 evaluate, and inventing one (e.g. zero force) would make a run depend on arrival timing. In
@@ -14,15 +19,19 @@ lockstep the plant simply waits (re-sending its request), so the loop starts det
 with the first valid controller.
 
 Controller state: zero at start, and reset to zero whenever a new controller replaces the old one
-(the old realisation's state has no meaning for a different realisation; no bumpless transfer).
-A restarted node therefore resumes with zero controller state at the sample where the plant is
-waiting; the offline simulator reproduces such a run with ``start_step``/``x0``/``xk0 = 0``.
+or a new plant run starts (``header.frame_id``, nodes/loop_identity.py; logged). A restarted node
+resumes with zero controller state at the sample where the plant is waiting; the offline simulator
+reproduces such a run with ``start_step``/``x0``/``xk0 = 0``.
 
 Per sample (lockstep): with rho_k, r_k and y_k (all stamped t_k) it computes
 ``u_k = C_K xk + D_K (r_k - y_k)`` and ``xk_{k+1}`` by ZOH at frozen rho_k
 (:class:`~lpv_reduction_ros.core.simulation.ControllerStepper`), saturates to the configured
-limits, and publishes u_k stamped t_k. A repeated y_k (plant re-sending) is answered with the same
-u_k without stepping the state again. Free running: each y uses the latest rho and r.
+limits, checks ``u_k`` (finite, ``|u_k| <= output_limit``) and ``xk_{k+1}`` (finite,
+``||xk|| <= state_limit``), and publishes u_k stamped t_k. A failed check (or a controller that
+cannot be evaluated) trips the divergence watchdog: the node says so once and publishes
+``safe_output`` for every sample until a new controller is accepted or a new plant run starts. A
+repeated y_k (plant re-sending) is answered with the same u_k without stepping the state again.
+Free running: each y uses the latest rho and r.
 """
 
 from __future__ import annotations
@@ -34,45 +43,21 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.document import SystemDocument, loads_system
+from ..core.document_limits import printable
 from ..core.errors import DocumentError, LPVError
+from ..core.integrity import read_key_file
 from ..core.scheduling import sample_time_ns
-from ..core.simulation import ControllerStepper
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
-                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare,
-                     read_loop_sample, run_node, warn_unknown_parameters)
+                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare, declare_plant_source,
+                     load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
+                               restore_document, validate_controller_text)
+from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
 
 NODE_NAME = "controller_node"
 _MAX_BUFFER = 64
 
-__all__ = ["validate_controller_text", "ControllerNode", "main"]
-
-
-def validate_controller_text(text: str, *, parameter_names) -> SystemDocument:
-    """Parse and check a controller document for this loop (one error input, one force output).
-
-    Raises
-    ------
-    DocumentError
-        With a message naming the first problem found.
-    """
-    doc = loads_system(text)
-    system = doc.system
-    if doc.kind != "controller":
-        raise DocumentError(f"kind: expected 'controller', got {doc.kind!r}")
-    if system.nu != 1 or system.ny != 1:
-        raise DocumentError(f"dimensions: the loop needs a controller with 1 input (e = r - y) and 1 output (force), "
-                            f"got nu={system.nu}, ny={system.ny}")
-    names = tuple(parameter_names)
-    if sorted(system.parameter_names) != sorted(names):
-        raise DocumentError(f"parameters: the controller is scheduled by {list(system.parameter_names)}, "
-                            f"the loop's scheduling names are {list(names)}")
-    try:
-        system.check_well_posed()
-        system.frozen_matrices([p.center for p in system.parameters])
-    except LPVError as exc:
-        raise DocumentError(f"controller cannot be evaluated: {exc}") from exc
-    return doc
+__all__ = ["validate_controller_text", "ControllerContract", "ControllerNode", "main"]
 
 
 @dataclass(frozen=True)
@@ -83,6 +68,11 @@ class ControllerConfig:
     mode: str
     parameter_names: tuple[str, ...]
     u_limits: tuple[float, float] | None
+    output_limit: float
+    state_limit: float
+    safe_output: float
+    persist_file: str
+    contract: ControllerContract
 
 
 class ControllerNode(Node):
@@ -95,77 +85,152 @@ class ControllerNode(Node):
         names = self.declare_parameter(
             "parameter_names", ["rho_1"],
             ParameterDescriptor(description="scheduling parameter names (as on /lpv/scheduling)", read_only=True)).value
+        source = declare_plant_source(self)  # the scheduling ranges are the plant's parameter ranges
         saturate = declare(self, "saturate", False, "saturate the force to [u_min, u_max]")
         u_min = declare(self, "u_min", -1.0, "lower force limit (used when saturate is true)")
         u_max = declare(self, "u_max", 1.0, "upper force limit (used when saturate is true)")
-        cfg = ControllerConfig(
-            sample_time=declare(self, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
-                                min_value=1e-9, max_value=3600.0),
-            mode=declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
-            parameter_names=tuple(names),
-            u_limits=(u_min, u_max) if saturate else None,
-        )
+        sample_time = declare(self, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
+                              min_value=1e-9, max_value=3600.0)
+        mode = declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}")
+        allow_unstable = declare(self, "allow_unstable", False,
+                                 "accept controllers whose discretisation is not stable on the scheduling grid")
+        output_limit = declare(self, "output_limit", 1e6, "watchdog: largest |u| of a healthy loop",
+                               min_value=1e-300)
+        state_limit = declare(self, "state_limit", 1e6, "watchdog: largest controller state norm of a healthy loop",
+                              min_value=1e-300)
+        safe_output = declare(self, "safe_output", 0.0, "force published once the watchdog has tripped")
+        persist_file = declare(self, "persist_file", "",
+                               "keep the last accepted controller document in this file and restore it at start; "
+                               "empty: none")
+        key_file = declare(self, "key_file", "", "HMAC key file; set: documents must be signed with this key")
+        max_states = declare(self, "max_controller_states", 200, "largest controller order accepted", min_value=0,
+                             max_value=1000)
         warn_unknown_parameters(self)
-        if cfg.mode not in MODES:
-            raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
-        if not cfg.parameter_names or len(set(cfg.parameter_names)) != len(cfg.parameter_names) or not all(
-                isinstance(n, str) and n for n in cfg.parameter_names):
+        if mode not in MODES:
+            raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {mode!r}")
+        if not names or len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
             raise NodeConfigError(f"parameter parameter_names: need distinct non-empty names, got {list(names)}")
-        if cfg.u_limits is not None and not (np.isfinite(u_min) and np.isfinite(u_max) and u_min < u_max):
+        if saturate and not (np.isfinite(u_min) and np.isfinite(u_max) and u_min < u_max):
             raise NodeConfigError(f"parameters u_min/u_max: need finite u_min < u_max, got {u_min}, {u_max}")
+        u_limits = (u_min, u_max) if saturate else None
+        if u_limits is not None and not u_min <= safe_output <= u_max:
+            raise NodeConfigError(f"parameter safe_output: {safe_output} is outside [u_min, u_max] = [{u_min}, {u_max}]")
+        plant = load_plant(source)
+        ranges = {p.name: (p.lo, p.hi) for p in plant.parameters}
+        missing = [n for n in names if n not in ranges]
+        if missing:
+            raise NodeConfigError(f"parameter parameter_names: {missing} are not parameters of the plant source "
+                                  f"(model_file / benchmark.*), which has {list(ranges)}")
+        key = read_key_file(key_file) if key_file else None
+        contract = ControllerContract(parameter_names=tuple(names), scheduling_ranges=tuple(ranges[n] for n in names),
+                                      sample_time=sample_time, allow_unstable=allow_unstable, max_states=max_states,
+                                      key=key)
+        try:
+            guard = OutputGuard(output_limit=output_limit, state_limit=state_limit, safe_output=safe_output)
+        except ValueError as exc:
+            raise NodeConfigError(f"parameter {exc}") from None
+        cfg = ControllerConfig(sample_time=sample_time, mode=mode, parameter_names=tuple(names), u_limits=u_limits,
+                               output_limit=output_limit, state_limit=state_limit, safe_output=safe_output,
+                               persist_file=persist_file, contract=contract)
         self.ts_ns = sample_time_ns(cfg.sample_time)
         self.cfg = cfg
         self.names = cfg.parameter_names
-        self.stepper: ControllerStepper | None = None
+        self.guard = guard
+        self.active: AcceptedController | None = None
         self.doc_text: str | None = None
         self.xk = np.zeros(0)
         self.rho: dict[int, np.ndarray] = {}
         self.ref: dict[int, np.ndarray] = {}
         self.meas: dict[int, np.ndarray] = {}
+        # Recent rho/r the loop had passed already: a new plant run starts at k = 0 again, and
+        # rho_k, r_k depend on t_k only, so these serve it without waiting for a re-send.
+        self.past_rho: dict[int, np.ndarray] = {}
+        self.past_ref: dict[int, np.ndarray] = {}
         self.last_k = -1
         self.last_u: np.ndarray | None = None
         self.latest_rho: np.ndarray | None = None
         self.latest_r: np.ndarray | None = None
+        self.instance = new_instance_id()
+        self.run: str | None = None
         self.counts = {"samples": 0, "saturated": 0, "malformed": 0, "stale": 0, "rejected_documents": 0,
-                       "accepted_documents": 0, "repeats": 0}
+                       "accepted_documents": 0, "repeats": 0, "safe_outputs": 0, "new_runs": 0}
         self.write_u = JointStateWriter(["F_u"])
         self.pub_u = self.create_publisher(JointState, TOPIC_CONTROL, LOOP_QOS)
+        if cfg.persist_file:
+            self._restore()
         self.create_subscription(String, TOPIC_CONTROLLER, self._on_document, LATCHED_QOS)
         self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
         self.create_subscription(JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS)
         self.create_subscription(JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS)
+        self.doc_watch = PublisherWatch(self, TOPIC_CONTROLLER, what="the last document to arrive replaces the "
+                                        "controller; run one producer")
         limits = "none" if cfg.u_limits is None else f"[{cfg.u_limits[0]}, {cfg.u_limits[1]}]"
-        self.get_logger().info(f"controller node: scheduling {list(self.names)}, Ts={cfg.sample_time} s, "
-                               f"mode={cfg.mode}, output limits {limits}; waiting for {TOPIC_CONTROLLER}")
+        self.get_logger().info(
+            f"controller node {self.instance}: scheduling {list(self.names)} over {list(contract.scheduling_ranges)}, "
+            f"Ts={cfg.sample_time} s, mode={cfg.mode}, output limits {limits}, watchdog |u|<={output_limit:g} "
+            f"||xk||<={state_limit:g} (safe output {safe_output:g}), signed documents "
+            f"{'required' if key else 'not required'}; waiting for {TOPIC_CONTROLLER}")
 
     # ------------------------------------------------------------------ controller document
-    def _on_document(self, msg: String) -> None:
-        text = msg.data
-        if text == self.doc_text:
-            return
+    def _restore(self) -> None:
         try:
-            doc = validate_controller_text(text, parameter_names=self.names)
-            stepper = ControllerStepper(doc.system, sample_time=self.cfg.sample_time, scheduling_names=self.names,
-                                        u_limits=self.cfg.u_limits)
-        except LPVError as exc:
-            self.counts["rejected_documents"] += 1
-            keep = "keeping the current controller" if self.stepper is not None else "no controller yet"
-            self.get_logger().error(f"rejected controller document ({keep}): {exc}")
+            text = restore_document(self.cfg.persist_file)
+            if text is None:
+                return
+            accepted = validate_controller_text(text, self.cfg.contract, u_limits=self.cfg.u_limits)
+        except (LPVError, OSError, ValueError) as exc:
+            self.get_logger().error(f"persist_file {self.cfg.persist_file}: not restored ({printable(str(exc), 300)})")
             return
-        self.stepper = stepper
+        self._activate(accepted, text, how="restored from persist_file")
+
+    def _on_document(self, msg: String) -> None:
+        # The last line of defence: nothing a document contains may stop the node (issue 13).
+        try:
+            text = msg.data
+            if text == self.doc_text:
+                return
+            try:
+                accepted = validate_controller_text(text, self.cfg.contract, u_limits=self.cfg.u_limits)
+            except DocumentError as exc:
+                self._reject(str(exc))
+                return
+            self._activate(accepted, text, how="accepted")
+            if self.cfg.persist_file:
+                try:
+                    persist_document(self.cfg.persist_file, text)
+                except OSError as exc:
+                    self.get_logger().error(f"persist_file {self.cfg.persist_file}: cannot write the accepted "
+                                            f"controller ({exc.strerror or exc}); it will not survive a restart")
+            pending = sorted(self.meas)
+            if pending:
+                self._try_sample(pending[0])
+        except Exception as exc:  # noqa: BLE001 - a bug or an unforeseen input must not kill the loop
+            self._reject(f"unexpected {type(exc).__name__}: {exc}")
+
+    def _reject(self, reason: str) -> None:
+        self.counts["rejected_documents"] += 1
+        keep = "keeping the current controller" if self.active is not None else "no controller yet"
+        self.get_logger().error(f"rejected controller document ({keep}): {printable(reason, 400)}")
+
+    def _activate(self, accepted: AcceptedController, text: str, *, how: str) -> None:
+        self.active = accepted
         self.doc_text = text
-        self.xk = np.zeros(doc.system.nx)
+        self.xk = np.zeros(accepted.document.system.nx)
+        self.guard.reset()
+        self.last_u = None
         self.counts["accepted_documents"] += 1
-        self.get_logger().info(f"controller accepted: {doc.name or 'unnamed'}, nx={doc.system.nx}, "
-                               f"nw={doc.system.nw}; controller state reset to zero")
-        pending = sorted(self.meas)
-        if pending:
-            self._try_sample(pending[0])
+        system = accepted.document.system
+        self.get_logger().info(f"controller {how}: {printable(accepted.label)}, nx={system.nx}, nw={system.nw}; "
+                               "controller state reset to zero")
 
     # ------------------------------------------------------------------ loop signals
-    def _store(self, buf: dict, k: int, values: np.ndarray) -> bool:
+    def _store(self, buf: dict, k: int, values: np.ndarray, past: dict | None = None) -> bool:
         if k <= self.last_k:
             self.counts["stale"] += 1
+            if past is not None:
+                if len(past) >= _MAX_BUFFER:
+                    del past[min(past)]
+                past[k] = values
             return False
         if len(buf) >= _MAX_BUFFER:
             del buf[min(buf)]
@@ -178,7 +243,7 @@ class ControllerNode(Node):
             return
         if self.cfg.mode == "free_running":
             self.latest_rho = got[1]
-        elif self._store(self.rho, *got):
+        elif self._store(self.rho, *got, self.past_rho):
             if got[0] not in self.meas:
                 self._prepare(got[1])
             self._try_sample(got[0])
@@ -191,10 +256,10 @@ class ControllerNode(Node):
         any time, so results do not change. An unusable rho is reported when its sample is
         computed.
         """
-        if self.stepper is not None:
+        if self.active is not None:
             try:
-                self.stepper.matrices(rho)
-            except LPVError:
+                self.active.stepper.matrices(rho)
+            except (LPVError, ArithmeticError, ValueError):
                 pass
 
     def _on_reference(self, msg: JointState) -> None:
@@ -203,13 +268,37 @@ class ControllerNode(Node):
             return
         if self.cfg.mode == "free_running":
             self.latest_r = got[1]
-        elif self._store(self.ref, *got):
+        elif self._store(self.ref, *got, self.past_ref):
             self._try_sample(got[0])
+
+    def _new_run(self, run: str) -> None:
+        """A measurement of another plant run: start over at its samples (logged)."""
+        old = self.run
+        self.run = run
+        self.write_u.msg.header.frame_id = control_frame_id(run, self.instance)
+        if old is None:
+            return
+        self.counts["new_runs"] += 1
+        self.get_logger().warning(f"new plant run {printable(run, 40)!r} (was {printable(old, 40)!r}): controller "
+                                  "state reset to zero, buffered samples cleared"
+                                  + (", watchdog cleared" if self.guard.tripped else ""))
+        self.last_k = -1
+        self.last_u = None
+        self.meas.clear()
+        self.rho, self.ref = dict(self.past_rho), dict(self.past_ref)
+        self.past_rho.clear()
+        self.past_ref.clear()
+        if self.active is not None:
+            self.xk = np.zeros(self.active.document.system.nx)
+        self.guard.reset()
 
     def _on_measurement(self, msg: JointState) -> None:
         got = read_loop_sample(self, msg, "position", ["y"], "measurement", self.ts_ns)
         if got is None:
             return
+        run = msg.header.frame_id
+        if run != self.run:
+            self._new_run(run)
         k, y = got
         if self.cfg.mode == "free_running":
             if self.latest_rho is not None and self.latest_r is not None:
@@ -224,7 +313,7 @@ class ControllerNode(Node):
             self._try_sample(k)
 
     def _try_sample(self, k: int) -> None:
-        if self.stepper is None or k not in self.meas or k not in self.rho or k not in self.ref:
+        if self.active is None or k not in self.meas or k not in self.rho or k not in self.ref:
             return
         if self._compute(k, self.rho[k], self.ref[k], self.meas[k]):
             for buf in (self.rho, self.ref, self.meas):
@@ -232,19 +321,31 @@ class ControllerNode(Node):
                     del buf[j]
 
     def _compute(self, k: int, rho: np.ndarray, r: np.ndarray, y: np.ndarray) -> bool:
-        if self.stepper is None:
+        if self.active is None:
             return False
+        stepper = self.active.stepper
         e = r - y
-        try:
-            u, saturated = self.stepper.output(self.xk, e, rho)
-        except LPVError as exc:  # e.g. rho outside the controller's parameter range
-            self.counts["malformed"] += 1
-            self.get_logger().error(f"cannot evaluate the controller at rho={rho.tolist()} (k={k}): {exc}")
-            return False
-        # Publish first (the plant waits for it), then step the state: same arithmetic as step().
+        x_next = self.xk
+        fault = self.guard.reason
+        saturated = False
+        if not fault:
+            try:
+                u, saturated = stepper.output(self.xk, e, rho)
+                x_next = stepper.update(self.xk, e, rho)
+                fault = self.guard.fault(u, x_next)
+            except (LPVError, ArithmeticError, ValueError) as exc:  # e.g. rho outside the controller's range
+                fault = f"cannot evaluate the controller at rho={rho.tolist()}: {exc}"
+        if fault:
+            if self.guard.trip(fault):
+                self.get_logger().error(
+                    f"divergence watchdog at k={k}: {printable(fault, 300)}; publishing the safe output "
+                    f"u={self.guard.safe[0]:g} until a new controller is accepted or a new plant run starts")
+            u, x_next = self.guard.safe, self.xk
+            self.counts["safe_outputs"] += 1
+        # Publish first (the plant waits for it), then keep the state: same arithmetic as step().
         self.pub_u.publish(self.write_u(k * self.ts_ns, effort=u))
-        self.xk = self.stepper.update(self.xk, e, rho)
-        self.last_k = k
+        self.xk = x_next
+        self.last_k = max(self.last_k, k)
         self.last_u = u
         self.counts["samples"] += 1
         self.counts["saturated"] += int(saturated)
@@ -252,7 +353,8 @@ class ControllerNode(Node):
 
     def on_exit(self) -> None:
         text = ", ".join(f"{k}={v}" for k, v in self.counts.items())
-        self.get_logger().info(f"summary: {text}")
+        self.get_logger().info(f"summary: {text}, publishers_seen_on_{TOPIC_CONTROLLER.strip('/').replace('/', '_')}="
+                               f"{self.doc_watch.max_seen}")
 
 
 def main(args=None) -> int:

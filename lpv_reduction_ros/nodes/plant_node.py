@@ -4,14 +4,23 @@ Lockstep mode (docs/topics.md, "Lockstep protocol"): sample ``k`` starts when th
 ``/clock = t_k``; once the scheduling value stamped ``t_k`` has arrived it publishes ``y_k`` and the
 state ``x_k`` (stamped ``t_k``); when the control stamped ``t_k`` arrives it advances exactly to
 ``t_{k+1}`` (:class:`~lpv_reduction_ros.core.simulation.PlantStepper`) and starts sample ``k+1``.
-Messages are matched by stamp; early ones are buffered, stale duplicates dropped, malformed ones
-logged and dropped. While waiting, the current request (clock tick, and measurement once known)
+Messages are matched by stamp; early scheduling values are buffered, stale duplicates dropped,
+malformed ones logged and dropped.
+
+Loop integrity (nodes/loop_identity.py): every message the plant publishes carries its run id
+(random per start) in ``header.frame_id``. A control is applied only if it names this run, is
+stamped for the sample whose measurement was published (a control for a sample not yet requested
+is rejected: nothing can have computed it), and comes from the controller instance the plant
+locked onto (another instance takes over only after the plant has waited ``retransmit_period``
+for the current sample). Rejected controls are counted and reported (throttled); a second
+publisher on ``/lpv/control`` is reported once. While waiting, the current request (clock tick, and measurement once known)
 is re-sent every ``retransmit_period`` seconds, so a node that starts late or restarts (e.g. the
 controller) picks the loop up; all receivers treat repeated stamps idempotently.
 
 Free-running mode: a wall-clock timer at ``rate`` Hz (default ``1 / sample_time``) advances one
 sample per tick with the latest received rho and force (force 0 until the first control arrives;
-the first tick waits for a first rho). Ticks that start more than one period late are missed
+the first tick waits for a first rho; a rho the plant cannot use, e.g. outside its range, is
+logged and dropped, the last usable one stays). Ticks that start more than one period late are missed
 deadlines, counted, logged, and summarised at exit with the loop period's p50/p99.
 """
 
@@ -28,12 +37,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.document import atomic_write_text
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, LPVError
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
                      TOPIC_STATE, JointStateWriter, NodeConfigError, declare, declare_float_array, declare_plant_source,
                      load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 
 NODE_NAME = "plant_node"
 # Buffered early messages are bounded: a misbehaving publisher cannot grow memory without limit.
@@ -101,12 +111,14 @@ class PlantNode(Node):
         self.k = 0
         self.rho: np.ndarray | None = None
         self.early_rho: dict[int, np.ndarray] = {}
-        self.early_u: dict[int, np.ndarray] = {}
         self.y: np.ndarray | None = None
         self.done = Future()
         self.exit_code = 0
         self.counts = {"samples": 0, "malformed": 0, "stale": 0, "retransmits": 0, "missed_deadlines": 0,
-                       "stale_control": 0}
+                       "stale_control": 0, "foreign_control": 0, "unrequested_control": 0}
+        self.run = new_instance_id()
+        self.control_lock = ControlSourceLock(takeover_after=cfg.retransmit_period)
+        self.throttle = Throttle(2.0)
         self.periods: list[float] = []
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
@@ -117,8 +129,8 @@ class PlantNode(Node):
             self.state_names = [f"m_{i + 1}" for i in range(plant.nx // 2)]
             self.split_state = True
 
-        self.write_y = JointStateWriter(["y"])
-        self.write_x = JointStateWriter(self.state_names)
+        self.write_y = JointStateWriter(["y"], frame_id=self.run)
+        self.write_x = JointStateWriter(self.state_names, frame_id=self.run)
         self.pub_y = self.create_publisher(JointState, TOPIC_MEASUREMENT, LOOP_QOS)
         self.pub_x = self.create_publisher(JointState, TOPIC_STATE, LOOP_QOS)
         self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS) if cfg.publish_clock else None
@@ -130,6 +142,8 @@ class PlantNode(Node):
         self.started = False
         self.said_waiting = False
         self.start_timer = self.create_timer(0.02, self._check_start)
+        self.control_watch = PublisherWatch(self, TOPIC_CONTROL, what="controls are taken from one controller "
+                                            "instance only; the others are rejected and counted")
         if cfg.mode == "lockstep":
             self.u_latest = None
             self.create_timer(cfg.retransmit_period, self._retransmit)
@@ -142,7 +156,7 @@ class PlantNode(Node):
             self.create_timer(self.period, self._tick)
         self.get_logger().info(
             f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
-            f"n_steps={cfg.n_steps or 'unlimited'}"
+            f"n_steps={cfg.n_steps or 'unlimited'}, run {self.run}"
         )
 
     def _check_start(self) -> None:
@@ -191,6 +205,13 @@ class PlantNode(Node):
             return
         k, rho = got
         if self.cfg.mode == "free_running":
+            try:
+                self.stepper.matrices(rho)  # usable? (cached: the tick then reuses it)
+            except (LPVError, ArithmeticError, ValueError) as exc:
+                self.counts["malformed"] += 1
+                if self.throttle("rho"):
+                    self.get_logger().error(f"ignoring scheduling value {rho.tolist()} (k={k}): {exc}")
+                return
             self.rho = rho
             return
         if k < self.k or (k == self.k and self.rho is not None):
@@ -228,16 +249,20 @@ class PlantNode(Node):
             return
         self.rho = rho
         self._publish_measurement(then_clock=then_clock)
-        u = self.early_u.pop(self.k, None)
-        if u is not None:
-            self._finish_sample(u)
 
     def _on_control(self, msg: JointState) -> None:
         got = read_loop_sample(self, msg, "effort", ["F_u"], "control", self.ts_ns)
         if got is None:
             return
         k, u = got
+        run, instance = split_control_frame_id(msg.header.frame_id)
+        if run != self.run:
+            self._reject_control("foreign_control", f"control for run {run!r} (this run is {self.run!r}), k={k}")
+            return
         if self.cfg.mode == "free_running":
+            if not self._from_locked(instance, time.monotonic() - self.last_progress, k):
+                return
+            self.last_progress = time.monotonic()
             if k + 1 < self.k:
                 self.counts["stale_control"] += 1
             self.u_latest = u
@@ -246,10 +271,27 @@ class PlantNode(Node):
             self.counts["stale"] += 1
             return
         if k > self.k or self.rho is None:
-            if len(self.early_u) < _MAX_BUFFER:
-                self.early_u[k] = u
+            # Nothing can have computed u_k before y_k was published: an injected or confused control.
+            self._reject_control("unrequested_control", f"control stamped for k={k}, not requested (the plant is "
+                                 f"at k={self.k}, measurement {'published' if self.rho is not None else 'pending'})")
+            return
+        if not self._from_locked(instance, time.monotonic() - self.last_progress, k):
             return
         self._finish_sample(u)
+
+    def _from_locked(self, instance: str, waited: float, k: int) -> bool:
+        accepted, note = self.control_lock.accept(instance, waited)
+        if note:
+            self.get_logger().info(note)
+        if not accepted:
+            self._reject_control("foreign_control", f"control from controller instance {instance!r} while "
+                                 f"{self.control_lock.instance!r} is answering, k={k}")
+        return accepted
+
+    def _reject_control(self, what: str, detail: str) -> None:
+        self.counts[what] += 1
+        if self.throttle(what):
+            self.get_logger().warning(f"rejected {what.replace('_', ' ')} ({self.counts[what]} so far): {detail}")
 
     def _finish_sample(self, u: np.ndarray) -> None:
         self.x = self.stepper.advance(self.x, u, self.rho)
@@ -259,9 +301,8 @@ class PlantNode(Node):
         self.rho = None
         self.y = None
         self.last_progress = time.monotonic()
-        for buf in (self.early_rho, self.early_u):
-            for old in [j for j in buf if j < self.k]:
-                del buf[old]
+        for old in [j for j in self.early_rho if j < self.k]:
+            del self.early_rho[old]
         if self.cfg.n_steps and self.k >= self.cfg.n_steps:
             self._finish()
             return
@@ -302,7 +343,13 @@ class PlantNode(Node):
                                       throttle_duration_sec=1.0)
         self.next_deadline += self.period
         rho = self.rho
-        self.y = self.stepper.output(self.x, rho)
+        try:
+            self.y = self.stepper.output(self.x, rho)
+        except (LPVError, ArithmeticError, ValueError) as exc:  # checked on receipt; kept as the last guard
+            self.counts["malformed"] += 1
+            if self.throttle("tick"):
+                self.get_logger().error(f"cannot use scheduling value {rho.tolist()} at k={self.k}: {exc}")
+            return
         self._publish_clock()
         self._publish_measurement()
         self.x = self.stepper.advance(self.x, self.u_latest, rho)

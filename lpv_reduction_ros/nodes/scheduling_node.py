@@ -30,6 +30,7 @@ from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, pr
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter,
                      NodeConfigError, declare, declare_float_array, declare_plant_source, load_plant, ns_from_stamp,
                      run_node, warn_unknown_parameters)
+from .loop_identity import new_instance_id
 
 NODE_NAME = "scheduling_node"
 
@@ -104,8 +105,10 @@ class SchedulingNode(Node):
         self.names = plant.parameter_names
         self.rho_profile: SchedulingProfile = scheduling_from_spec(plant.parameters, cfg.rho)
         self.ref_profile = profile_from_spec(cfg.reference)
-        self.write_rho = JointStateWriter(self.names)
-        self.write_r = JointStateWriter(["r"])
+        # rho and r depend on t_k alone: they carry this source's identity, not a plant run (loop_identity.py).
+        self.instance = new_instance_id()
+        self.write_rho = JointStateWriter(self.names, frame_id=f"scheduling/{self.instance}")
+        self.write_r = JointStateWriter(["r"], frame_id=f"scheduling/{self.instance}")
         self.pub_rho = self.create_publisher(JointState, TOPIC_SCHEDULING, LOOP_QOS)
         self.pub_r = self.create_publisher(JointState, TOPIC_REFERENCE, LOOP_QOS)
         self.sent_up_to = -1
