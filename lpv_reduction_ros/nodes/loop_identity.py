@@ -43,28 +43,37 @@ class ControlSourceLock:
     """Which controller instance the plant takes controls from.
 
     The first instance whose control for a requested sample arrives is locked in. Another
-    instance is taken over only when the plant has waited longer than ``takeover_after`` seconds
-    for the current sample (the locked controller stopped answering: killed, restarted); until
-    then its controls are rejected. A control from a healthy loop's second publisher is therefore
-    never applied.
+    instance takes over only when the locked one has been silent (no control of any sample) for
+    ``takeover_after`` seconds while the plant waits (it was killed or restarted); until then
+    the other instance's controls are rejected. A second publisher next to a live controller is
+    therefore never applied.
     """
 
     def __init__(self, takeover_after: float) -> None:
         self.takeover_after = float(takeover_after)
         self.instance = ""
+        self.last_heard = 0.0
 
-    def accept(self, instance: str, waited: float) -> tuple[bool, str]:
-        """``(accepted, note)``; ``note`` is non-empty when the lock changed (to be logged)."""
+    def heard(self, instance: str, now: float) -> None:
+        """A control of any sample arrived from ``instance`` (called for stale ones too)."""
+        if instance and instance == self.instance:
+            self.last_heard = now
+
+    def accept(self, instance: str, now: float) -> tuple[bool, str]:
+        """``(accepted, note)`` for a control of the requested sample; ``note`` (to be logged) is
+        non-empty when the lock changed."""
         if not instance:
             return False, ""
         if not self.instance:
-            self.instance = instance
+            self.instance, self.last_heard = instance, now
             return True, f"taking controls from controller instance {instance}"
         if instance == self.instance:
+            self.last_heard = now
             return True, ""
-        if waited >= self.takeover_after:
-            old, self.instance = self.instance, instance
-            return True, (f"controller instance {old} stopped answering ({waited:.2f} s); taking controls from "
+        silent = now - self.last_heard
+        if silent >= self.takeover_after:
+            old, self.instance, self.last_heard = self.instance, instance, now
+            return True, (f"controller instance {old} silent for {silent:.2f} s; taking controls from "
                           f"instance {instance}")
         return False, ""
 

@@ -11,8 +11,8 @@ Loop integrity (nodes/loop_identity.py): every message the plant publishes carri
 (random per start) in ``header.frame_id``. A control is applied only if it names this run, is
 stamped for the sample whose measurement was published (a control for a sample not yet requested
 is rejected: nothing can have computed it), and comes from the controller instance the plant
-locked onto (another instance takes over only after the plant has waited ``retransmit_period``
-for the current sample). Rejected controls are counted and reported (throttled); a second
+locked onto (another instance takes over only after the locked one has been silent for
+``max(1 s, 2 retransmit_period)``: a killed and restarted controller). Rejected controls are counted and reported (throttled); a second
 publisher on ``/lpv/control`` is reported once. While waiting, the current request (clock tick, and measurement once known)
 is re-sent every ``retransmit_period`` seconds, so a node that starts late or restarts (e.g. the
 controller) picks the loop up; all receivers treat repeated stamps idempotently.
@@ -117,7 +117,8 @@ class PlantNode(Node):
         self.counts = {"samples": 0, "malformed": 0, "stale": 0, "retransmits": 0, "missed_deadlines": 0,
                        "stale_control": 0, "foreign_control": 0, "unrequested_control": 0}
         self.run = new_instance_id()
-        self.control_lock = ControlSourceLock(takeover_after=cfg.retransmit_period)
+        # A restarted controller is taken over after the old one was silent this long (loop_identity.py).
+        self.control_lock = ControlSourceLock(takeover_after=max(1.0, 2.0 * cfg.retransmit_period))
         self.throttle = Throttle(2.0)
         self.periods: list[float] = []
         self.t_first_sample: float | None = None
@@ -259,10 +260,11 @@ class PlantNode(Node):
         if run != self.run:
             self._reject_control("foreign_control", f"control for run {run!r} (this run is {self.run!r}), k={k}")
             return
+        now = time.monotonic()
+        self.control_lock.heard(instance, now)
         if self.cfg.mode == "free_running":
-            if not self._from_locked(instance, time.monotonic() - self.last_progress, k):
+            if not self._from_locked(instance, now, k):
                 return
-            self.last_progress = time.monotonic()
             if k + 1 < self.k:
                 self.counts["stale_control"] += 1
             self.u_latest = u
@@ -275,14 +277,14 @@ class PlantNode(Node):
             self._reject_control("unrequested_control", f"control stamped for k={k}, not requested (the plant is "
                                  f"at k={self.k}, measurement {'published' if self.rho is not None else 'pending'})")
             return
-        if not self._from_locked(instance, time.monotonic() - self.last_progress, k):
+        if not self._from_locked(instance, now, k):
             return
         self._finish_sample(u)
 
-    def _from_locked(self, instance: str, waited: float, k: int) -> bool:
-        accepted, note = self.control_lock.accept(instance, waited)
+    def _from_locked(self, instance: str, now: float, k: int) -> bool:
+        accepted, note = self.control_lock.accept(instance, now)
         if note:
-            self.get_logger().info(note)
+            self.get_logger().warning(note) if self.counts["samples"] else self.get_logger().info(note)
         if not accepted:
             self._reject_control("foreign_control", f"control from controller instance {instance!r} while "
                                  f"{self.control_lock.instance!r} is answering, k={k}")
