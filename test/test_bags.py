@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lpv_reduction_ros.core.bags import (DOCUMENT_TOPICS, LOOP_TOPICS, load_loop_run, loop_run_from_trace,
-                                         read_bag)
+from lpv_reduction_ros.core.bags import (DOCUMENT_TOPICS, LOOP_TOPICS, PartialBagWarning, load_loop_run,
+                                         loop_run_from_trace, read_bag)
 from lpv_reduction_ros.core.errors import BagError, LPVError
 
 TS = 0.01
@@ -192,8 +192,9 @@ def test_wrong_joint_names(tmp_path):
         sched.column("velocity", "rho_1")
 
 
-@pytest.mark.parametrize("storage,cut", [("mcap", 0.5), ("mcap", 0.999), ("sqlite3", 0.5), ("sqlite3", 0.97)])
+@pytest.mark.parametrize("storage,cut", [("mcap", 0.5), ("sqlite3", 0.5), ("sqlite3", 0.97)])
 def test_truncated_bag_gives_bag_error(tmp_path, storage, cut):
+    # MCAP cut inside its only chunk: nothing complete is left; SQLite3 cut: a damaged database
     bag = write_loop_bag(tmp_path / "bag", synthetic_loop(n=2000), storage=storage)
     data_file = next(p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
     data = data_file.read_bytes()
@@ -201,6 +202,26 @@ def test_truncated_bag_gives_bag_error(tmp_path, storage, cut):
     with pytest.raises(BagError, match=str(bag)) as info:
         load_loop_run(bag)
     assert "truncated" in str(info.value) or "corrupted" in str(info.value)
+
+
+@pytest.mark.parametrize("cut", [0.7, 0.999])
+def test_truncated_mcap_is_read_up_to_its_last_complete_chunk(tmp_path, cut):
+    """Issue 13, defect 8: a bag whose file ends early is read with a warning, not refused."""
+    run = synthetic_loop(n=7000)
+    full = load_loop_run(write_loop_bag(tmp_path / "full", run))
+    bag = write_loop_bag(tmp_path / "bag", run)
+    data_file = bag / "bag.mcap"
+    data = data_file.read_bytes()
+    data_file.write_bytes(data[:int(len(data) * cut)])
+    with pytest.warns(PartialBagWarning, match="partial bag .*the MCAP file is truncated"):
+        part = load_loop_run(bag)
+    assert 0 < len(part.t) <= len(full.t)
+    if cut < 0.9:
+        assert len(part.t) < len(full.t)  # the last chunk was cut off
+    n = len(part.t)
+    assert np.array_equal(part.t, full.t[:n]) and np.array_equal(part.y, full.y[:n]) and np.array_equal(part.u, full.u[:n])
+    with pytest.warns(PartialBagWarning):
+        assert "truncated" in read_bag(bag).info.partial
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
@@ -215,11 +236,17 @@ def test_corrupted_bag_gives_bag_error(tmp_path, storage):
         load_loop_run(bag)
 
 
-def test_bag_without_metadata_says_it_was_not_closed(tmp_path):
+def test_bag_without_metadata_is_read_with_a_warning(tmp_path):
+    # issue 13, defect 8: "metadata.yaml is missing" refused a bag whose recorder was killed
     bag = write_loop_bag(tmp_path / "bag", synthetic_loop(n=10))
     (bag / "metadata.yaml").unlink()
-    with pytest.raises(BagError, match="metadata.yaml is missing: the bag was never closed"):
-        read_bag(bag)
+    with pytest.warns(PartialBagWarning, match="metadata.yaml is missing: the bag was never closed"):
+        contents = read_bag(bag)
+    assert contents.info.partial and contents.info.message_counts["/lpv/measurement"] == 10
+    sqlite_bag = write_loop_bag(tmp_path / "sq", synthetic_loop(n=10), storage="sqlite3")
+    (sqlite_bag / "metadata.yaml").unlink()
+    with pytest.warns(PartialBagWarning, match="committed transactions"):
+        assert len(load_loop_run(sqlite_bag).t) == 10
 
 
 def test_garbage_file_gives_bag_error(tmp_path):

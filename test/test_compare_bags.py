@@ -172,3 +172,18 @@ def test_bad_simulation_trace(tmp_path, capsys):
                                "u": [0.0] * 4, "r": [0.0, 1.0, 1.0, 1.0]}))
     assert main([str(bag), "--reference-sim", str(sim), "--out", str(tmp_path / "cmp")]) == 2
     assert "share no stamp" in capsys.readouterr().err
+
+
+def test_partial_bag_is_compared_with_one_warning_line(tmp_path):
+    """Issue 13, defect 8: a bag without metadata.yaml (a killed recorder) is compared, with a
+    warning naming it, instead of being refused."""
+    good = write_loop_bag(tmp_path / "good", synthetic_loop())
+    killed = write_loop_bag(tmp_path / "killed", synthetic_loop())
+    (killed / "metadata.yaml").unlink()
+    out = tmp_path / "cmp"
+    code, stdout, stderr = run_cli(good, killed, "--out", out)
+    assert code == 0, stderr
+    warning_lines = [ln for ln in stderr.splitlines() if "warning:" in ln]
+    assert len(warning_lines) == 1 and str(killed) in warning_lines[0] and "partial bag" in warning_lines[0]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["differences"][0]["n_common"] == 300 and doc["differences"][0]["max_y"] == 0.0

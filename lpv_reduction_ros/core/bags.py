@@ -4,7 +4,9 @@ Bags are read with rosbags' :class:`~rosbags.highlevel.AnyReader` (MCAP and SQLi
 bag directory or a bare ``.mcap`` / ``.db3`` file), with the ROS 2 Jazzy typestore as the fallback
 for bags without embedded message definitions. Every way a bag can be unusable (missing, not
 closed, truncated, corrupted, lacking a topic or a signal) raises :class:`BagError` with a message
-that names the bag and the problem; no library exception escapes.
+that names the bag and the problem; no library exception escapes. A bag that was never closed or
+whose file ends early (a killed recorder, a full disk) is read up to its last complete chunk with a
+:class:`~lpv_reduction_ros.core.bag_salvage.PartialBagWarning` instead (``BagInfo.partial``).
 
 All loop signals are sensor_msgs/JointState stamped with the sample time ``t_k`` (see
 docs/architecture.md); :func:`load_loop_run` pairs measurement, control, reference and scheduling
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bag_salvage import PartialBagWarning, salvage_bag
 from .errors import BagError
 
 __all__ = [
@@ -33,6 +36,7 @@ __all__ = [
     "read_bag",
     "load_loop_run",
     "loop_run_from_trace",
+    "PartialBagWarning",
 ]
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -139,6 +143,9 @@ class BagInfo:
         Topic -> number of messages read.
     start_ns, end_ns : int
         First and last bag timestamp (0 for an empty bag).
+    partial : str
+        Empty for a closed bag; otherwise why it was read without its index (a recorder killed, a
+        full disk) and where the readable part ends (core/bag_salvage.py).
     """
 
     path: str
@@ -147,6 +154,7 @@ class BagInfo:
     message_counts: dict
     start_ns: int
     end_ns: int
+    partial: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,6 +233,20 @@ def _explain(path: Path, err: Exception) -> str:
     if "malformed" in text or "not a database" in text:
         return f"the SQLite3 file is truncated or corrupted ({text})"
     return f"unreadable ({type(err).__name__}: {text})"
+
+
+def _not_closed(path: Path, err: Exception) -> bool:
+    """Whether ``err`` says the bag was never closed or its MCAP file ends early (not corruption).
+
+    Such a bag is read record by record (core/bag_salvage.py). A damaged database or a closed
+    file with a bad index stays an error.
+    """
+    text = str(err)
+    has_data = path.is_file() or any(path.glob("*.mcap")) or any(path.glob("*.db3"))
+    if isinstance(err, FileNotFoundError) and "metadata" in text:
+        return has_data
+    is_mcap = path.suffix == ".mcap" or (path.is_dir() and any(path.glob("*.mcap")))
+    return is_mcap and ("end magic" in text or "footer" in text.lower())
 
 
 def _stamp_ns(msg, topic: str, index: int) -> int:
@@ -310,6 +332,23 @@ def read_bag(path, *, topics: Sequence[str] | None = None, require: Sequence[str
     counts: dict[str, int] = {}
     expected: dict[str, int] = {}
     start_ns, end_ns = 0, 0
+    partial = ""
+
+    def decode(topic: str, msgtype: str, log_time: int, raw, deserialize) -> None:
+        index = counts[topic]
+        counts[topic] = index + 1
+        try:
+            msg = deserialize(raw, msgtype)
+        except Exception as err:  # rosbags raises several types for bad CDR
+            raise BagError(f"{path}: {topic}: message {index} cannot be decoded ({err})") from None
+        if msgtype == STRING:
+            strings.setdefault(topic, []).append(str(msg.data))
+        else:
+            rows.setdefault(topic, []).append((
+                int(log_time), _stamp_ns(msg, topic, index), tuple(msg.name),
+                np.asarray(msg.position, dtype=float), np.asarray(msg.velocity, dtype=float),
+                np.asarray(msg.effort, dtype=float)))
+
     try:
         with AnyReader([p], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             for conn in reader.connections:
@@ -322,23 +361,28 @@ def read_bag(path, *, topics: Sequence[str] | None = None, require: Sequence[str
             for conn in selected:
                 expected[conn.topic] = expected.get(conn.topic, 0) + int(conn.msgcount)
             for conn, log_time, raw in reader.messages(connections=selected):
-                index = counts[conn.topic]
-                counts[conn.topic] = index + 1
-                try:
-                    msg = reader.deserialize(raw, conn.msgtype)
-                except Exception as err:  # rosbags raises several types for bad CDR
-                    raise BagError(f"{path}: {conn.topic}: message {index} cannot be decoded ({err})") from None
-                if conn.msgtype == STRING:
-                    strings.setdefault(conn.topic, []).append(str(msg.data))
-                else:
-                    rows.setdefault(conn.topic, []).append((
-                        int(log_time), _stamp_ns(msg, conn.topic, index), tuple(msg.name),
-                        np.asarray(msg.position, dtype=float), np.asarray(msg.velocity, dtype=float),
-                        np.asarray(msg.effort, dtype=float)))
+                decode(conn.topic, conn.msgtype, log_time, raw, reader.deserialize)
     except BagError:
         raise
     except Exception as err:  # noqa: BLE001 - rosbags, apsw, zstd and struct all raise their own types
-        raise BagError(f"{path}: {_explain(p, err)}") from None
+        if not _not_closed(p, err):
+            raise BagError(f"{path}: {_explain(p, err)}") from None
+        partial = _explain(p, err)
+        salvaged = salvage_bag(p, partial)
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        rows.clear(), strings.clear(), expected.clear()
+        types = dict(salvaged.types)
+        counts = {topic: 0 for topic in types}
+        for topic, log_time, raw in salvaged.messages:
+            msgtype = types[topic]
+            if msgtype in (JOINT_STATE, STRING) and (wanted is None or topic in wanted):
+                decode(topic, msgtype, log_time, raw, typestore.deserialize_cdr)
+            else:
+                counts[topic] += 1
+        if salvaged.messages:
+            start_ns = min(m[1] for m in salvaged.messages)
+            end_ns = max(m[1] for m in salvaged.messages)
+        partial = f"{partial}; {salvaged.end}"
     for topic, n_expected in expected.items():
         if counts.get(topic, 0) < n_expected:
             raise BagError(f"{path}: truncated or corrupted: {topic} has {counts.get(topic, 0)} readable messages, "
@@ -348,7 +392,7 @@ def read_bag(path, *, topics: Sequence[str] | None = None, require: Sequence[str
         present = {t: counts[t] for t in sorted(counts)}
         raise BagError(f"{path}: required topic(s) {missing} missing or empty (topics: {present})")
     info = BagInfo(path=str(path), storage=_storage_of(p), types=types, message_counts=counts,
-                   start_ns=start_ns, end_ns=end_ns)
+                   start_ns=start_ns, end_ns=end_ns, partial=partial)
     series = {topic: _series(topic, topic_rows) for topic, topic_rows in rows.items()}
     return BagContents(info=info, joint_states=series, strings={k: tuple(v) for k, v in strings.items()})
 

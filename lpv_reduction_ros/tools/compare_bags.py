@@ -30,15 +30,16 @@ import os
 import shutil
 import sys
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..core.bags import LoopRun, load_loop_run, loop_run_from_trace
+from ..core.bags import LoopRun, PartialBagWarning, load_loop_run, loop_run_from_trace
 from ..core.errors import BagError, ConfigError, LPVError
 from ..core.metrics import RunDifference, StepMetrics, run_difference, step_metrics
-from .cli_common import ArgumentParser, run_cli
+from .cli_common import ArgumentParser, one_line, run_cli
 
 __all__ = ["RunResult", "PairResult", "Comparison", "compare_runs", "write_results", "load_simulation", "main"]
 
@@ -332,6 +333,19 @@ def _parser() -> ArgumentParser:
     return p
 
 
+def _load_bag(bag: str, label: str):
+    """The run of ``bag``; a partial bag (never closed, cut short) is used with one warning line."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PartialBagWarning)
+        run = load_loop_run(bag, label=label)
+    for w in caught:
+        if issubclass(w.category, PartialBagWarning):
+            print(f"{PROG}: warning: {one_line(w.message)}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return run
+
+
 def _main(argv) -> int:
     parser = _parser()
     args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
@@ -346,7 +360,7 @@ def _main(argv) -> int:
     if Path(args.out).exists() and not args.overwrite:
         # Checked before reading anything: no work is done for a folder that cannot be written.
         raise FileExistsError(f"{args.out} exists already (use --overwrite to replace it)")
-    runs = [(load_loop_run(bag, label=label), "bag") for bag, label in zip(args.bags, labels)]
+    runs = [(_load_bag(bag, label), "bag") for bag, label in zip(args.bags, labels)]
     if args.reference_sim:
         runs.append((load_simulation(args.reference_sim, label=args.sim_label), "simulation"))
     comparison = compare_runs(runs, step_time=args.step_time, step_amplitude=args.step_amplitude,
