@@ -185,7 +185,7 @@ def _wait_log(proc, needle: str, count: int, timeout: float = 30.0) -> str:
 def _hostile_documents(plant, K) -> dict[str, tuple[str, str]]:
     """label -> (document text, what the rejection names)."""
     good = json.loads(controller_text(K, "full"))
-    good.pop("integrity")
+    good.pop("integrity", None)
 
     def variant(**changes):
         return json.dumps({**good, **changes})
@@ -300,11 +300,13 @@ def test_plant_restart_is_a_new_run_and_the_controller_follows(plant, K, ros_dom
         first = inj.runs[0]
         inj.wait(lambda i: len(i.samples(first, "u")) >= 60, 60, "60 controls")
         assert procs["plant"].stop() == 0
-        second_plant = _plant(start_node)
-        inj.wait(lambda i: len(i.runs) >= 2, 30, "a second plant run")
-        second = inj.runs[1]
         n = 80
-        inj.wait(lambda i: all(k in i.samples(second, "u") for k in range(n)), 60, f"{n} controls of the new run")
+        second_plant = _plant(start_node, "-p", f"n_steps:={n}")
+        # before issue 13 the controller dropped the new run's k = 0.. as stale: it never finished
+        assert second_plant.wait(timeout=40) == 0, second_plant.output()[-3000:]
+        inj.wait(lambda i: len(i.runs) >= 2, 10, "a second plant run")
+        second = inj.runs[1]
+        inj.wait(lambda i: all(k in i.samples(second, "u") for k in range(n)), 10, f"{n} controls of the new run")
         y = inj.samples(second, "y")
         u = inj.samples(second, "u")
         log = procs["controller"].output()

@@ -251,7 +251,10 @@ def test_sigterm_sqlite3(tmp_path, publisher, start_node, repo_root):
     ((), "exists already; the recorder never overwrites"),
     (("-p", "storage:=rosbag1"), "storage: must be one of"),
     (("-p", "topics:=['/not/a/loop/topic']"), "is not a loop topic"),
-    (("-p", "topics:=['/x:no_such_pkg/msg/Foo']"), "is not installed"),
+    (("-p", "topics:=['/x:no_such_pkg/msg/Foo']"), "message package 'no_such_pkg' is not allowed"),
+    # issue 13, defect 13: the type named a module to import ("this" printed the Zen of Python)
+    (("-p", "topics:=['/x:this/msg/Zen']"), "message package 'this' is not allowed"),
+    (("-p", "topics:=['/x:std_msgs/msg/NoSuchType']"), "is not a ROS 2 Jazzy message type"),
     (("-p", "queue_depth:=10"), "queue_depth"),
 ])
 def test_bad_configuration_exits_with_one_clear_line(tmp_path, ros_env, repo_root, extra, message):
@@ -265,6 +268,6 @@ def test_bad_configuration_exits_with_one_clear_line(tmp_path, ros_env, repo_roo
     proc.stop()
     text = proc.output()
     assert message in text, text
-    assert "Traceback" not in text
+    assert "Traceback" not in text and "Beautiful is better than ugly" not in text
     assert (existing / "keep.txt").read_text() == "precious"
     assert not (tmp_path / "new").exists()

@@ -12,20 +12,30 @@ There is no rosbag2 on these machines (ros2-here.md), so this node is the packag
   queue; a writer thread owns the rosbags Writer. The executor therefore never waits for the disk.
 * The message definitions and RIHS01 type hashes come from rosbags' Jazzy typestore, which
   matches what rclpy reports on the wire (ros2-here.md), so rosbag2 tools accept the bag.
+* Crash safety: every ``flush_period`` seconds (default 1 s) the writer thread closes the pending
+  MCAP chunk (SQLite3: commits) and flushes and fsyncs the file, so a ``kill -9``, a power cut or a
+  full disk loses at most the messages of the last period. The counts the recorder reports are
+  those of flushed chunks (``durable``); after a write error (e.g. a full disk) it stops writing
+  and reports how many messages the file really holds.
+  :func:`lpv_reduction_ros.core.bags.read_bag` reads such an unclosed bag up to its last complete
+  chunk, with a warning.
 * SIGINT or SIGTERM stops the executor, the queue is drained, the bag is closed (MCAP summary and
-  footer, metadata.yaml), per-topic counts are logged, and the process exits 0. A bag that was never
-  closed (the recorder was killed with SIGKILL) has no metadata.yaml, and
-  :func:`lpv_reduction_ros.core.bags.read_bag` says so instead of returning partial data.
+  footer, metadata.yaml), per-topic counts are logged, and the process exits 0.
+* Message types come from an allow-list (:data:`ALLOWED_PACKAGES`, and the type must be in the
+  rosbags Jazzy typestore) checked before anything is imported: a ``topics`` entry can never make
+  the recorder import an arbitrary module.
 
 Parameters: ``output`` (bag directory, must not exist), ``topics`` (names; ``name:pkg/msg/Type``
 for a topic outside the loop table), ``latched_topics``, ``storage`` (``mcap`` | ``sqlite3``),
-``queue_depth``, ``status_period``.
+``queue_depth``, ``status_period``, ``flush_period``.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import queue
+import re
 import signal
 import sys
 import threading
@@ -50,6 +60,13 @@ KNOWN_TYPES: dict[str, str] = {**{t: JOINT_STATE for t in LOOP_TOPICS.values()},
 DEFAULT_TOPICS: tuple[str, ...] = (*LOOP_TOPICS.values(), *DOCUMENT_TOPICS)
 STORAGES = ("mcap", "sqlite3")
 MIN_QUEUE_DEPTH = 1000
+#: Message packages a recorded topic may use (common_interfaces and the ROS core message packages).
+ALLOWED_PACKAGES = frozenset({
+    "std_msgs", "sensor_msgs", "geometry_msgs", "nav_msgs", "diagnostic_msgs", "rosgraph_msgs",
+    "builtin_interfaces", "trajectory_msgs", "visualization_msgs", "shape_msgs", "stereo_msgs",
+    "actionlib_msgs", "std_srvs", "rcl_interfaces", "tf2_msgs", "statistics_msgs",
+})
+_TYPE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*")
 
 # rosbag2's spelling of an infinite duration in offered_qos_profiles.
 _INFINITE = (9223372036, 854775807)
@@ -73,6 +90,7 @@ class RecorderConfig:
     storage: str
     queue_depth: int
     status_period: float
+    flush_period: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.output:
@@ -90,6 +108,8 @@ class RecorderConfig:
             raise ConfigError(f"topics: listed twice: {sorted({n for n in names if names.count(n) > 1})}")
         if self.queue_depth < MIN_QUEUE_DEPTH:
             raise ConfigError(f"queue_depth: must be >= {MIN_QUEUE_DEPTH} (a shallow queue loses messages)")
+        if not 0.01 <= self.flush_period <= 60.0:
+            raise ConfigError(f"flush_period: must be in [0.01, 60] s, got {self.flush_period}")
 
 
 def parse_topics(entries: Sequence[str], latched: Sequence[str]) -> tuple[TopicSpec, ...]:
@@ -110,14 +130,33 @@ def parse_topics(entries: Sequence[str], latched: Sequence[str]) -> tuple[TopicS
             if name not in KNOWN_TYPES:
                 raise ConfigError(f"topics: {name!r} is not a loop topic; give its type as '{name}:pkg/msg/Type'")
             msgtype = KNOWN_TYPES[name]
-        if msgtype.count("/") != 2 or not all(msgtype.split("/")):
+        if not _TYPE_NAME.fullmatch(msgtype):
             raise ConfigError(f"topics: {entry!r}: the type must look like pkg/msg/Type")
+        check_message_type(msgtype)
         specs.append(TopicSpec(name=name, msgtype=msgtype, latched=name in set(latched)))
     return tuple(specs)
 
 
+def check_message_type(msgtype: str) -> None:
+    """Raise :class:`ConfigError` unless ``msgtype`` is an allowed, known message type.
+
+    Checked against :data:`ALLOWED_PACKAGES` and the rosbags Jazzy typestore (plain data, nothing
+    imported): ``this/msg/Zen`` once made the recorder import ``this`` and print the Zen of Python.
+    """
+    if not _TYPE_NAME.fullmatch(msgtype):
+        raise ConfigError(f"topics: {msgtype!r}: the type must look like pkg/msg/Type")
+    pkg = msgtype.split("/")[0]
+    if pkg not in ALLOWED_PACKAGES:
+        raise ConfigError(f"topics: message package {pkg!r} is not allowed (allowed: {sorted(ALLOWED_PACKAGES)})")
+    from rosbags.typesys import Stores, get_typestore
+
+    if msgtype not in get_typestore(Stores.ROS2_JAZZY).fielddefs:
+        raise ConfigError(f"topics: {msgtype} is not a ROS 2 Jazzy message type")
+
+
 def message_class(msgtype: str):
-    """The rclpy message class of ``pkg/msg/Type``."""
+    """The rclpy message class of ``pkg/msg/Type`` (an allowed type, :func:`check_message_type`)."""
+    check_message_type(msgtype)
     pkg, kind, cls = msgtype.split("/")
     try:
         return getattr(importlib.import_module(f"{pkg}.{kind}"), cls)
@@ -161,6 +200,9 @@ class BagWriterThread:
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self.received = {spec.name: 0 for spec in config.topics}
         self.written = {spec.name: 0 for spec in config.topics}
+        # What the file holds for sure: the counts at the last successful flush (or close).
+        self.durable = {spec.name: 0 for spec in config.topics}
+        self.flushes = 0
         self.error: str = ""
         self._setup_error: BaseException | None = None
         self._ready = threading.Event()
@@ -213,25 +255,65 @@ class BagWriterThread:
             self._ready.set()
             return
         self._ready.set()
+        period = self._config.flush_period
+        next_flush = time.monotonic() + period
+        closed = False
         try:
             while True:
-                item = self._queue.get()
+                try:
+                    item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+                except queue.Empty:
+                    item = None
                 if item is self._STOP:
                     break
-                if self.error:
-                    continue  # keep draining so that close() returns
-                topic, stamp, data = item
-                try:
-                    writer.write(connections[topic], stamp, data)
-                    self.written[topic] += 1
-                except Exception as err:  # disk full, I/O error: stop writing, report at close
-                    self.error = f"writing {topic} failed: {err}"
-                    self._logger.error(f"{self.error}; no further messages are written")
-        finally:
-            try:
+                if item is not None and not self.error:
+                    topic, stamp, data = item
+                    try:
+                        writer.write(connections[topic], stamp, data)
+                        self.written[topic] += 1
+                    except Exception as err:  # disk full, I/O error: stop writing, report at close
+                        self._fail(f"writing {topic} failed: {err}")
+                if time.monotonic() >= next_flush:
+                    next_flush = time.monotonic() + period
+                    if not self.error and self.written != self.durable:
+                        self._flush(writer)
+            if not self.error:
                 writer.close()
-            except Exception as err:
-                self.error = self.error or f"closing the bag failed: {err}"
+                closed = True
+                self.durable = dict(self.written)
+        except Exception as err:
+            self._fail(f"closing the bag failed: {err}")
+        finally:
+            if not closed:
+                try:
+                    # After a failed write no summary is written: the file stays as the last flush
+                    # left it (read_bag reads it up to its last complete chunk).
+                    writer.abort()
+                except Exception:  # noqa: BLE001 - the disk that failed may fail again here
+                    pass
+
+    def _fail(self, message: str) -> None:
+        if not self.error:
+            self.error = message
+            self._logger.error(f"{message}; no further messages are written (the bag holds the "
+                               f"{sum(self.durable.values())} messages flushed before)")
+
+    def _flush(self, writer) -> None:
+        """Close the pending chunk (SQLite3: commit), flush and fsync; then the counts are durable."""
+        storage = writer.storage
+        try:
+            if hasattr(storage, "close_chunk"):  # rosbags McapWriter
+                if storage.chunk.bio.tell():
+                    storage.close_chunk()
+                storage.bio.flush()
+                os.fsync(storage.bio.fileno())
+            else:  # rosbags Sqlite3Writer
+                storage.conn.commit()
+        except Exception as err:  # disk full
+            self._fail(f"flushing the bag failed: {err}")
+            return
+        self.durable = dict(self.written)
+        self.flushes += 1
 
     def close(self) -> None:
         """Write everything queued so far, then close the bag (summary, footer, metadata.yaml)."""
@@ -251,6 +333,8 @@ class RecorderNode(Node):
         latched = declare(self, "latched_topics", list(DOCUMENT_TOPICS),
                           "topics subscribed TRANSIENT_LOCAL (latched documents)")
         self.config = RecorderConfig(
+            flush_period=declare(self, "flush_period", 1.0, "seconds between flushes to disk: at most this much is "
+                                 "lost on kill -9 or a full disk", min_value=0.01, max_value=60.0),
             output=declare(self, "output", "", "bag directory to create (must not exist)"),
             topics=parse_topics(topics, latched),
             storage=declare(self, "storage", "mcap", f"bag storage, one of {list(STORAGES)}"),
@@ -284,7 +368,8 @@ class RecorderNode(Node):
 
     def _status(self) -> None:
         self.get_logger().info(f"status: received={sum(self.writer.received.values())} "
-                               f"written={sum(self.writer.written.values())} pending={self.writer.pending}")
+                               f"written={sum(self.writer.written.values())} "
+                               f"on_disk={sum(self.writer.durable.values())} pending={self.writer.pending}")
 
     def finish(self) -> int:
         """Flush and close the bag, log the counts; returns the exit code (0, or 1 on write errors)."""
@@ -292,11 +377,13 @@ class RecorderNode(Node):
             return 1 if self.writer.error else 0
         self._closed = True
         self.writer.close()
-        counts = ", ".join(f"{t}: {n}" for t, n in self.writer.written.items())
-        total = sum(self.writer.written.values())
+        counts = ", ".join(f"{t}: {n}" for t, n in self.writer.durable.items())
+        total = sum(self.writer.durable.values())
         if self.writer.error:
-            self.get_logger().error(f"bag {self.config.output} closed after an error ({self.writer.error}); "
-                                    f"it holds {total} messages ({counts})")
+            lost = sum(self.writer.received.values()) - total
+            self.get_logger().error(f"bag {self.config.output} not closed after an error ({self.writer.error}); "
+                                    f"the file holds the {total} messages flushed before it ({counts}), "
+                                    f"{lost} received messages are not in it; read_bag reads it as a partial bag")
             return 1
         self.get_logger().info(f"bag {self.config.output} closed: {total} messages ({counts})")
         return 0
