@@ -139,12 +139,13 @@ def test_full_disk_reports_what_the_file_really_holds(small_disk, publisher, sta
     assert rec.stop() == 1  # a write error: exit 1 after SIGINT
     log = rec.output()
     assert "Traceback" not in log
-    line = next(ln for ln in log.splitlines() if "not closed after an error" in ln)
-    reported = int(re.search(r"the file holds the (\d+) messages flushed before it", line).group(1))
+    line = next(ln for ln in log.splitlines() if "after an error" in ln)
+    reported = int(re.search(r"holds (?:the )?(\d+) messages", line).group(1))
     contents, caught = _read_partial(bag)
     assert any("partial bag" in w for w in caught), caught
     held = sum(contents.info.message_counts.values())
     assert held == reported, (held, reported, line)
+    assert "not closed after an error" in line and "flushed before it" in line, line
     assert held >= 4 * n  # the loop messages flushed before the disk filled are all there
     check_loop_messages({t: [_Msg(s, i) for i in range(len(s))] for t, s in _messages(contents).items()}, n)
 
