@@ -218,3 +218,25 @@ def test_signed_documents(tmp_path):
         read_key_file(tmp_path / "k")
     with pytest.raises(DocumentError, match="cannot be read"):
         read_key_file(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("label, text, needle", [
+    ("deep", '{"format": "lpv-lft-system", "version": 1, "p": ' + "[" * 2000 + "]" * 2000 + "}", "nested deeper"),
+    ("huge integer", json.dumps({**small_doc(), "parameters": [{"name": "rho_1", "lo": "@@", "hi": 1}]}).replace(
+        '"@@"', "-" + "9" * 400), "integer of 400 digits"),
+    ("nu 1e12", json.dumps({"format": "lpv-lft-system", "version": 1, "kind": "plant", "parameters": [], "blocks": [],
+                            "dimensions": {"nx": 0, "nw": 0, "nu": 10 ** 12, "ny": 1},
+                            "matrices": {m: [] for m in MATRICES}}), "exceeds the limit of 64"),
+])
+def test_cli_reading_a_hostile_document_exits_2_with_one_line(tmp_path, label, text, needle):
+    # defect 10: RecursionError/OverflowError became exit 1 with a traceback; nu = 10**12 grew lpv-analyse to 7.6 GB
+    import subprocess
+    import sys
+
+    path = tmp_path / "model.json"
+    path.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.analyse", "--model", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ") and needle in proc.stderr
+    assert "Traceback" not in proc.stderr
