@@ -19,7 +19,6 @@ import pytest
 
 import rosproc
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
-from lpv_reduction_ros.core.document import dumps_system
 from lpv_reduction_ros.core.lft import LFTSystem, Parameter
 from nodes_helpers import CONFIG, assert_matches, controller_text, loop_reference, node_module, pid_controller
 
@@ -299,7 +298,8 @@ def test_plant_restart_is_a_new_run_and_the_controller_follows(plant, K, ros_dom
         procs = _start_loop(start_node, inj, controller_text(K, "full"))
         first = inj.runs[0]
         inj.wait(lambda i: len(i.samples(first, "u")) >= 60, 60, "60 controls")
-        assert procs["plant"].stop() == 0
+        procs["plant"].send_signal(signal.SIGKILL)  # no clean exit: its DDS endpoints linger for a while
+        procs["plant"].wait(timeout=10)
         n = 80
         second_plant = _plant(start_node, "-p", f"n_steps:={n}")
         # before issue 13 the controller dropped the new run's k = 0.. as stale: it never finished
@@ -310,7 +310,7 @@ def test_plant_restart_is_a_new_run_and_the_controller_follows(plant, K, ros_dom
         y = inj.samples(second, "y")
         u = inj.samples(second, "u")
         log = procs["controller"].output()
-        for proc in (second_plant, procs["controller"], procs["scheduling"]):
+        for proc in (procs["controller"], procs["scheduling"]):
             assert proc.stop() == 0, proc.output()[-3000:]
     assert second != first
     assert "new plant run" in log and "controller state reset to zero" in log
@@ -392,3 +392,43 @@ def test_free_running_plant_survives_a_scheduling_value_out_of_range(ros_domain_
     assert "ignoring scheduling value [5.0]" in log
     summary = json.loads(stats.read_text())
     assert summary["samples"] == 150 and summary["malformed"] >= 1
+
+
+def test_kill_9_of_the_scheduling_and_the_reduction_node(plant, K, tmp_path, ros_domain_id, start_node):
+    """kill -9 and restart of the scheduling source (the plant waits and re-sends its request) and
+    of the reduction node (the controller keeps its controller; the same document again is
+    ignored): the loop is the uninterrupted offline simulation."""
+    doc = tmp_path / "K.json"
+    doc.write_text(controller_text(K, "full"))
+
+    def reduction():
+        return start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file",
+                                                 str(CONFIG / "full.yaml"), "-p", f"controller_file:={doc}"))
+
+    with Injector(ros_domain_id) as inj:
+        red = reduction()
+        rosproc.wait_for_output(red, "published controller", timeout=30)
+        sched = _scheduling(start_node)
+        ctrl = _controller(start_node)
+        rosproc.wait_for_output(ctrl, "controller accepted", timeout=30)
+        inj.wait_matched(inj.sub_u)
+        plant_proc = _plant(start_node)
+        inj.wait(lambda i: i.runs, 30, "the plant's first measurement")
+        run = inj.runs[0]
+        inj.wait(lambda i: len(i.samples(run, "u")) >= 30, 60, "30 controls")
+        for victim, restart, ready in ((sched, lambda: _scheduling(start_node), "scheduling ['rho_1']"),
+                                       (red, reduction, "published controller")):
+            victim.send_signal(signal.SIGKILL)
+            victim.wait(timeout=10)
+            n_before = len(inj.samples(run, "u"))
+            rosproc.wait_for_output(restart(), ready, timeout=30)
+            inj.wait(lambda i: len(i.samples(run, "u")) >= n_before + 30, 60, "30 controls after the restart")
+        log = ctrl.output()
+        for proc in (ctrl, plant_proc):
+            assert proc.stop() == 0, proc.output()[-3000:]
+    assert log.count("controller accepted") == 1 and "rejected" not in log
+    y, u = inj.samples(run, "y"), inj.samples(run, "u")
+    n = max(k for k in range(len(u) + 1) if all(j in u and j in y for j in range(k)))
+    sim = loop_reference(plant, K, n)
+    assert_matches(np.array([y[k] for k in range(n)]), sim.y[:, 0], what="y")
+    assert_matches(np.array([u[k] for k in range(n)]), sim.u[:, 0], what="u")

@@ -13,7 +13,6 @@ import subprocess
 import time
 import uuid
 import warnings
-from pathlib import Path
 
 import pytest
 
@@ -112,7 +111,6 @@ def small_disk(tmp_path):
 
 
 def test_full_disk_reports_what_the_file_really_holds(small_disk, publisher, start_node, repo_root):
-    import rclpy  # noqa: F401 - the publisher's context is up
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     bag = small_disk / "bag"
