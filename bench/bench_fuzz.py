@@ -156,7 +156,7 @@ def fuzz(tally: Tally, strategy, n: int, rng_seed: int) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cases", type=int, default=2000, help="generated cases per target and source")
+    parser.add_argument("--cases", type=int, default=5000, help="generated cases per target and source")
     parser.add_argument("--seed", type=int, default=13)
     args = parser.parse_args()
     threadpool_limits(limits=1, user_api="blas")
