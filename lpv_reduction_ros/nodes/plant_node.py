@@ -7,21 +7,24 @@ state ``x_k`` (stamped ``t_k``); when the control stamped ``t_k`` arrives it adv
 Messages are matched by stamp; early scheduling values are buffered, stale duplicates dropped,
 malformed ones logged and dropped.
 
-Loop integrity (nodes/loop_identity.py): every message the plant publishes carries its run id
-(random per start) in ``header.frame_id``. A control is applied only if it names this run, is
-stamped for the sample whose measurement was published (a control for a sample not yet requested
-is rejected: nothing can have computed it), and comes from the controller instance the plant
-locked onto (another instance takes over only after the locked one has been silent for
-``max(1 s, 2 retransmit_period)``: a killed and restarted controller). Rejected controls are counted and reported (throttled); a second
-publisher on ``/lpv/control`` is reported once. While waiting, the current request (clock tick, and measurement once known)
-is re-sent every ``retransmit_period`` seconds, so a node that starts late or restarts (e.g. the
-controller) picks the loop up; all receivers treat repeated stamps idempotently.
+While waiting, the current request (clock tick, and measurement once known) is re-sent every
+``retransmit_period`` seconds, so a node that starts late or restarts (e.g. the controller) picks
+the loop up; all receivers treat repeated stamps idempotently.
+
+Loop integrity (nodes/loop_identity.py, docs/reliability.md): every message the plant publishes
+carries its run id (random per start) in ``header.frame_id``. A control is applied only if it
+names this run, is stamped for the sample whose measurement was published (a control for a sample
+not yet requested is rejected: nothing can have computed it), and comes from the controller
+instance the plant locked onto (another instance takes over only after the locked one has been
+silent for ``max(1 s, 2 retransmit_period)``: a killed and restarted controller). Rejected
+controls are counted and reported (throttled); a second publisher on ``/lpv/control`` is reported
+once per change.
 
 Free-running mode: a wall-clock timer at ``rate`` Hz (default ``1 / sample_time``) advances one
 sample per tick with the latest received rho and force (force 0 until the first control arrives;
 the first tick waits for a first rho; a rho the plant cannot use, e.g. outside its range, is
-logged and dropped, the last usable one stays). Ticks that start more than one period late are missed
-deadlines, counted, logged, and summarised at exit with the loop period's p50/p99.
+logged and dropped, the last usable one stays). Ticks that start more than one period late are
+missed deadlines, counted, logged, and summarised at exit with the loop period's p50/p99.
 """
 
 from __future__ import annotations
@@ -283,8 +286,10 @@ class PlantNode(Node):
 
     def _from_locked(self, instance: str, now: float, k: int) -> bool:
         accepted, note = self.control_lock.accept(instance, now)
-        if note:
-            self.get_logger().warning(note) if self.counts["samples"] else self.get_logger().info(note)
+        if note and self.counts["samples"]:
+            self.get_logger().warning(note)  # a takeover in a running loop
+        elif note:
+            self.get_logger().info(note)
         if not accepted:
             self._reject_control("foreign_control", f"control from controller instance {instance!r} while "
                                  f"{self.control_lock.instance!r} is answering, k={k}")
