@@ -432,3 +432,29 @@ def test_kill_9_of_the_scheduling_and_the_reduction_node(plant, K, tmp_path, ros
     sim = loop_reference(plant, K, n)
     assert_matches(np.array([y[k] for k in range(n)]), sim.y[:, 0], what="y")
     assert_matches(np.array([u[k] for k in range(n)]), sim.u[:, 0], what="u")
+
+
+def test_stats_file_on_a_full_disk_is_one_log_line(ros_domain_id, start_node, tmp_path):
+    """Issue 13 (smaller defects): the plant's stats_file on a full disk lost the summary with a
+    traceback; now the summary line is logged and the write error is one line."""
+    from test_recorder_faults import mount_small_disk
+
+    with mount_small_disk(tmp_path) as disk:
+        (disk / "filler").write_bytes(b"\0" * (1024 * 1024 - 4096))
+        try:
+            (disk / "filler2").write_bytes(b"\0" * 8192)
+        except OSError:
+            pass
+        with Injector(ros_domain_id) as inj:
+            plant_proc = start_node(rosproc.module_command(
+                node_module("plant_node"), "--ros-args", "--params-file", str(CONFIG / "plant.yaml"),
+                "-p", "mode:=free_running", "-p", "n_steps:=30", "-p", f"stats_file:={disk / 'stats.json'}"))
+            rosproc.wait_for_output(plant_proc, "plant nx=20", timeout=30)
+            deadline = time.monotonic() + 20
+            while inj.pub_rho.get_subscription_count() < 1 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            inj.publish_rho(0, 0.1)
+            plant_proc.wait(timeout=60)
+        log = plant_proc.output()
+    assert "summary: mode=free_running" in log and "samples=30" in log
+    assert "stats_file" in log and "cannot be written" in log and "Traceback" not in log, log[-3000:]

@@ -7,6 +7,7 @@ the file held only its header.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import signal
 import subprocess
@@ -94,12 +95,12 @@ def test_kill_9_keeps_everything_flushed(tmp_path, publisher, start_node, repo_r
     assert (out / "metrics.json").is_file()
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 1 MiB tmpfs (root only); skipped with the reason when mounting is refused."""
+@contextlib.contextmanager
+def mount_small_disk(tmp_path, size: str = "1m"):
+    """A small tmpfs (root only); the test is skipped, with the reason, when mounting is refused."""
     mount_point = tmp_path / f"disk-{uuid.uuid4().hex[:6]}"
     mount_point.mkdir()
-    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount_point)],
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mount_point)],
                           capture_output=True, text=True)
     if proc.returncode != 0:
         pytest.skip(f"cannot mount a small tmpfs to fill ({proc.stderr.strip() or proc.returncode}): "
@@ -108,6 +109,13 @@ def small_disk(tmp_path):
         yield mount_point
     finally:
         subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs (see mount_small_disk)."""
+    with mount_small_disk(tmp_path) as mount_point:
+        yield mount_point
 
 
 def test_full_disk_reports_what_the_file_really_holds(small_disk, publisher, start_node, repo_root):

@@ -396,7 +396,11 @@ class PlantNode(Node):
         text = ", ".join(f"{k}={v}" for k, v in s.items() if k != "final_state")
         self.get_logger().info(f"summary: {text}")
         if self.cfg.stats_file:
-            atomic_write_text(self.cfg.stats_file, json.dumps(s, indent=1) + "\n")
+            try:
+                atomic_write_text(self.cfg.stats_file, json.dumps(s, indent=1) + "\n")
+            except OSError as exc:  # a full disk: the summary line above is the record (issue 13)
+                self.get_logger().error(f"stats_file {self.cfg.stats_file}: cannot be written "
+                                        f"({exc.strerror or exc}); the summary is only in this log")
 
 
 def main(args=None) -> int:
