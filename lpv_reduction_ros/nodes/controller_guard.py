@@ -187,6 +187,8 @@ class OutputGuard:
         self.state_limit = float(state_limit)
         self.safe = np.array([float(safe_output)])
         self.reason = ""
+        self._u2 = self.output_limit ** 2
+        self._x2 = self.state_limit ** 2
 
     @property
     def tripped(self) -> bool:
@@ -196,7 +198,19 @@ class OutputGuard:
         self.reason = ""
 
     def fault(self, u: np.ndarray, x_next: np.ndarray) -> str:
-        """Empty if ``u`` and ``x_next`` are healthy, else why not."""
+        """Empty if ``u`` and ``x_next`` are healthy, else why not.
+
+        On the loop's hot path: one dot product each decides (NaN and overflow fail the
+        comparison; several times cheaper than isfinite + norm). Overflow in them needs entries
+        beyond about 1e154, out of reach while the state was within its limit a sample before and
+        the controller's entries are within 1e12. The reason is worked out only for a fault.
+        """
+        if float(u @ u) <= self._u2 and float(x_next @ x_next) <= self._x2:
+            return ""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._reason(u, x_next)
+
+    def _reason(self, u: np.ndarray, x_next: np.ndarray) -> str:
         if not np.all(np.isfinite(u)):
             return f"non-finite output u={u.tolist()}"
         if np.max(np.abs(u)) > self.output_limit:
