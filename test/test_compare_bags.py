@@ -193,3 +193,18 @@ def test_runs_of_different_lengths_are_scored_on_their_common_window(tmp_path):
     assert doc["settings"]["metrics_window"] == [pytest.approx(short["t"][0]), pytest.approx(short["t"][-1])]
     assert out.stat().st_mode & 0o777 == 0o755
     assert all(f.stat().st_mode & 0o777 == 0o644 for f in out.iterdir())
+
+
+def test_partial_bag_is_compared_with_one_warning_line(tmp_path):
+    """Issue 13, defect 8: a bag without metadata.yaml (a killed recorder) is compared, with a
+    warning naming it, instead of being refused."""
+    good = write_loop_bag(tmp_path / "good", synthetic_loop())
+    killed = write_loop_bag(tmp_path / "killed", synthetic_loop())
+    (killed / "metadata.yaml").unlink()
+    out = tmp_path / "cmp"
+    code, stdout, stderr = run_cli(good, killed, "--out", out)
+    assert code == 0, stderr
+    warning_lines = [ln for ln in stderr.splitlines() if "warning:" in ln]
+    assert len(warning_lines) == 1 and str(killed) in warning_lines[0] and "partial bag" in warning_lines[0]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["differences"][0]["n_common"] == 300 and doc["differences"][0]["max_y"] == 0.0

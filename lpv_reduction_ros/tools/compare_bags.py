@@ -29,15 +29,16 @@ import csv
 import io
 import json
 import sys
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ..core.bags import LoopRun, load_loop_run, loop_run_from_trace
+from ..core.bags import LoopRun, PartialBagWarning, load_loop_run, loop_run_from_trace
 from ..core.document import atomic_write_text
 from ..core.errors import BagError, ConfigError, LPVError, MetricsError
 from ..core.results import atomic_result_folder
 from ..core.metrics import RunDifference, StepMetrics, run_difference, step_metrics
-from .cli_common import ArgumentParser, run_cli
+from .cli_common import ArgumentParser, one_line, run_cli
 
 __all__ = ["RunResult", "PairResult", "Comparison", "compare_runs", "write_results", "load_simulation", "main"]
 
@@ -351,6 +352,19 @@ def _parser() -> ArgumentParser:
     return p
 
 
+def _load_bag(bag: str, label: str):
+    """The run of ``bag``; a partial bag (never closed, cut short) is used with one warning line."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PartialBagWarning)
+        run = load_loop_run(bag, label=label)
+    for w in caught:
+        if issubclass(w.category, PartialBagWarning):
+            print(f"{PROG}: warning: {one_line(w.message)}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return run
+
+
 def _main(argv) -> int:
     parser = _parser()
     args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
@@ -365,7 +379,7 @@ def _main(argv) -> int:
     if Path(args.out).exists() and not args.overwrite:
         # Checked before reading anything: no work is done for a folder that cannot be written.
         raise FileExistsError(f"{args.out} exists already (use --overwrite to replace it)")
-    runs = [(load_loop_run(bag, label=label), "bag") for bag, label in zip(args.bags, labels)]
+    runs = [(_load_bag(bag, label), "bag") for bag, label in zip(args.bags, labels)]
     if args.reference_sim:
         runs.append((load_simulation(args.reference_sim, label=args.sim_label), "simulation"))
     comparison = compare_runs(runs, step_time=args.step_time, step_amplitude=args.step_amplitude,
