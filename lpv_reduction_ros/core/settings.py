@@ -10,7 +10,12 @@ that a new field needs no other code:
   cache keys: a field cannot be forgotten in a key);
 - :func:`settings_from_mapping`: the object from a YAML mapping, each value checked against the
   field's type annotation (bool, int, float, str, ``X | None``, tuples, nested settings dataclasses
-  or a class with ``from_mapping``); unknown keys are a :class:`ConfigError` naming them.
+  or a class with ``from_mapping``); unknown keys are a :class:`ConfigError` naming them. Booleans
+  are not numbers, NaN is never a value; infinity is read (``.inf``, ``"inf"``) and rejected by the
+  field checks of every field that gives it no meaning.
+
+Config *files* are read by :func:`lpv_reduction_ros.core.config_limits.read_config_file` (strict
+YAML, limits) before their mappings reach these functions.
 """
 
 from __future__ import annotations
@@ -88,7 +93,13 @@ def _convert(value, typ, where: str):
             return math.inf
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(f"{where}: {value!r:.40} is out of range") from None
+        if math.isnan(value):
+            raise ConfigError(f"{where}: NaN is not a value")
+        return value
     if typ is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: expected a string, got {value!r}")

@@ -35,7 +35,7 @@ __all__ = [
     "LATCHED_QOS", "LOOP_QOS", "CLOCK_QOS", "MODES",
     "stamp_from_ns", "ns_from_stamp", "joint_state", "float_array",
     "read_joint_field", "read_loop_sample", "JointStateWriter", "declare", "declare_float_array", "warn_unknown_parameters", "run_node",
-    "NodeConfigError", "declare_plant_source", "load_plant", "LockstepBuffer", "LOCKSTEP_BUFFER",
+    "NodeConfigError", "declare_plant_source", "load_plant", "LockstepBuffer", "LOCKSTEP_BUFFER", "check_parameter_files",
 ]
 
 TOPIC_CONTROLLER = "/lpv/controller"
@@ -248,6 +248,37 @@ def warn_unknown_parameters(node: Node) -> None:
         node.get_logger().warning(f"ignoring parameters this node does not declare: {unknown}")
 
 
+def check_parameter_files(argv: Sequence[str]) -> None:
+    """Read every ``--params-file`` of ``argv`` strictly (core.config_limits): a ``ConfigError`` naming it.
+
+    A missing or unreadable file, invalid YAML, duplicate keys, or a file that is not a mapping of
+    node names to ``{ros__parameters: {...}}`` is a configuration error (exit 2) before rclpy
+    starts; rcl's own reader failed with exit 1 and kept the last of duplicate keys.
+    """
+    from ..core.config_limits import read_config_file
+    from ..core.errors import ConfigError
+
+    for i, arg in enumerate(argv):
+        if arg != "--params-file":
+            continue
+        if i + 1 >= len(argv):
+            raise ConfigError("--params-file: a file name must follow")
+        path = argv[i + 1]
+        data = read_config_file(path, what="parameter file")
+        if not isinstance(data, dict) or not data:
+            raise ConfigError(f"parameter file {path}: expected a mapping of node names to {{ros__parameters: {{...}}}}")
+        stack = [(f"{node}", section) for node, section in data.items()]
+        while stack:  # node names, possibly under namespaces: /ns: {node: {ros__parameters: ...}}
+            where, section = stack.pop()
+            if isinstance(section, dict) and "ros__parameters" in section:
+                if not isinstance(section["ros__parameters"], dict) or len(section) != 1:
+                    raise ConfigError(f"parameter file {path}: {where}: expected exactly {{ros__parameters: {{...}}}}")
+            elif isinstance(section, dict) and section:
+                stack.extend((f"{where}.{k}", v) for k, v in section.items())
+            else:
+                raise ConfigError(f"parameter file {path}: {where}: expected a mapping with 'ros__parameters'")
+
+
 def _is_parameter_error(exc: BaseException) -> bool:
     from rclpy.exceptions import ParameterException
     return isinstance(exc, (ParameterException, LPVError))
@@ -334,12 +365,18 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
     try:
+        argv = list(sys.argv if args is None else args)
         try:
-            rclpy.init(args=list(sys.argv if args is None else args), context=context,
-                       signal_handler_options=SignalHandlerOptions.NO)
-        except Exception as exc:  # bad --ros-args, missing params file
-            print(f"{node_name}: cannot start ROS: {exc}", file=sys.stderr)
-            return 1
+            # parameter files are read strictly first (rcl's reader keeps the last of duplicate keys)
+            check_parameter_files(argv)
+        except LPVError as exc:
+            print(f"{node_name}: configuration error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
+        try:
+            rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # bad --ros-args: a configuration error as well
+            print(f"{node_name}: configuration error: cannot start ROS: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
         node = None
         executor = None
         code = 1  # an exception out of the loop

@@ -42,6 +42,7 @@ from ..core.control_design import SynthesisSettings, load_synthesis_settings
 from ..core.document import SystemDocument, load_system
 from ..core.errors import ConfigError, DocumentError, LPVError
 from ..core.reduction.config import ReductionConfig, load_reduction_config
+from ..core.results import check_writable_folder
 from ..core.sources import ModelSource
 from ..core.workflow import DESIGN_MODELS, DesignProcess
 from ..resources import find_config
@@ -143,6 +144,8 @@ class ReductionNode(Node):
         self.reduction = self._reduction_settings(cfg)
         self.synthesis = (load_synthesis_settings(find_config(cfg.synthesis_config, "parameter synthesis_config"))
                           if cfg.synthesis_config else SynthesisSettings())
+        if cfg.use_cache:  # a cache folder on a file or in a read-only folder: exit 2 now, not a dead worker later
+            check_writable_folder(Path(cfg.cache_dir).expanduser() if cfg.cache_dir else default_cache_dir(), "parameter cache_dir")
         self.worker = threading.Thread(target=self._work, name="design", daemon=True)
         self.worker.start()
 
@@ -194,8 +197,8 @@ class ReductionNode(Node):
                                         input_names=("e",), output_names=("F_u",))
             self._publish(Publication(controller=controller, design_model=design.design_model, bounds=design.bounds()),
                           "computation" if self.job.computed else "cache")
-        except LPVError as exc:
-            log.error(f"design failed: {exc}")
+        except Exception as exc:  # noqa: BLE001 - the node must not stay up publishing nothing (a dead worker did)
+            log.error(f"design failed: {exc}" if isinstance(exc, LPVError) else f"design failed: {type(exc).__name__}: {exc}")
             self.exit_code = 1
             self.done.set_result(False)
 

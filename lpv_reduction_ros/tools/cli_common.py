@@ -185,12 +185,19 @@ def add_cache_options(parser: argparse.ArgumentParser) -> None:
 
 
 def cache_from_args(args: argparse.Namespace):
-    """The :class:`~lpv_reduction_ros.core.cache.ResultCache` of the options, or None with ``--no-cache``."""
+    """The :class:`~lpv_reduction_ros.core.cache.ResultCache` of the options, or None with ``--no-cache``.
+
+    The folder is checked first (:func:`~lpv_reduction_ros.core.results.check_writable_folder`): a cache
+    folder on a file or in a read-only folder is a :class:`ConfigError` before any computation.
+    """
     from ..core.cache import ResultCache, default_cache_dir
+
+    from ..core.results import check_writable_folder
 
     if args.no_cache:
         return None
-    return ResultCache(Path(args.cache_dir).expanduser() if args.cache_dir else default_cache_dir())
+    root = Path(args.cache_dir).expanduser() if args.cache_dir else default_cache_dir()
+    return ResultCache(check_writable_folder(root, "--cache-dir"))
 
 
 def copy_result_files(src: Path, dst: Path, names: Sequence[str]) -> None:

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from ..core.reduction.config import load_reduction_config
-from ..core.results import atomic_result_folder
+from ..core.results import atomic_result_folder, check_output_folder
 from ..core.workflow import DesignWorkflow
 from .cli_common import ArgumentParser, add_cache_options, cache_from_args, copy_result_files, run_cli
 from .figures import reduction_error_figure
@@ -38,17 +38,17 @@ def _main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     add_cache_options(ap)
     args = ap.parse_args(argv)
+    # every setting, the output folder and the cache folder are checked before any computation
     cfg = load_reduction_config(args.config)
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        ap.error(f"output folder {out} already exists")
+    out = check_output_folder(Path(args.out), overwrite=args.overwrite)
+    cache = cache_from_args(args)
     t0 = time.perf_counter()
 
     def say(msg: str) -> None:
         if not args.quiet:
             print(f"[lpv-reduce] {msg}", file=sys.stderr, flush=True)
 
-    with DesignWorkflow(cache=cache_from_args(args), progress=say) as wf:
+    with DesignWorkflow(cache=cache, progress=say) as wf:
         plant = wf.plant(cfg.model)
         red = wf.reduce(plant, cfg.order, cfg.settings)
         with atomic_result_folder(out, overwrite=args.overwrite) as tmp:

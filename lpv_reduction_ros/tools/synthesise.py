@@ -28,20 +28,20 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from ..core.config_limits import check_output_name, read_config_file
 from ..core.control_design import EvaluationSettings, SynthesisSettings
 from ..core.document import atomic_write_text, dumps_system
 from ..core.errors import ConfigError
 from ..core.reduction.config import load_reduction_config
-from ..core.results import atomic_result_folder
+from ..core.results import atomic_result_folder, check_output_folder
 from ..core.sources import model_source_from_mapping
 from ..core.workflow import DesignWorkflow, PlantModel, check_reduction_model
 from ..resources import config_path
 from .cli_common import ArgumentParser, add_cache_options, cache_from_args, run_cli
 from .figures import closed_loop_figures, paper_figures
 
-__all__ = ["main", "load_config", "run", "compare_controllers", "markdown_page", "resolve_config_file"]
+__all__ = ["main", "load_config", "check_controllers", "run", "compare_controllers", "markdown_page", "resolve_config_file"]
 
 _TOP_KEYS = {"plant", "weights", "synthesis", "evaluation", "controllers"}
 
@@ -67,14 +67,7 @@ def resolve_config_file(value, base_dir: Path, where: str) -> Path:
 def load_config(path: str | Path) -> dict:
     """Read and check the YAML configuration; raises :class:`ConfigError` naming the problem."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"config {path}: cannot read ({exc})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config {path}: malformed YAML ({exc})") from exc
+    data = read_config_file(path, what="config")
     if not isinstance(data, dict):
         raise ConfigError(f"config {path}: expected a mapping at the top level")
     unknown = set(data) - _TOP_KEYS
@@ -120,6 +113,48 @@ def _design_model(name: str, entry, plant: PlantModel, cfg: dict, wf: DesignWork
             "design_model": "balanced_truncation", "order": order, "a_priori_bound": float(bt.a_priori_bound)}
     raise ConfigError(f"{where}: expected 'full', {{reduction: PATH}}, {{file: PATH}} or "
                       f"{{balanced_truncation: {{order: N}}}}, got {dm!r}")
+
+
+#: The largest number of controllers of one config.
+MAX_CONTROLLERS = 32
+
+
+def check_controllers(cfg: dict, plant: PlantModel) -> None:
+    """Check every controller entry before any design: names, design-model forms, orders, reduction configs.
+
+    A controller's name names its files in the output folder: :func:`check_output_name` confines it
+    there (``../../x`` or an absolute name wrote outside ``--out``).
+    """
+    controllers = cfg.get("controllers")
+    if not isinstance(controllers, dict) or not controllers:
+        raise ConfigError("config controllers: must be a non-empty mapping name -> {design_model: ...}")
+    if len(controllers) > MAX_CONTROLLERS:
+        raise ConfigError(f"config controllers: {len(controllers)} controllers exceed the limit of {MAX_CONTROLLERS}")
+    for name, entry in controllers.items():
+        check_output_name(name, "config controllers")
+        where = f"config controllers.{name}"
+        if not isinstance(entry, dict) or set(entry) != {"design_model"}:
+            raise ConfigError(f"{where}: expected a mapping with the one key 'design_model'")
+        dm = entry["design_model"]
+        if dm == "full":
+            continue
+        if not isinstance(dm, dict) or len(dm) != 1 or next(iter(dm)) not in ("reduction", "file", "balanced_truncation"):
+            raise ConfigError(f"{where}.design_model: expected 'full', {{reduction: PATH}}, {{file: PATH}} or "
+                              f"{{balanced_truncation: {{order: N}}}}, got {dm!r}")
+        (kind, value), = dm.items()
+        if kind == "reduction":
+            load_reduction_config(resolve_config_file(value, cfg["_base_dir"], f"{where}.design_model.reduction"))
+        elif kind == "file":
+            if not isinstance(value, str) or not (cfg["_base_dir"] / value).is_file():
+                raise ConfigError(f"{where}.design_model.file: design model document {value!r} does not exist "
+                                  "(write it with lpv-reduce first)")
+        else:
+            if not isinstance(value, dict) or set(value) != {"order"}:
+                raise ConfigError(f"{where}.design_model.balanced_truncation: expected {{order: N}}, got {value!r}")
+            order, nx = value["order"], plant.system.nx
+            if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order < nx:
+                raise ConfigError(f"{where}.design_model.balanced_truncation.order: expected an integer in 1..{nx - 1} "
+                                  f"(below the plant's order {nx}), got {order!r}")
 
 
 def settings_from_config(cfg: dict) -> tuple[SynthesisSettings, EvaluationSettings]:
@@ -199,16 +234,14 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False, ca
     """Design, evaluate and write the results folder; returns the metrics table."""
     from ..core.document import loads_system
 
+    # every value of the config and the output folder are checked before any computation
     cfg = load_config(config_path)
-    if not isinstance(cfg.get("controllers"), dict) or not cfg["controllers"]:
-        raise ConfigError(f"config {config_path}: 'controllers' must be a non-empty mapping name -> {{design_model: ...}}")
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise ConfigError(f"output folder {out} already exists (choose another, or pass --overwrite)")
+    out = check_output_folder(Path(out), overwrite=overwrite)
     settings, evaluation = settings_from_config(cfg)
     source = model_source_from_mapping(cfg.get("plant") or {"benchmark": {}}, base_dir=cfg["_base_dir"], where="config plant")
     with DesignWorkflow(cache=cache, progress=_progress) as wf:
         plant = wf.plant(source)
+        check_controllers(cfg, plant)
         # resolve every design model first, so a missing document fails before any long synthesis
         design = {name: _design_model(name, entry, plant, cfg, wf) for name, entry in cfg["controllers"].items()}
         controllers, evals, rows, models = {}, {}, {}, {}

@@ -83,14 +83,7 @@ def design_controller(model: LFTSystem, settings: SynthesisSettings) -> LPVSynth
 
 def load_synthesis_settings(path) -> SynthesisSettings:
     """The settings of the ``weights`` and ``synthesis`` sections of a synthesis config file (lpv-synthesise's)."""
-    from pathlib import Path
+    from ..config_limits import read_config_file
 
-    import yaml
-
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"synthesis config {path}: cannot read ({exc})") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"synthesis config {path}: malformed YAML ({exc})") from exc
+    data = read_config_file(path, what="synthesis config")
     return SynthesisSettings.from_mapping(data if data is not None else {}, where=f"synthesis config {path}")

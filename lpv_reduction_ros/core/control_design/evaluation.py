@@ -36,6 +36,12 @@ __all__ = ["EVALUATION_REVISION", "EvaluationSettings", "ControllerEvaluation", 
            "default_profiles", "closed_loop_tracking", "steady_state_errors"]
 
 
+#: Limits of the evaluation settings (docs/configuration.md): frequencies, figure grid, grid points, time steps.
+MAX_OMEGA = 10_000
+MAX_PLOT_RHO = 101
+MAX_GRID_POINTS = 2000
+MAX_TIME_STEPS = 1_000_000
+
 #: Bumped whenever a change of the evaluation changes its results (part of its cache key, core.cache).
 EVALUATION_REVISION = 1
 
@@ -78,8 +84,17 @@ class EvaluationSettings:
                 raise ModelValidationError(f"evaluation: {name} must be a positive number, got {v!r}")
         if self.dt >= self.t_final or self.sample_time >= self.t_final:
             raise ModelValidationError("evaluation: dt and sample_time must be smaller than t_final")
-        if any(abs(v) > 1.0 for v in self.plot_rho):
-            raise ModelValidationError(f"evaluation: plot_rho are normalised values in [-1, 1], got {self.plot_rho}")
+        if not 1 <= len(self.plot_rho) <= MAX_PLOT_RHO or not all(isinstance(v, (int, float)) and abs(v) <= 1.0 for v in self.plot_rho):
+            raise ModelValidationError(f"evaluation: plot_rho must be 1 to {MAX_PLOT_RHO} normalised values in [-1, 1], "
+                                       f"got {self.plot_rho}")
+        if self.stability_points > MAX_GRID_POINTS:
+            raise ModelValidationError(f"evaluation: stability_points must be at most {MAX_GRID_POINTS}, got {self.stability_points}")
+        w = self.omega
+        if not 2 <= len(w) <= MAX_OMEGA or not all(isinstance(v, (int, float)) and 0 < v < math.inf for v in w):
+            raise ModelValidationError(f"evaluation: omega must be 2 to {MAX_OMEGA} positive finite frequencies, got "
+                                       f"{len(w)} values" + ("" if len(w) > 8 else f" {w}"))
+        if self.t_final / self.dt > MAX_TIME_STEPS or self.t_final / self.sample_time > MAX_TIME_STEPS:
+            raise ModelValidationError(f"evaluation: t_final / dt and t_final / sample_time must be at most {MAX_TIME_STEPS}")
 
     def to_dict(self) -> dict:
         return {"stability_points": self.stability_points, "plot_rho": list(self.plot_rho),
@@ -105,12 +120,12 @@ class EvaluationSettings:
                 raise ConfigError(f"{where}.profiles: {exc}") from exc
         if "omega" in sec:
             w = sec.pop("omega")
-            try:
-                lo, hi, n = float(w[0]), float(w[1]), int(w[2])
-            except (TypeError, ValueError, IndexError) as exc:
-                raise ConfigError(f"{where}.omega: expected [lo, hi, n], got {w!r}") from exc
-            if not (0 < lo < hi and n >= 2):
-                raise ConfigError(f"{where}.omega: need 0 < lo < hi and n >= 2, got {w!r}")
+            if (not isinstance(w, (list, tuple)) or len(w) != 3 or any(isinstance(v, bool) for v in w)
+                    or not all(isinstance(v, (int, float)) for v in w) or not isinstance(w[2], int)):
+                raise ConfigError(f"{where}.omega: expected [lo, hi, n] (two numbers and an integer), got {w!r:.80}")
+            lo, hi, n = float(w[0]), float(w[1]), int(w[2])
+            if not (0 < lo < hi < math.inf and 2 <= n <= MAX_OMEGA):
+                raise ConfigError(f"{where}.omega: need 0 < lo < hi (finite) and 2 <= n <= {MAX_OMEGA}, got {w!r}")
             given["omega"] = tuple(np.logspace(math.log10(lo), math.log10(hi), n).tolist())
         return settings_from_mapping(cls, sec, where=where, **given)
 

@@ -28,9 +28,11 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import numpy as np
-import yaml
+import math
 
+import numpy as np
+
+from ..config_limits import read_config_file
 from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
 from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
@@ -38,15 +40,24 @@ from .fixed_structure import FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP
 from .registry import STRUCTURES
 from .structure import Structure
 
-__all__ = ["ENGINE", "ReductionSettings", "ReductionConfig", "load_reduction_config", "reduction_config_from_mapping"]
+__all__ = ["ENGINE", "ReductionSettings", "ReductionConfig", "load_reduction_config", "reduction_config_from_mapping",
+           "SETTINGS_LIMITS"]
 
 #: Field metadata of the options passed on to the engine (``FixedStructureSynthesis.optimise``).
 ENGINE = MappingProxyType({"engine": True})
 
 
+#: Upper limits of the settings (docs/configuration.md): beyond them a run is a mistake, not a wish
+#: (``frozen_points: 100000000`` was silently capped to a 2000-point grid).
+SETTINGS_LIMITS = MappingProxyType({"order": 1000, "channels": 1000, "maxit": 10_000, "starts": 100, "seed": 2 ** 32 - 1,
+                                    "frozen_points": 2000, "perturbation": 10.0, "first_stage_factor": 1000})
+
+
 def _positive_int(name: str, value, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ModelValidationError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    top = SETTINGS_LIMITS.get(name)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum or (top is not None and value > top):
+        bound = f"in {minimum}..{top}" if top is not None else f">= {minimum}"
+        raise ModelValidationError(f"{name}: must be an integer {bound}, got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,14 +121,19 @@ class ReductionSettings:
             raise ModelValidationError(f"fixed_feedthrough: must be true or false, got {self.fixed_feedthrough!r}")
         if self.method not in METHODS:
             raise ModelValidationError(f"method: must be one of {METHODS}, got {self.method!r}")
-        if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not self.tol > 0:
-            raise ModelValidationError(f"tol: must be a positive number, got {self.tol!r}")
+        if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not 0 < self.tol < 1:
+            raise ModelValidationError(f"tol: must be a number in (0, 1) (a relative decrease of gamma), got {self.tol!r}")
         _positive_int("maxit", self.maxit)
         _positive_int("starts", self.starts)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
-            raise ModelValidationError(f"seed: must be an integer, got {self.seed!r}")
-        if isinstance(self.perturbation, bool) or not isinstance(self.perturbation, (int, float)) or not self.perturbation >= 0:
-            raise ModelValidationError(f"perturbation: must be a number >= 0, got {self.perturbation!r}")
+        _positive_int("seed", self.seed, 0)
+        _positive_int("first_stage_factor", self.first_stage_factor)
+        top = SETTINGS_LIMITS["perturbation"]
+        if isinstance(self.perturbation, bool) or not isinstance(self.perturbation, (int, float)) or not 0 <= self.perturbation <= top:
+            raise ModelValidationError(f"perturbation: must be a number in [0, {top:g}], got {self.perturbation!r}")
+        if self.multiplier_cap is not None and (isinstance(self.multiplier_cap, bool) or not isinstance(self.multiplier_cap, (int, float))
+                                                or not 0 < self.multiplier_cap < math.inf):
+            raise ModelValidationError(f"multiplier_cap: must be a positive finite number or null (no caps), got {self.multiplier_cap!r}")
+        # the frozen grid has frozen_points ** n_parameters points, at most 2000 (core.analysis.parameter_grid)
         _positive_int("frozen_points", self.frozen_points, 2)
 
     def engine_options(self) -> dict[str, Any]:
@@ -145,13 +161,9 @@ def _structure_value(value, base_dir: Path | None):
     if isinstance(value, str) and value not in STRUCTURES:
         p = Path(value)
         p = p if p.is_absolute() or base_dir is None else base_dir / p
-        try:
-            value = yaml.safe_load(p.read_text())
-        except OSError as exc:
-            raise ConfigError(f"reduction.structure: {value!r} is neither one of {list(STRUCTURES)} nor a readable "
-                              f"mask file ({exc})") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"reduction.structure: mask file {p} is not valid YAML: {exc}") from exc
+        if not p.is_file():
+            raise ConfigError(f"reduction.structure: {value!r} is neither one of {list(STRUCTURES)} nor a readable mask file")
+        value = read_config_file(p, what="reduction.structure: mask file")
         if not isinstance(value, dict):
             raise ConfigError(f"reduction.structure: mask file {p} must hold a mapping")
     return value
@@ -171,8 +183,8 @@ def reduction_config_from_mapping(data: Any, *, base_dir: Path | None = None) ->
         raise ConfigError("reduction: missing or not a mapping")
     red = dict(red)
     order = red.pop("order", None)
-    if isinstance(order, bool) or not isinstance(order, int) or order < 1:
-        raise ConfigError(f"reduction.order: required, a positive integer, got {order!r}")
+    if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= SETTINGS_LIMITS["order"]:
+        raise ConfigError(f"reduction.order: required, an integer in 1..{SETTINGS_LIMITS['order']}, got {order!r}")
     if "structure" in red:
         red["structure"] = _structure_value(red["structure"], base_dir)
     settings = settings_from_mapping(ReductionSettings, red, where="reduction")
@@ -180,15 +192,9 @@ def reduction_config_from_mapping(data: Any, *, base_dir: Path | None = None) ->
 
 
 def load_reduction_config(path: str | Path) -> ReductionConfig:
+    """The reduction config file ``path``, read strictly (core.config_limits) and validated completely."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"config file not found: {path}") from exc
-    except OSError as exc:
-        raise ConfigError(f"config file {path} cannot be read: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
+    data = read_config_file(path, what="reduction config")
     try:
         return reduction_config_from_mapping(data, base_dir=path.parent)
     except ConfigError as exc:

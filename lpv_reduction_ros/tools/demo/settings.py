@@ -9,13 +9,13 @@ same files, and the demo's ROS stage runs the reduction node on exactly those fi
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from ...core.benchmark import MassSpringDamperSpec
+from ...core.config_limits import read_config_file
 from ...core.control_design import EvaluationSettings, SynthesisSettings, load_synthesis_settings
 from ...core.errors import ConfigError, LPVError
 from ...core.reduction.config import ReductionConfig, load_reduction_config
@@ -38,13 +38,11 @@ _VARIANT_KEYS = {"benchmark", "frozen_points", "designs", "figures", "evaluation
 
 def node_parameters(path: Path, node: str) -> dict:
     """The ``<node>.ros__parameters`` mapping of a parameter file."""
+    data = read_config_file(path, what="parameter file") or {}
     try:
-        data = yaml.safe_load(Path(path).read_text()) or {}
         return dict(data[node]["ros__parameters"])
-    except (KeyError, TypeError, AttributeError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ConfigError(f"{path}: no {node}.ros__parameters section") from exc
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read ({exc})") from exc
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -129,22 +127,31 @@ def _design(name: str, value, base: Path, where: str) -> DesignSpec:
                       synthesis_file=syn_file, synthesis=synthesis)
 
 
-def _number(sec: dict, key: str, default, typ, where: str, minimum):
+def _number(sec: dict, key: str, default, typ, where: str, minimum, maximum):
     v = sec.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float) if typ is float else int) or not v >= minimum:
-        raise ConfigError(f"{where}.{key}: expected {'a number' if typ is float else 'an integer'} >= {minimum}, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float) if typ is float else int) or not minimum <= v <= maximum:
+        raise ConfigError(f"{where}.{key}: expected {'a number' if typ is float else 'an integer'} in [{minimum:g}, {maximum:g}], "
+                          f"got {v!r}")
     return typ(v)
+
+
+def _figures(fig, where: str) -> FigureSettings:
+    if not isinstance(fig, dict) or set(fig) - {"omega", "step_time", "step_points"}:
+        raise ConfigError(f"{where}: expected a mapping with keys among omega, step_time, step_points")
+    w = fig.get("omega", [1e-2, 1e1, 300])
+    if (not isinstance(w, list) or len(w) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in w)
+            or not isinstance(w[2], int) or not (0 < w[0] < w[1] < math.inf and 2 <= w[2] <= 10_000)):
+        raise ConfigError(f"{where}.omega: expected [lo, hi, n] with 0 < lo < hi (finite) and n an integer in 2..10000, "
+                          f"got {w!r:.80}")
+    return FigureSettings(omega=(float(w[0]), float(w[1]), int(w[2])),
+                          step_time=_number(fig, "step_time", 60.0, float, where, 1e-6, 1e6),
+                          step_points=_number(fig, "step_points", 601, int, where, 2, 100_000))
 
 
 def load_demo_settings(path: str | os.PathLike, *, variant: str) -> DemoSettings:
     """Read ``variant`` of a demo config; every problem raises :class:`ConfigError` naming the key."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"demo config not found: {path}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"demo config {path} is not valid YAML: {exc}") from exc
+    data = read_config_file(path, what="demo config")
     if not isinstance(data, dict) or not isinstance(data.get(variant), dict):
         raise ConfigError(f"demo config {path}: missing section {variant!r}")
     sec = data[variant]
@@ -160,16 +167,7 @@ def load_demo_settings(path: str | os.PathLike, *, variant: str) -> DemoSettings
     if not isinstance(designs, dict) or set(designs) != set(DESIGN_MODELS):
         raise ConfigError(f"{variant}.designs: expected the keys {list(DESIGN_MODELS)}, each a reduction node parameter file")
     specs = {name: _design(name, designs[name], base, f"{variant}.designs.{name}") for name in DESIGN_MODELS}
-    fig = sec.get("figures") or {}
-    try:
-        w = fig.get("omega", [1e-2, 1e1, 300])
-        figures = FigureSettings(omega=(float(w[0]), float(w[1]), int(w[2])), step_time=float(fig.get("step_time", 60.0)),
-                                 step_points=int(fig.get("step_points", 601)))
-    except (TypeError, ValueError, IndexError, AttributeError) as exc:
-        raise ConfigError(f"{variant}.figures: expected omega [lo, hi, n], step_time, step_points ({exc})") from exc
-    o = figures.omega
-    if not (0 < o[0] < o[1] and o[2] >= 2 and figures.step_time > 0 and figures.step_points >= 2):
-        raise ConfigError(f"{variant}.figures: need 0 < omega lo < hi, n >= 2, step_time > 0, step_points >= 2")
+    figures = _figures(sec.get("figures") or {}, f"{variant}.figures")
     evaluation = EvaluationSettings.from_mapping(sec.get("evaluation") or {}, where=f"{variant}.evaluation")
     ros = sec.get("ros_loops") or {}
     known = {"n_steps", "plant", "scheduling", "timeout"}
@@ -177,8 +175,9 @@ def load_demo_settings(path: str | os.PathLike, *, variant: str) -> DemoSettings
         raise ConfigError(f"{variant}.ros_loops: expected a mapping with keys among {sorted(known)}")
     where = f"{variant}.ros_loops"
     ros_loops = RosLoopSettings(
-        n_steps=_number(ros, "n_steps", 2000, int, where, 10), timeout=_number(ros, "timeout", 120.0, float, where, 1e-3),
+        n_steps=_number(ros, "n_steps", 2000, int, where, 10, 10_000_000),
+        timeout=_number(ros, "timeout", 120.0, float, where, 1e-3, 1e6),
         plant_file=resolve_config_file(ros.get("plant", "plant.yaml"), base, f"{where}.plant"),
         scheduling_file=resolve_config_file(ros.get("scheduling", "scheduling.yaml"), base, f"{where}.scheduling"))
-    return DemoSettings(variant=variant, benchmark=bench, frozen_points=_number(sec, "frozen_points", 41, int, variant, 2),
+    return DemoSettings(variant=variant, benchmark=bench, frozen_points=_number(sec, "frozen_points", 41, int, variant, 2, 2000),
                         designs=specs, figures=figures, evaluation=evaluation, ros_loops=ros_loops)
