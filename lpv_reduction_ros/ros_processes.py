@@ -266,8 +266,26 @@ class NodeGroup:
         return proc
 
     def stop_all(self) -> list[int]:
-        codes = [stop_node(p, timeout=self.stop_timeout) for p in reversed(self.processes)]
+        """Stop every process (reverse order); returns their exit codes in start order.
+
+        An exception while stopping (a signal: lpv-demo's SIGTERM or Ctrl-C arriving during the
+        stop) does not leave the others running: each is stopped (after a second interruption,
+        killed), then the first exception is raised again.
+        """
+        codes = []
+        pending = None
+        for proc in reversed(self.processes):
+            for attempt in range(3):
+                try:
+                    if attempt == 2:
+                        proc.kill()
+                    codes.append(stop_node(proc, timeout=self.stop_timeout if attempt == 0 else 3.0))
+                    break
+                except BaseException as exc:  # noqa: BLE001 - re-raised below, once every process is stopped
+                    pending = pending or exc
         self.processes.clear()
+        if pending is not None:
+            raise pending
         return codes[::-1]
 
     def __enter__(self) -> "NodeGroup":

@@ -34,7 +34,7 @@ CONFIG = REPO / "config"
     ("a: " + "[" * 40 + "]" * 40 + "\n", "nested deeper than the limit of 16"),
     ("a: 2001-01-01\n", "a: unsupported value of type date"),
     ("{1: 2}\n", "keys must be strings"),
-    ("a: !!python/object/apply:os.system [ls]\n", "not valid YAML"),
+    ("a: !!python/object/apply:os.system [ls]\n", "malformed YAML"),
     (b"a: \xff\n", "not UTF-8 text"),
     ("a: '" + "x" * 5000 + "'\n", "longer than 4096 characters"),
 ])
@@ -172,7 +172,7 @@ def _synthesis_config(tmp_path: Path, controllers: str, evaluation: str = "", pl
     ("{K: {design_model: full}}", "{plot_rho: []}", None, "plot_rho must be 1 to 101 normalised values"),
     ("{K: {design_model: full}}", "{plot_rho: [.nan]}", None, "plot_rho[0]: NaN is not a value"),
     ("{K: {design_model: full}}", "{plot_rho: 0.5}", None, "plot_rho: expected a list"),
-    ("{K: {design_model: full}}", "", "{benchmark: {n_masses: 100000}}", "n_masses must be in 2..500"),
+    ("{K: {design_model: full}}", "", "{benchmark: {n_masses: 100000}}", "n_masses must be at most 500"),
 ])
 def test_lpv_synthesise_checks_every_value_before_designing(tmp_path, no_computation, capsys, controllers, evaluation, plant,
                                                             needle):

@@ -251,3 +251,66 @@ def test_cached_synthesis_failure_is_reused_only_with_the_same_key(tmp_path):
     assert cache.failure(key) == "SolverError: step 2 failed" and cache.load(key) is None
     other = cache_key("controller", revision={"synthesis": 2}, inputs={"design_model_sha256": "0" * 64}, settings={})
     assert cache.failure(other) is None  # the synthesis revision changed: try again
+
+
+def _children(pid: int) -> set[int]:
+    """Every descendant of ``pid`` (a /proc scan)."""
+    parents = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            parents[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, pp in parents.items() if pp in frontier} - found
+        found |= frontier
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143)])
+def test_sigterm_during_the_ros_stage_stops_every_node_and_removes_the_temp_folder(quick_report, tmp_path, sig, code):
+    """SIGTERM (timeout, kill, a cancelled CI job) while the ROS stage runs: the nodes are stopped, the hidden
+    temporary report folder removed, exit 143 (it exited at once and left five nodes running and the folder)."""
+    import signal
+    import time
+
+    proc, _, base = quick_report
+    _ok(proc)
+    out = tmp_path / "report"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    log = tmp_path / "demo.log"
+    with open(log, "wb") as fh:
+        demo = subprocess.Popen([sys.executable, "-m", "lpv_reduction_ros.tools.demo", "--quick", "--out", str(out),
+                                 "--cache-dir", str(base / "cache")], cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 150
+        nodes: set[int] = set()
+        while time.monotonic() < deadline and demo.poll() is None:
+            if "lockstep loop over ROS" in log.read_text(errors="replace"):
+                nodes = _children(demo.pid)
+                if len(nodes) >= 3:  # recorder, reduction and scheduling node at least
+                    break
+            time.sleep(0.2)
+        assert len(nodes) >= 3, log.read_text()[-3000:]
+        demo.send_signal(getattr(signal, sig))
+        assert demo.wait(timeout=90) == code, log.read_text()[-3000:]
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    left = [p for p in nodes if _alive(p)]
+    assert not left, f"orphaned node processes {left}: {log.read_text()[-2000:]}"
+    assert list(tmp_path.iterdir()) == [log], list(tmp_path.iterdir())  # no report, no hidden temp folder
+    assert f"error: terminated by {sig}" in log.read_text()

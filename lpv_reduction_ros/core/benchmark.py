@@ -56,12 +56,15 @@ class MassSpringDamperSpec:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise ModelValidationError(f"benchmark: {name} must be an integer, got {v!r}")
-        if not 2 <= self.n_masses <= MAX_MASSES:
-            raise ModelValidationError(f"benchmark: n_masses must be in 2..{MAX_MASSES} (nx = 2 n_masses, the document limit "
-                                       f"is nx <= 1000), got {self.n_masses}")
-        if not 1 <= self.n_rho <= min(self.n_masses, MAX_RHO):
-            raise ModelValidationError(f"benchmark: n_rho must be in 1..min(n_masses, {MAX_RHO}) = "
-                                       f"{min(self.n_masses, MAX_RHO)}, got {self.n_rho}")
+        if self.n_masses < 2:
+            raise ModelValidationError(f"benchmark: n_masses must be at least 2, got {self.n_masses}")
+        if self.n_masses > MAX_MASSES:
+            raise ModelValidationError(f"benchmark: n_masses must be at most {MAX_MASSES} (nx = 2 n_masses, the document "
+                                       f"limit is nx <= 1000), got {self.n_masses}")
+        if not 1 <= self.n_rho <= self.n_masses:
+            raise ModelValidationError(f"benchmark: n_rho must be in 1..n_masses={self.n_masses}, got {self.n_rho}")
+        if self.n_rho > MAX_RHO:
+            raise ModelValidationError(f"benchmark: n_rho must be at most {MAX_RHO} (the document limit), got {self.n_rho}")
         for name in ("mass", "damping", "k0", "k_rho", "rho_lo", "rho_hi"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v):

@@ -163,7 +163,7 @@ def parse_config_text(text: str | bytes, *, what: str = "config", limits: Config
     except ConfigError as exc:
         raise ConfigError(f"{what}: {exc}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{what}: not valid YAML ({' '.join(str(exc).split())})") from None
+        raise ConfigError(f"{what}: malformed YAML ({' '.join(str(exc).split())})") from None
     except (RecursionError, ValueError, TypeError, OverflowError) as exc:  # constructors of odd scalars
         raise ConfigError(f"{what}: unreadable value ({type(exc).__name__}: {exc})") from None
     finally:

@@ -12,7 +12,9 @@ import argparse
 import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from ..core.errors import ConfigError, LPVError
 __all__ = [
     "EXIT_OK",
     "EXIT_ERROR",
+    "Terminated",
     "ArgumentParser",
     "run_cli",
     "one_line",
@@ -62,6 +65,48 @@ def one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived (``timeout``, ``kill``, a cancelled CI job, a closed terminal).
+
+    A :class:`BaseException` like :class:`KeyboardInterrupt`, so that it unwinds through every
+    ``finally`` and ``except Exception`` of the tools: child node processes are stopped
+    (:class:`~lpv_reduction_ros.ros_processes.NodeGroup`), temporary folders removed
+    (:func:`~lpv_reduction_ros.core.results.atomic_result_folder`), and the tool exits ``128 + signal``.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _OneShotSignals:
+    """Handlers for SIGINT, SIGTERM, SIGHUP: the first raises (KeyboardInterrupt, :class:`Terminated`); later ones are
+    ignored, so that a second signal cannot interrupt the cleanup the first one started."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self.previous: dict = {}
+
+    def __call__(self, signum, _frame) -> None:
+        if self.received is not None:
+            return
+        self.received = signum
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Terminated(signum)
+
+    def __enter__(self) -> "_OneShotSignals":
+        if threading.current_thread() is threading.main_thread():
+            self.previous = {sig: signal.signal(sig, self) for sig in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
 def run_cli(main_fn: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None) -> int:
     """Run ``main_fn(argv)`` and map expected failures to exit code :data:`EXIT_ERROR`.
 
@@ -77,16 +122,21 @@ def run_cli(main_fn: Callable[[Sequence[str] | None], int], argv: Sequence[str] 
     -------
     int
         ``main_fn``'s exit code, :data:`EXIT_ERROR` after an :class:`LPVError`, :class:`OSError`
-        or YAML error (reported as ``error: message`` on stderr), 130 after Ctrl-C.
+        or YAML error (reported as ``error: message`` on stderr), 130 after Ctrl-C (SIGINT), 143 after
+        SIGTERM, 129 after SIGHUP: each after the cleanup it triggers (:class:`Terminated`).
     """
-    try:
-        return int(main_fn(argv) or EXIT_OK)
-    except (LPVError, OSError, yaml.YAMLError) as exc:
-        print(f"error: {one_line(exc)}", file=sys.stderr)
-        return EXIT_ERROR
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    with _OneShotSignals():
+        try:
+            return int(main_fn(argv) or EXIT_OK)
+        except (LPVError, OSError, yaml.YAMLError) as exc:
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            return EXIT_ERROR
+        except KeyboardInterrupt:
+            print("error: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except Terminated as exc:
+            print(f"error: terminated by {signal.Signals(exc.signum).name}", file=sys.stderr)
+            return 128 + exc.signum
 
 
 # ---------------------------------------------------------------------- benchmark options
