@@ -68,3 +68,26 @@ def test_every_node_exits_0_on_signal(sig, tmp_path, start_node):
     for name, proc in procs.items():
         assert proc.wait(timeout=20) == 0, f"{name}:\n{proc.output()}"
         assert "summary" in proc.output() or name == "reduction_node", proc.output()
+
+
+def test_parameter_files_and_the_cache_folder_are_checked_at_start(ros_env, start_node, tmp_path):
+    """A missing, unreadable or ambiguous parameter file is a configuration error (exit 2, one line) for every node,
+    as docs/topics.md promises (rcl's reader made it exit 1); the reduction node's cache folder on a regular file
+    stops it at start (its design worker died and the node stayed up publishing nothing, then exited 0)."""
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("plant_node:\n  ros__parameters:\n    n_steps: 5\n    n_steps: 6\n")
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder\n")
+    cases = [(name, ["--params-file", str(tmp_path / "missing.yaml")], "parameter file", "file not found")
+             for name in ("plant_node", "scheduling_node", "controller_node", "reduction_node", "recorder_node")]
+    cases += [("plant_node", ["--params-file", str(dup)], "parameter file", "duplicate key 'n_steps'"),
+              ("reduction_node", ["--params-file", str(CONFIG / "full.yaml"), "-p", f"cache_dir:={blocker / 'cache'}"],
+               "parameter cache_dir", f"{blocker} is not a folder")]
+    procs = [(name, needle, what, start_node(rosproc.module_command(node_module(name), "--ros-args", *args)))
+             for name, args, what, needle in cases]
+    for name, needle, what, proc in procs:
+        rc = proc.wait(timeout=60)
+        out = proc.output()
+        assert rc == 2, f"{name}: exit {rc}\n{out}"
+        assert f"{name}: configuration error: {what}" in out and needle in out, f"{name}:\n{out}"
+        assert "Traceback" not in out, out
