@@ -156,9 +156,10 @@ def parse_config_text(text: str | bytes, *, what: str = "config", limits: Config
         raise ConfigError(f"{what}: expected text, got {type(text).__name__}")
     if len(text) > limits.max_bytes:
         raise ConfigError(f"{what}: {len(text)} characters exceed the limit of {limits.max_bytes}")
-    loader = _StrictLoader(text)
-    loader.max_depth = limits.max_depth
+    loader = None
     try:
+        loader = _StrictLoader(text)  # its reader rejects control characters here already
+        loader.max_depth = limits.max_depth
         data = loader.get_single_data()
     except ConfigError as exc:
         raise ConfigError(f"{what}: {exc}") from None
@@ -167,7 +168,8 @@ def parse_config_text(text: str | bytes, *, what: str = "config", limits: Config
     except (RecursionError, ValueError, TypeError, OverflowError) as exc:  # constructors of odd scalars
         raise ConfigError(f"{what}: unreadable value ({type(exc).__name__}: {exc})") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     try:
         _walk(data, limits)
     except ConfigError as exc:

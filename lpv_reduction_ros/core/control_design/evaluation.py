@@ -108,6 +108,8 @@ class EvaluationSettings:
         from ..errors import ConfigError
         from ..settings import settings_from_mapping
 
+        if data is not None and not isinstance(data, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
         sec = dict(data or {})
         given = {}
         if "profiles" in sec:
