@@ -1,19 +1,23 @@
-"""Fuzzing the document loader and the controller node's validator (issue 13); prints and writes a report.
+"""Fuzzing the document loader, the controller node's validator and the config loaders (issue 13); prints and writes a report.
 
 The cases are those of the fuzz suite (test/fuzz_cases.py) with a larger budget: arbitrary text and
 bytes, mutated valid documents (a field replaced by any JSON value, deleted, duplicated, nested
 deeply, a huge integer, truncated; half of them with a recomputed content hash), and the hostile
-documents of issue 13. For every case and target it records the verdict and:
+documents of issue 13; for the config loaders (test/fuzz_config_cases.py: reduction, synthesis and demo
+configs, node parameter files) arbitrary text and mutated bundled configs (a value replaced by any
+YAML value, deleted, an unknown or duplicate key, an alias, deep nesting, a huge integer, NaN,
+truncated). For every case and target it records the verdict and:
 
-- typed errors (DocumentError) and untyped exceptions (goal 0);
+- typed errors (DocumentError; for configs any LPVError, e.g. ConfigError) and untyped exceptions (goal 0);
 - hangs: cases over 10 s (an interval timer interrupts them; goal 0);
 - peak memory: the peak resident size of the process during one case above its size before the case
   (Linux: ``VmHWM`` of /proc/self/status, reset before each case through /proc/self/clear_refs),
   over 500 MB (goal 0); tracemalloc, the fallback where that is not available, slows parsing tenfold;
 - bad data accepted: an accepted document that breaks a rule of the format or of the loop, re-checked
-  without the validator's code (fuzz_cases.accepted_is_valid; goal 0).
+  without the validator's code (fuzz_cases.accepted_is_valid, fuzz_config_cases.accepted_config_is_valid;
+  goal 0).
 
-Usage: ``.venv/bin/python bench/bench_fuzz.py [--cases N] [--seed S]``; writes
+Usage: ``.venv/bin/python bench/bench_fuzz.py [--cases N] [--config-cases M] [--seed S]``; writes
 ``bench/results/fuzz.json`` and ``bench/results/fuzz.md``. The load average is recorded with the
 timings (the machine is shared).
 """
@@ -39,6 +43,8 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 
 from fuzz_cases import (CONTROLLER_BASES, TARGETS, accepted_is_valid, classify, issue_cases,  # noqa: E402
                         mutated_documents, texts)
+from fuzz_config_cases import (CONFIG_TARGETS, accepted_config_is_valid, classify_config, config_texts,  # noqa: E402
+                               mutated_configs)
 
 HANG_S = 10.0
 MEMORY_LIMIT = 500 * 2 ** 20
@@ -93,8 +99,8 @@ def _alarm(signum, frame):
 class Tally:
     """The counts of one (target, source) pair."""
 
-    def __init__(self, target: str, source: str) -> None:
-        self.target, self.source = target, source
+    def __init__(self, target: str, source: str, *, config: bool = False) -> None:
+        self.target, self.source, self.config = target, source, config
         self.cases = self.accepted = self.typed = self.untyped = self.hangs = self.memory = self.bad = 0
         self.slowest = 0.0
         self.peak = 0
@@ -106,8 +112,12 @@ class Tally:
         t0 = time.perf_counter()
         signal.setitimer(signal.ITIMER_REAL, HANG_S)
         try:
-            verdict, result = classify(TARGETS[self.target], text)
-            broken = accepted_is_valid(self.target, text, result) if verdict == "accepted" else ""
+            if self.config:
+                verdict, result = classify_config(CONFIG_TARGETS[self.target], text)
+                broken = accepted_config_is_valid(self.target, text, result) if verdict == "accepted" else ""
+            else:
+                verdict, result = classify(TARGETS[self.target], text)
+                broken = accepted_is_valid(self.target, text, result) if verdict == "accepted" else ""
         except Hang:
             verdict, result, broken = "hang", None, ""
         finally:
@@ -157,6 +167,7 @@ def fuzz(tally: Tally, strategy, n: int, rng_seed: int) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=5000, help="generated cases per target and source")
+    parser.add_argument("--config-cases", type=int, default=1000, help="generated cases per config target and source")
     parser.add_argument("--seed", type=int, default=13)
     args = parser.parse_args()
     threadpool_limits(limits=1, user_api="blas")
@@ -181,11 +192,20 @@ def main() -> int:
         print(f"{target:22s} {'issue 13 cases':26s} {tally.cases:6d} cases: {tally.typed} typed, {tally.untyped} "
               f"untyped, {tally.hangs} hangs, {tally.memory} > 500 MB, {tally.bad} bad accepted "
               f"(slowest {tally.slowest:.2f} s, peak {tally.peak / 2 ** 20:.1f} MB)", flush=True)
+    for target in CONFIG_TARGETS:
+        for source, strategy in (("arbitrary text and bytes", config_texts()), ("mutated configs", mutated_configs(target))):
+            tally = Tally(target, source, config=True)
+            fuzz(tally, strategy, args.config_cases, args.seed)
+            tallies.append(tally)
+            print(f"{target:22s} {source:26s} {tally.cases:6d} cases: {tally.typed} typed, {tally.untyped} "
+                  f"untyped, {tally.hangs} hangs, {tally.memory} > 500 MB, {tally.bad} bad accepted "
+                  f"(slowest {tally.slowest:.2f} s, peak {tally.peak / 2 ** 20:.1f} MB)", flush=True)
     wall = time.perf_counter() - t0
     rows = [t.row() for t in tallies]
     totals = {k: sum(r[k] for r in rows) for k in ("cases", "accepted", "typed_errors", "untyped_exceptions",
                                                  "hangs_over_10s", "peak_memory_over_500MB", "bad_data_accepted")}
-    report = {"bench": "bench/bench_fuzz.py", "cases_per_target_and_source": args.cases, "seed": args.seed,
+    report = {"bench": "bench/bench_fuzz.py", "cases_per_target_and_source": args.cases,
+              "cases_per_config_target_and_source": args.config_cases, "seed": args.seed,
               "wall_time_s": round(wall, 1), "load_average_start": [round(x, 2) for x in load_start],
               "load_average_end": [round(x, 2) for x in os.getloadavg()],
               "max_resident_MB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -193,8 +213,9 @@ def main() -> int:
               "totals": totals, "rows": rows}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "fuzz.json").write_text(json.dumps(report, indent=1) + "\n")
-    lines = ["# Fuzzing the document loader and the controller validator", "",
-             f"`bench/bench_fuzz.py --cases {args.cases} --seed {args.seed}` (cases from test/fuzz_cases.py); "
+    lines = ["# Fuzzing the document loader, the controller validator and the config loaders", "",
+             f"`bench/bench_fuzz.py --cases {args.cases} --config-cases {args.config_cases} --seed {args.seed}` "
+             "(cases from test/fuzz_cases.py and test/fuzz_config_cases.py); "
              f"{wall:.0f} s wall, load average {load_start[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end, "
              f"process peak resident {report['max_resident_MB']:.0f} MB, per-case peak by {MEMORY.method}. "
              "Goals: 0 untyped, 0 hangs over 10 s, 0 cases over 500 MB, 0 bad data accepted.", "",
@@ -213,7 +234,10 @@ def main() -> int:
         lines += ["", "Examples of failures:", ""] + [f"- {e}" for e in examples]
     lines += ["", "The largest peaks and slowest cases are the issue's 64 MB (white space) and 4 MB (nx = 10^6 "
               "with empty rows) documents: the text itself and its parse, refused before any matrix is "
-              "allocated.", ""]
+              "allocated. A config case writes the text to a file and reads it as the tools and nodes do "
+              "(the demo config: also the parameter, reduction and synthesis files it names); \"accepted\" "
+              "config cases are mostly mutations of values the settings allow (another valid number, a "
+              "deleted optional key).", ""]
     (RESULTS / "fuzz.md").write_text("\n".join(lines))
     print(f"wrote {RESULTS / 'fuzz.md'} and fuzz.json ({wall:.0f} s)")
     bad = t["untyped_exceptions"] + t["hangs_over_10s"] + t["peak_memory_over_500MB"] + t["bad_data_accepted"]
