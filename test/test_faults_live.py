@@ -458,3 +458,23 @@ def test_stats_file_on_a_full_disk_is_one_log_line(ros_domain_id, start_node, tm
         log = plant_proc.output()
     assert "summary: mode=free_running" in log and "samples=30" in log
     assert "stats_file" in log and "cannot be written" in log and "Traceback" not in log, log[-3000:]
+
+
+def test_signed_deployment_end_to_end(K, tmp_path, start_node):
+    """The reduction node signs what it publishes with its key_file; a controller node with the same key accepts
+    it, one with another key rejects it (one line) and keeps running without a controller."""
+    doc = tmp_path / "K.json"
+    doc.write_text(controller_text(K, "full"))
+    key, other = tmp_path / "key", tmp_path / "other"
+    key.write_text("a shared deployment key of enough bytes\n")
+    other.write_text("another key, also long enough\n")
+    red = start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file",
+                                            str(CONFIG / "full.yaml"), "-p", f"controller_file:={doc}", "-p", f"key_file:={key}"))
+    rosproc.wait_for_output(red, "published controller", timeout=30)
+    assert "signed)" in red.output(), red.output()
+    same = _controller(start_node, "-p", f"key_file:={key}")
+    wrong = _controller(start_node, "-p", f"key_file:={other}")
+    rosproc.wait_for_output(same, "controller accepted", timeout=30)
+    out = rosproc.wait_for_output(wrong, "rejected controller document", timeout=30)
+    assert "integrity.hmac_sha256: the signature does not match" in out, out
+    assert "controller accepted" not in wrong.output() and wrong.poll() is None

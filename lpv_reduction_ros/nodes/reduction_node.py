@@ -22,6 +22,10 @@ Two sources, chosen by parameters:
    (:mod:`lpv_reduction_ros.resources`). Results come from and go to the one cache
    (``cache_dir``, empty: the default one; ``use_cache: false`` computes without it), so the same
    files give the same controller here as in ``lpv-demo`` and ``lpv-synthesise``.
+
+With ``key_file`` the controller document is published signed (``integrity.hmac_sha256``,
+:func:`~lpv_reduction_ros.core.integrity.sign_document`), for a controller node that requires
+signed documents (its own ``key_file``).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from ..core.cache import ResultCache, default_cache_dir
 from ..core.control_design import SynthesisSettings, load_synthesis_settings
 from ..core.document import SystemDocument, load_system
 from ..core.errors import ConfigError, DocumentError, LPVError
+from ..core.integrity import read_key_file, sign_document
 from ..core.reduction.config import ReductionConfig, load_reduction_config
 from ..core.results import check_writable_folder
 from ..core.sources import ModelSource
@@ -82,6 +87,7 @@ class ReductionNodeConfig:
     controller_file: str
     design_model_file: str
     bounds_file: str
+    key_file: str
 
 
 def load_precomputed(cfg: ReductionNodeConfig) -> Publication:
@@ -124,6 +130,8 @@ class ReductionNode(Node):
             controller_file=declare(self, "controller_file", "", "publish this precomputed controller document"),
             design_model_file=declare(self, "design_model_file", "", "with controller_file: its design model document"),
             bounds_file=declare(self, "bounds_file", "", "with controller_file: bounds JSON to publish"),
+            key_file=declare(self, "key_file", "", "HMAC key file; set: the published controller document is signed with "
+                                                   "this key (integrity.hmac_sha256, checked by the controller node's key_file)"),
         )
         warn_unknown_parameters(self)
         if cfg.design_model not in DESIGN_MODELS:
@@ -131,6 +139,7 @@ class ReductionNode(Node):
         if (cfg.design_model_file or cfg.bounds_file) and not cfg.controller_file:
             raise NodeConfigError("parameters design_model_file/bounds_file: only used together with controller_file")
         self.cfg = cfg
+        self.key = read_key_file(cfg.key_file) if cfg.key_file else None
         self.job: DesignProcess | None = None  # the child process computing the design, if any
         self.done = Future()
         self.exit_code = 0
@@ -161,7 +170,10 @@ class ReductionNode(Node):
         return load_reduction_config(find_config(cfg.reduction_config, "parameter reduction_config"))
 
     def _publish(self, result: Publication, origin: str) -> None:
-        for pub, text in ((self.pub_controller, result.controller.dumps()),
+        controller = result.controller.dumps()
+        if self.key is not None:
+            controller = sign_document(controller, self.key)
+        for pub, text in ((self.pub_controller, controller),
                           (self.pub_model, result.design_model.dumps() if result.design_model is not None else None),
                           (self.pub_bounds, json.dumps({"design_model": self.cfg.design_model, **result.bounds},
                                                        allow_nan=False))):
@@ -170,8 +182,9 @@ class ReductionNode(Node):
                 msg.data = text
                 pub.publish(msg)
         model = "with" if result.design_model is not None else "without"
+        signed = ", signed" if self.key is not None else ""
         self.get_logger().info(f"published controller ({self.cfg.design_model} design model, from {origin}, "
-                               f"nx={result.controller.system.nx}) {model} design model document")
+                               f"nx={result.controller.system.nx}{signed}) {model} design model document")
 
     def on_exit(self) -> None:
         """The runner's exit hook: a design still computing in its child process is ended."""
