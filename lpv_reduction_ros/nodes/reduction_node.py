@@ -44,6 +44,7 @@ from std_msgs.msg import String
 from ..core.cache import ResultCache, default_cache_dir
 from ..core.control_design import SynthesisSettings, load_synthesis_settings
 from ..core.document import SystemDocument, load_system
+from ..core.document_limits import parse_strict_json
 from ..core.errors import ConfigError, DocumentError, LPVError
 from ..core.integrity import read_key_file, sign_document
 from ..core.reduction.config import ReductionConfig, load_reduction_config
@@ -87,7 +88,7 @@ class ReductionNodeConfig:
     controller_file: str
     design_model_file: str
     bounds_file: str
-    key_file: str
+    key_file: str = ""
 
 
 def load_precomputed(cfg: ReductionNodeConfig) -> Publication:
@@ -102,8 +103,8 @@ def load_precomputed(cfg: ReductionNodeConfig) -> Publication:
     design_model = load_system(cfg.design_model_file) if cfg.design_model_file else None
     if cfg.bounds_file:
         try:
-            bounds = json.loads(Path(cfg.bounds_file).read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
+            bounds = parse_strict_json(Path(cfg.bounds_file).read_bytes(), what=f"bounds_file {cfg.bounds_file!r}")
+        except OSError as exc:
             raise ConfigError(f"bounds_file {cfg.bounds_file!r}: {exc}") from exc
         if not isinstance(bounds, dict):
             raise ConfigError(f"bounds_file {cfg.bounds_file!r}: expected a JSON object")
