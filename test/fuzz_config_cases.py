@@ -77,6 +77,8 @@ def mutated_configs(draw, target: str):
     text_ops = []
     for _ in range(draw(st.integers(1, 3))):
         paths = [p for p in _paths(data) if p]
+        if not paths:  # everything deleted already
+            break
         path = draw(st.sampled_from(paths))
         parent = data
         for key in path[:-1]:

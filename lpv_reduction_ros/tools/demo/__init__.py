@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 from ...core.document import atomic_write_text
-from ...core.results import atomic_result_folder
+from ...core.results import atomic_result_folder, check_output_folder
 from ...core.workflow import DesignWorkflow
 from ..cli_common import EXIT_OK, ArgumentParser, add_cache_options, cache_from_args, run_cli, write_json
 from .report import bound_table, report_md
@@ -84,9 +84,8 @@ def _summary(cfg, stages, table, figures, total, failed, bench, reductions, synt
 def _main(argv=None) -> int:
     args = _parser().parse_args(argv)
     cfg = load_demo_settings(args.config, variant="quick" if args.quick else "default")
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise FileExistsError(f"output folder {out} already exists (choose another, or pass --overwrite)")
+    # the config, the report folder and the cache folder are checked before any computation
+    out = check_output_folder(Path(args.out), overwrite=args.overwrite)
     cache = cache_from_args(args)
     t_start = time.perf_counter()
     stages = StageLog()
