@@ -231,3 +231,23 @@ def test_overwrite_never_leaves_a_window_without_the_folder(tmp_path, monkeypatc
     with atomic_result_folder(out, overwrite=True) as tmp:
         (tmp / "v").write_text("3")
     assert (out / "v").read_text() == "3" and [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"frozen_points": 100000000}, "quick.frozen_points: expected an integer in [2, 2000], got 100000000"),
+    ({"figures": {"omega": {"a": 1}}}, "quick.figures.omega: expected [lo, hi, n]"),
+    ({"evaluation": [1]}, "quick.evaluation: expected a mapping, got list"),
+    ({"benchmark": {"n_masses": 100000}}, "n_masses must be at most 500"),
+    ({"ros_loops": {"n_steps": 10 ** 12}}, "quick.ros_loops.n_steps: expected an integer in [10, 1e+07]"),
+])
+def test_demo_settings_reject_values_beyond_the_limits(tmp_path, change, needle):
+    import yaml
+
+    from lpv_reduction_ros.tools.demo.settings import load_demo_settings
+
+    quick = yaml.safe_load((CONFIG / "demo.yaml").read_text())["quick"]
+    path = tmp_path / "demo.yaml"
+    path.write_text(yaml.safe_dump({"quick": {**quick, **change}}))
+    with pytest.raises(ConfigError) as err:
+        load_demo_settings(path, variant="quick")
+    assert needle in str(err.value), str(err.value)
