@@ -166,8 +166,15 @@ def weight_from_spec(spec, *, name: str = "W") -> LFTSystem:
     den = np.asarray(ws.den, float)
     if den.size == 1:
         return LFTSystem.from_lti(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[num[0] / den[0]]])
-    A, B, C, D = ssig.tf2ss(num, den)
-    A, B, C = _balanced(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
+    # coefficients far apart in magnitude (1e300 next to 1) overflow in the realisation: a config error
+    with np.errstate(all="ignore"):
+        try:
+            A, B, C, D = ssig.tf2ss(num, den)
+            A, B, C = _balanced(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ConfigError(f"weight {name}: no finite realisation of these coefficients ({exc})") from None
+    if not all(np.all(np.isfinite(M)) for M in (A, B, C, D)):
+        raise ConfigError(f"weight {name}: no finite realisation of these coefficients (overflow)")
     return LFTSystem.from_lti(A, B, C, np.asarray(D, float).reshape(1, 1))
 
 
