@@ -30,7 +30,7 @@ from lpv_reduction_ros.core import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.analysis import certified_l2_bound  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
 from lpv_reduction_ros.core.reduction import FixedStructureReductor, FixedStructureSynthesis  # noqa: E402
-from lpv_reduction_ros.core.reduction.fixed_structure import FIRST_STAGE_FACTOR, MULTIPLIER_CAP  # noqa: E402
+from lpv_reduction_ros.core.reduction.optimisers.joint_barrier import FIRST_STAGE_FACTOR, MULTIPLIER_CAP  # noqa: E402
 from lpv_reduction_ros.core.reduction.reductor import _modal_start, _refactor_affine, to_structure  # noqa: E402
 
 SETTINGS = [  # (label, multiplier_cap, first_stage_factor)

@@ -29,7 +29,8 @@ from lpv_reduction_ros.core import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.analysis import certified_l2_bound  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
 from lpv_reduction_ros.core.reduction import FixedStructureReductor, FixedStructureSynthesis  # noqa: E402
-from lpv_reduction_ros.core.reduction import fixed_structure as fs  # noqa: E402
+from lpv_reduction_ros.core.reduction.optimisers import joint_barrier as fs  # noqa: E402
+from lpv_reduction_ros.core.reduction.optimisers import joint_barrier_terms as jbt  # noqa: E402
 from lpv_reduction_ros.core.reduction.reductor import _modal_start, _refactor_affine, to_structure  # noqa: E402
 
 MU = 1e-2
@@ -46,15 +47,15 @@ def run(cap) -> list[dict]:
     b0 = certified_l2_bound(engine.closed_loop(start))
     m = engine.map
     # the engine's own start: preconditioned coordinates (X = I, D = I), caps, gamma raised
-    packer, z, _ = engine._barrier_start(struct.project(start.system_matrix()), b0, multiplier_cap=cap)
-    fval = lambda zz: fs._barrier_value(m, packer, zz, MU, b0.gamma)  # noqa: E731
+    packer, z, _ = fs.JointBarrierOptimiser().start(engine, struct.project(start.system_matrix()), b0, multiplier_cap=cap)
+    fval = lambda zz: jbt.barrier_value(m, packer, zz, MU, b0.gamma)  # noqa: E731
     rows = []
     for k in range(1, CHUNKS + 1):
-        z, _ = fs._newton_stage(m, packer, z, MU, b0.gamma, maxit=CHUNK, fval=fval)
+        z, _ = jbt.newton_stage(m, packer, z, MU, b0.gamma, maxit=CHUNK, fval=fval)
         _, Xc, Dc, _, gam = packer.unpack(z)
-        _, g, H = fs._barrier_parts(m, packer, z, MU, b0.gamma)
+        _, g, H = jbt.barrier_parts(m, packer, z, MU, b0.gamma)
         # the decrement of the engine's step, at the smallest Levenberg-Marquardt weight
-        decrement = fs._shifted_newton_step(g, H, 1e-10)[1]
+        decrement = jbt.shifted_newton_step(g, H, 1e-10)[1]
         row = {"multiplier_cap": cap, "iterations": k * CHUNK, "barrier_value": fval(z), "gamma": gam,
                "max_eig_X": float(np.linalg.eigvalsh(Xc)[-1]), "max_eig_D": float(max(np.linalg.eigvalsh(d)[-1] for d in Dc)),
                "newton_decrement": decrement}

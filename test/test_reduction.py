@@ -17,7 +17,9 @@ from lpv_reduction_ros.core.errors import ConfigError, ModelValidationError, Uns
 from lpv_reduction_ros.core.lft import difference, lower_lft
 from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, balanced_truncation,
                                               modal, reduction_generalized_plant, structure_from_mapping, to_structure, unstructured)
-from lpv_reduction_ros.core.reduction import fixed_structure as fs
+from lpv_reduction_ros.core.linalg import psd_sqrt
+from lpv_reduction_ros.core.reduction.optimisers import joint_barrier_terms as jbt
+from lpv_reduction_ros.core.reduction.optimisers.hybrid import HybridOptimiser
 from lpv_reduction_ros.core.reduction.reductor import _refactor_affine
 
 
@@ -44,7 +46,7 @@ def _preconditioned_start(n_masses: int, order: int):
     m = eng.map
     th = eng._theta_of(K0)
     b = certified_l2_bound(m.closed_loop_system(th))
-    m.set_preconditioner(np.linalg.inv(fs._sym_sqrt(b.certificate.X)), [fs._sym_sqrt(d) for d in b.certificate.D])
+    m.set_preconditioner(np.linalg.inv(psd_sqrt(b.certificate.X)), [psd_sqrt(d) for d in b.certificate.D])
     return st, eng, m, th, b
 
 
@@ -110,26 +112,26 @@ def test_barrier_gradient_matches_finite_differences(cap):
     st, eng, m, th, b = _preconditioned_start(3, 2)
     c = b.certificate
     X, D, Gs = m.to_preconditioned(c.X, list(c.D), list(c.G))
-    pk = fs._Packer(st, m.nx, [blk.size for blk in m.blocks])
+    pk = jbt.Packer(st, m.nx, [blk.size for blk in m.blocks])
     if cap is not None:
         # a tight cap (start: tr X = nx) so that the log(cap - trace) terms carry real weight
         pk.set_caps(cap)
     z = pk.pack(th, X, D, Gs, b.gamma * 1.5)
     # move to a central point first so that finite differences stay feasible
-    z, _ = fs._newton_stage(m, pk, z, 1e-2, b.gamma, maxit=10, fval=lambda zz: fs._barrier_parts(m, pk, zz, 1e-2, b.gamma)[0])
-    f, g, H = fs._barrier_parts(m, pk, z, 1e-2, b.gamma)
+    z, _ = jbt.newton_stage(m, pk, z, 1e-2, b.gamma, maxit=10, fval=lambda zz: jbt.barrier_parts(m, pk, zz, 1e-2, b.gamma)[0])
+    f, g, H = jbt.barrier_parts(m, pk, z, 1e-2, b.gamma)
     rng = np.random.default_rng(0)
     d = rng.standard_normal(len(z))
     d /= np.linalg.norm(d)
     # the barrier is steep near the boundary: a small step keeps the difference quotient accurate
     h = 1e-10
-    fp = fs._barrier_parts(m, pk, z + h * d, 1e-2, b.gamma)[0]
-    fm = fs._barrier_parts(m, pk, z - h * d, 1e-2, b.gamma)[0]
+    fp = jbt.barrier_parts(m, pk, z + h * d, 1e-2, b.gamma)[0]
+    fm = jbt.barrier_parts(m, pk, z - h * d, 1e-2, b.gamma)[0]
     assert (fp - fm) / (2 * h) == pytest.approx(float(g @ d), rel=1e-3)
     # exact Hessian (Gauss-Newton part plus the bilinear curvature) against differences of the gradient
     hg = 1e-8
-    gp = fs._barrier_parts(m, pk, z + hg * d, 1e-2, b.gamma)[1]
-    gm = fs._barrier_parts(m, pk, z - hg * d, 1e-2, b.gamma)[1]
+    gp = jbt.barrier_parts(m, pk, z + hg * d, 1e-2, b.gamma)[1]
+    gm = jbt.barrier_parts(m, pk, z - hg * d, 1e-2, b.gamma)[1]
     hd = (gp - gm) / (2 * hg)
     assert np.linalg.norm(hd - H @ d) <= 1e-4 * np.linalg.norm(hd)
     if cap is not None:
@@ -138,7 +140,7 @@ def test_barrier_gradient_matches_finite_differences(cap):
         # outside the caps the barrier is infinite
         assert not np.isfinite(pk.cap_terms(Xc * 1.01 * cap * m.nx / np.trace(Xc), Dc)[0])
     # the Gauss-Newton part alone is positive semidefinite
-    Hgn = fs._barrier_parts(m, pk, z, 1e-2, b.gamma, exact_hessian=False)[2]
+    Hgn = jbt.barrier_parts(m, pk, z, 1e-2, b.gamma, exact_hessian=False)[2]
     assert np.linalg.eigvalsh(Hgn)[0] > -1e-8 * np.abs(np.diag(Hgn)).max()
 
 
@@ -271,7 +273,7 @@ def test_multi_start_keeps_the_best_verified_start(small_result):
 def test_dual_based_gradient_matches_finite_differences_of_the_sdp():
     """Envelope theorem: d gamma*/d theta = <Z, dF/dtheta> / tr(Z E) with the LMI's dual Z."""
     st, eng, m, th, b = _preconditioned_start(2, 1)
-    gamma, X, D, Gs, Z = eng._sdp_with_dual(th)
+    gamma, X, D, Gs, Z = HybridOptimiser.sdp_with_dual(eng, th)
     Dm, Gm = sla.block_diag(*D), sla.block_diag(*Gs)
     grads = m.gradients(Z, th, X, Dm, Gm)
     g = st.free_values(grads[0]) / (-grads[4])
@@ -279,8 +281,8 @@ def test_dual_based_gradient_matches_finite_differences_of_the_sdp():
     d = rng.standard_normal(g.shape)
     d /= np.linalg.norm(d)
     h = 1e-4 * np.linalg.norm(st.free_values(th))
-    gp = eng._sdp_with_dual(st.theta(st.free_values(th) + h * d))[0]
-    gm = eng._sdp_with_dual(st.theta(st.free_values(th) - h * d))[0]
+    gp = HybridOptimiser.sdp_with_dual(eng, st.theta(st.free_values(th) + h * d))[0]
+    gm = HybridOptimiser.sdp_with_dual(eng, st.theta(st.free_values(th) - h * d))[0]
     assert (gp - gm) / (2 * h) == pytest.approx(float(g @ d), rel=2e-2, abs=1e-6 * gamma)
 
 

@@ -34,7 +34,7 @@ import yaml
 from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
 from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
-from .fixed_structure import FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP
+from .fixed_structure import DEFAULT_METHOD, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY
 from .registry import STRUCTURES
 from .structure import Structure
 
@@ -62,15 +62,17 @@ class ReductionSettings:
         Delta channels of the reduced model per parameter (default: the structure's).
     fixed_feedthrough : bool
         Fix the reduced model's feedthrough to the model's at the centre of the parameter box.
-    method : {"barrier", "hybrid"}
-        Engine method (``FixedStructureSynthesis.optimise``).
+    method : {"riccati", "barrier", "hybrid"}
+        Engine method (``FixedStructureSynthesis.optimise``; :mod:`.optimisers`).
     tol, maxit : engine stopping rules (relative decrease of gamma; iterations per barrier stage).
-    steps : {"auto", "newton", "lbfgs"}
-        Inner steps of the barrier method.
+    steps : {"auto", "newton", "newton-cg", "lbfgs"}
+        Inner steps of the barrier methods.
     multiplier_cap : float or None
-        Barrier method: trace caps on the multipliers (None: no caps).
+        Joint barrier method: trace caps on the multipliers (None: no caps).
     first_stage_factor : int
-        Barrier method: Newton budget of the first stage, in per-stage budgets.
+        Barrier methods: Newton budget of the first stage, in per-stage budgets.
+    penalty : float or None
+        Riccati method: weight of the linear terms bounding the multipliers (None: none).
     starts : int
         Number of starts: the structured baseline, then (affine models) frozen balancing
         projections, then seeded random perturbations of relative size ``perturbation``; the
@@ -86,12 +88,13 @@ class ReductionSettings:
     structure: str | Mapping | Structure = "affine"
     channels: int | None = None
     fixed_feedthrough: bool = False
-    method: str = field(default="barrier", metadata=ENGINE)
+    method: str = field(default=DEFAULT_METHOD, metadata=ENGINE)
     tol: float = field(default=1e-4, metadata=ENGINE)
     maxit: int = field(default=40, metadata=ENGINE)
     steps: str = field(default="auto", metadata=ENGINE)
     multiplier_cap: float | None = field(default=MULTIPLIER_CAP, metadata=ENGINE)
     first_stage_factor: int = field(default=FIRST_STAGE_FACTOR, metadata=ENGINE)
+    penalty: float | None = field(default=PENALTY, metadata=ENGINE)
     starts: int = 1
     seed: int = 0
     perturbation: float = 0.05

@@ -1,0 +1,107 @@
+"""``certified_l2_bound``: the certified induced-L2 bound, by the SDP route or the Riccati route."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..errors import ModelValidationError, UnstableSystemError
+from ..lft import LFTSystem
+from .certificate import VERIFY_MARGIN, L2Bound
+from .frozen import frozen_stability, parameter_grid
+from .riccati import RiccatiSettings, riccati_bound
+from .sdp import sdp_bound
+
+__all__ = ["certified_l2_bound", "BOUND_METHODS", "AUTO_SDP_VARIABLES", "choose_method"]
+
+#: ``method="auto"`` takes the SDP route while its number of scalar unknowns
+#: (``nx (nx + 1) / 2 + sum r_j^2``) is at most this, the Riccati route above (bench/bench_scale.py).
+AUTO_SDP_VARIABLES = 600
+
+
+def _sdp(msys: LFTSystem, opts: dict, t0: float) -> L2Bound:
+    return sdp_bound(msys, solver=opts["solver"], eps=opts["eps"], margin=opts["margin"], max_passes=opts["max_passes"],
+                     fallback=opts["fallback"], solver_options=opts["solver_options"], t0=t0)
+
+
+def _riccati(msys: LFTSystem, opts: dict, t0: float) -> L2Bound:
+    return riccati_bound(msys, settings=opts["riccati"], margin=opts["margin"], t0=t0, progress=opts["progress"])
+
+
+#: The routes by name (``method=``).
+BOUND_METHODS: dict[str, Callable[[LFTSystem, dict, float], L2Bound]] = {"sdp": _sdp, "riccati": _riccati}
+
+
+def choose_method(msys: LFTSystem) -> str:
+    """The route ``method="auto"`` takes for a merged system."""
+    n_sdp = msys.nx * (msys.nx + 1) // 2 + sum(b.size ** 2 for b in msys.blocks)
+    return "sdp" if n_sdp <= AUTO_SDP_VARIABLES else "riccati"
+
+
+def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "clarabel", eps: float = 1e-9,
+                       margin: float = VERIFY_MARGIN, max_passes: int = 3, fallback: bool = True,
+                       solver_options: dict | None = None, riccati: RiccatiSettings | None = None,
+                       progress: Callable | None = None) -> L2Bound:
+    """Certified induced-L2 bound of an LFT system under arbitrarily fast parameter variation.
+
+    Parameters
+    ----------
+    sys : LFTSystem
+        Any well-posed LFT system; its blocks are merged per parameter first.
+    method : {"auto", "sdp", "riccati"}
+        ``"sdp"``: the SDP in ``(X, D, G, gamma)`` through cvxpy (docs/analysis.md).
+        ``"riccati"``: ``X`` eliminated, the multipliers optimised on the Riccati-gap barrier
+        (:mod:`.riccati`); it scales to 100-200 states. ``"auto"``: the SDP for small problems
+        (:func:`choose_method`). Both give the same optimum (to the optimiser's tolerance).
+    solver : {"clarabel", "scs"}
+        SDP route: solver (through cvxpy). With ``fallback`` the other one is tried when the first fails.
+    eps : float
+        SDP route: strictness used inside the SDP (``LMI <= -eps I``, ``X >= eps I``).
+    margin : float
+        Relative margin of the independent numpy verification (see :data:`VERIFY_MARGIN`); both routes.
+    max_passes : int
+        SDP route: after a pass whose certificate does not verify or whose status is not optimal,
+        the SDP is solved again in coordinates balanced by the previous pass.
+    solver_options : dict, optional
+        SDP route: options passed to the solver.
+    riccati : RiccatiSettings, optional
+        Riccati route: schedule and options.
+    progress : callable, optional
+        Riccati route: called with each :class:`~..kyp.path.StageRecord` (stage, weight, gamma, time).
+
+    Returns
+    -------
+    L2Bound
+        Verified bound; never an unverified number. ``solver.solver`` names the route's engine.
+
+    Raises
+    ------
+    UnstableSystemError
+        If a frozen state matrix on a parameter grid is not Hurwitz (no finite bound exists).
+    InfeasibleError, SolverError, VerificationError
+
+    Examples
+    --------
+    >>> from lpv_reduction_ros.core import LFTSystem
+    >>> b = certified_l2_bound(LFTSystem.from_lti([[-1.0]], [[1.0]], [[2.0]], [[0.0]]))
+    >>> round(b.gamma, 4)
+    2.0
+    >>> round(certified_l2_bound(LFTSystem.from_lti([[-1.0]], [[1.0]], [[2.0]], [[0.0]]), method="riccati").gamma, 4)
+    2.0
+    """
+    t0 = time.perf_counter()
+    if method != "auto" and method not in BOUND_METHODS:
+        raise ModelValidationError(f"method: must be 'auto' or one of {sorted(BOUND_METHODS)}, got {method!r}")
+    msys = sys.merged()
+    stable, worst, where = frozen_stability(msys, parameter_grid(msys, points_per_parameter=5, max_points=243))
+    if not stable:
+        raise UnstableSystemError(
+            f"system is not stable: frozen state matrix at rho={np.round(where, 6).tolist()} has an eigenvalue with real part {worst:.3e}"
+        )
+    route = choose_method(msys) if method == "auto" else method
+    opts = {"solver": solver, "eps": eps, "margin": margin, "max_passes": max_passes, "fallback": fallback,
+            "solver_options": solver_options, "riccati": riccati if riccati is not None else RiccatiSettings(),
+            "progress": progress}
+    return BOUND_METHODS[route](msys, opts, t0)

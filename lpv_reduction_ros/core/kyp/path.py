@@ -1,0 +1,441 @@
+"""Path following on the Riccati-gap barrier: damped Newton steps for a decreasing barrier weight.
+
+``minimise  y[objective] / scale + mu * phi(y)`` for ``mu = mu0, mu0 * factor, ...``: each stage
+starts from the previous stage's end point, which is strictly inside the domain, and takes damped
+Newton steps with the exact Hessian. The Hessian is indefinite when the problem is not convex (a
+controller's entries are variables): it is shifted by its smallest eigenvalue plus a
+Levenberg-Marquardt term. A backtracking line search accepts only points inside the domain (every
+iterate is a certificate) that decrease the barrier function (Armijo).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..errors import ModelValidationError, VerificationError
+from .barrier import GapBarrier
+
+__all__ = ["PathSettings", "StageRecord", "PathResult", "follow_path", "central_mu", "group_diagonal", "STEP_METHODS"]
+
+#: Inner step methods of a barrier stage.
+STEP_METHODS = ("newton", "newton-cg", "lbfgs")
+
+
+@dataclass(frozen=True)
+class PathSettings:
+    """Schedule and budgets of the path following (keyword-only, validated).
+
+    Attributes
+    ----------
+    mu0, mu_factor, max_stages : float, float, int
+        Barrier weight of the first stage, its decrease per stage, the number of stages.
+    stage_iterations : int
+        Newton iterations per stage; the first stage gets ``first_stage_factor`` times as many.
+    tol : float
+        Stop when the objective changed by less than ``tol`` (relative) over a stage (from the
+        fourth stage on), or when ``mu`` times the barrier parameter is below ``tol`` times the
+        objective.
+    decrement_tol : float
+        A stage ends when the Newton decrement ``-g' dy`` falls below it.
+    stop_below : float or None
+        Stop as soon as the objective is below this value (phase one: a negative slack).
+    steps : {"newton", "newton-cg", "lbfgs"}
+        Inner steps: exact Newton (``p`` Lyapunov solves and a ``p x p`` Gram matrix per step),
+        truncated Newton with exact Hessian-vector products and preconditioned conjugate gradients
+        (``O(n^3)`` per product, whatever ``p``), or L-BFGS (one gradient per step).
+    lbfgs_memory : int
+        Correction pairs kept by L-BFGS.
+    cg_iterations : int
+        Conjugate-gradient iterations per truncated Newton step at most.
+    cg_tol : float
+        Relative residual at which the conjugate gradients stop.
+    """
+
+    mu0: float = 1e-3
+    mu_factor: float = 0.25
+    max_stages: int = 10
+    stage_iterations: int = 60
+    first_stage_factor: int = 5
+    tol: float = 1e-4
+    decrement_tol: float = 1e-9
+    stop_below: float | None = None
+    steps: str = "newton"
+    lbfgs_memory: int = 20
+    cg_iterations: int = 60
+    cg_tol: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.steps not in STEP_METHODS:
+            raise ModelValidationError(f"steps: must be one of {STEP_METHODS}, got {self.steps!r}")
+        if isinstance(self.lbfgs_memory, bool) or not isinstance(self.lbfgs_memory, int) or self.lbfgs_memory < 1:
+            raise ModelValidationError(f"lbfgs_memory: must be a positive integer, got {self.lbfgs_memory!r}")
+        for name in ("mu0", "tol", "decrement_tol"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ModelValidationError(f"{name}: must be a positive finite number, got {v!r}")
+        if not (isinstance(self.mu_factor, (int, float)) and 0 < self.mu_factor < 1):
+            raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
+        for name in ("max_stages", "stage_iterations", "first_stage_factor"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ModelValidationError(f"{name}: must be a positive integer, got {v!r}")
+
+
+@dataclass(frozen=True)
+class StageRecord:
+    """One barrier stage."""
+
+    stage: int
+    mu: float
+    objective: float
+    iterations: int
+    evaluations: int
+    decrement: float
+    elapsed: float
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True, eq=False)
+class PathResult:
+    """End point (in the coordinates of ``barrier``, the last one if re-centred), history, counts."""
+
+    y: np.ndarray
+    barrier: GapBarrier
+    history: tuple[StageRecord, ...]
+    evaluations: int
+    newton_iterations: int
+    converged: bool
+    notes: tuple[str, ...] = field(default=())
+
+
+def _shifted_newton_step(g: np.ndarray, H: np.ndarray, lam: float, *, convex: bool) -> tuple[np.ndarray, float]:
+    """``-(H + shift S)^{-1} g`` and the decrement ``-g' dy``; the shift makes ``H`` positive definite.
+
+    ``S = diag(|H_ii|)`` (Marquardt's scaling): the variables' curvatures span many decades (a
+    controller's feedthrough against a multiplier entry: 1e9 on the benchmark), and a shift by a
+    multiple of the identity, which an indefinite Hessian needs, would freeze every weakly curved
+    variable. In the scaled metric the shift is the smallest eigenvalue of ``S^{-1/2} H S^{-1/2}``
+    (1 % more) plus ``lam``.
+    """
+    d = np.abs(np.diag(H))
+    d = np.where(d > 0, d, 1.0)
+    s = 1.0 / np.sqrt(d)
+    Hs = H * s[:, None] * s[None, :]
+    shift = lam
+    if not convex:
+        ev_min = float(sla.eigh(Hs, eigvals_only=True, subset_by_index=[0, 0])[0])
+        shift += max(0.0, -ev_min) * 1.01
+    eye = np.eye(len(g))
+    for _ in range(60):
+        try:
+            Lh = np.linalg.cholesky(Hs + shift * eye)
+            break
+        except np.linalg.LinAlgError:
+            shift = 10.0 * shift + 1e-12
+    else:
+        raise VerificationError("Newton step: the Hessian could not be made positive definite")
+    dy = -s * sla.cho_solve((Lh, True), s * g)
+    return dy, float(-g @ dy)
+
+
+def _stage(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, settings: PathSettings, convex: bool,
+           counter: list) -> tuple[np.ndarray, int, float]:
+    lam = 1e-6
+    decrement = math.inf
+    it = 0
+    for it in range(1, maxit + 1):
+        f, g, H = barrier.derivatives(y, mu)
+        counter[0] += 1
+        if g is None:
+            raise VerificationError("barrier path: an iterate left the domain")
+        dy, decrement = _shifted_newton_step(g, H, lam, convex=convex)
+        if decrement < settings.decrement_tol:
+            break
+        step, accepted = 1.0, False
+        for _ in range(40):
+            trial = y + step * dy
+            ft = barrier.value(trial, mu)
+            counter[0] += 1
+            if ft <= f - 1e-4 * step * decrement:
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            lam *= 100.0
+            if lam > 1e6:
+                break
+            continue
+        y = trial
+        lam = max(lam * (0.3 if step == 1.0 else 3.0), 1e-10)
+        if settings.stop_below is not None and y[barrier.objective] < settings.stop_below:
+            break
+    return y, it, decrement
+
+
+def central_mu(barrier: GapBarrier, y: np.ndarray, *, lo: float, hi: float, krylov: bool = False) -> float:
+    """The barrier weight for which ``y`` is closest to the central path.
+
+    With ``g``, ``H`` the barrier's gradient and Hessian and ``c = e_objective / scale``, the Newton
+    decrement of ``c'y + mu phi`` is ``a/mu + 2b + mu d`` (``a = c'H^{-1}c``, ``b = c'H^{-1}g``,
+    ``d = g'H^{-1}g``), smallest at ``mu = sqrt(a/d)``; clipped to ``[lo, hi]``. ``krylov``: the two
+    solves by preconditioned conjugate gradients with Hessian-vector products (large problems).
+    """
+    c = np.zeros(len(y))
+    c[barrier.objective] = 1.0 / barrier.scale
+    lin = barrier.linearize(y, 1.0, batch=not krylov)
+    if lin is None:
+        raise VerificationError("barrier path: the start is not strictly feasible")
+    g = lin.gradient - c
+    if krylov:
+        M = group_diagonal(barrier, y, 1.0, lin.gradient, samples=4, hvp=lin.hvp)
+        solve = lambda rhs: _truncated_cg(lin.hvp, -rhs, M, lam=0.0, maxit=100, tol=1e-3, convex=True)[0]
+        a, d = float(c @ solve(c)), float(g @ solve(g))
+    else:
+        H1 = lin.hessian()
+        try:
+            L = np.linalg.cholesky(H1 + 1e-12 * float(np.mean(np.abs(np.diag(H1)))) * np.eye(len(y)))
+        except np.linalg.LinAlgError:
+            return hi
+        a = float(np.sum(sla.solve_triangular(L, c, lower=True) ** 2))
+        d = float(np.sum(sla.solve_triangular(L, g, lower=True) ** 2))
+    if not (a > 0 and d > 0):
+        return hi
+    return float(min(max(math.sqrt(a / d), lo), hi))
+
+
+def group_diagonal(barrier: GapBarrier, y: np.ndarray, mu: float, g: np.ndarray, *, samples: int = 6,
+                   seed: int = 0, hvp: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+    """A diagonal scaling: the mean Hessian diagonal of each group of like variables.
+
+    Hutchinson's estimator ``E[z_g' H z]`` with Rademacher vectors ``z``; Hessian-vector products
+    from ``hvp`` or, without it, by one-sided differences of the gradient. On the benchmark,
+    L-BFGS with this scaling followed the Newton path stage for stage, where plain L-BFGS stalled
+    0.5 % above the optimum (n_rho = 10).
+    """
+    rng = np.random.default_rng(seed)
+    groups = barrier.family.variable_groups()
+    acc = np.zeros(len(groups))
+    h = 1e-6 * max(1.0, float(np.linalg.norm(y))) / math.sqrt(len(y))
+    used = 0
+    for _ in range(samples):
+        z = rng.choice([-1.0, 1.0], size=len(y))
+        if hvp is not None:
+            Hz = hvp(z)
+        else:
+            for _ in range(20):
+                _, gz, _ = barrier.derivatives(y + h * z, mu, hessian=False)
+                if gz is not None:
+                    break
+                h *= 0.1
+            else:
+                continue
+            Hz = (gz - g) / h
+        acc += [abs(float(z[idx] @ Hz[idx])) / len(idx) for idx in groups]
+        used += 1
+    diag = np.ones(len(y))
+    if used:
+        acc /= used
+        floor = 1e-12 * max(float(np.max(acc)), 1e-300)
+        for idx, a in zip(groups, acc):
+            diag[idx] = max(a, floor)
+    return diag
+
+
+def _stage_lbfgs(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, settings: PathSettings,
+                 counter: list) -> tuple[np.ndarray, int, float]:
+    """L-BFGS iterations of one stage (two-loop recursion; backtracking that stays in the domain),
+    with the diagonal of :func:`group_diagonal` as the initial inverse-Hessian scaling."""
+    f, g, _ = barrier.derivatives(y, mu, hessian=False)
+    counter[0] += 1
+    if g is None:
+        raise VerificationError("barrier path: an iterate left the domain")
+    h0 = group_diagonal(barrier, y, mu, g)
+    counter[0] += 6
+    S: list[np.ndarray] = []
+    Yc: list[np.ndarray] = []
+    decrement = math.inf
+    it = 0
+    for it in range(1, maxit + 1):
+        q = g.copy()
+        alphas = []
+        for s_k, y_k in zip(reversed(S), reversed(Yc)):
+            rho = 1.0 / float(y_k @ s_k)
+            a = rho * float(s_k @ q)
+            alphas.append((a, rho, s_k, y_k))
+            q -= a * y_k
+        q /= h0
+        if S:
+            q *= float(S[-1] @ Yc[-1]) / float(Yc[-1] @ (Yc[-1] / h0))
+        for a, rho, s_k, y_k in reversed(alphas):
+            q += (a - rho * float(y_k @ q)) * s_k
+        d = -q
+        slope = float(g @ d)
+        if slope >= 0.0:
+            S.clear()
+            Yc.clear()
+            d = -g / h0
+            slope = float(g @ d)
+        decrement = -slope
+        if decrement < settings.decrement_tol:
+            break
+        step, accepted = 1.0, False
+        for _ in range(60):
+            trial = y + step * d
+            ft, gt, _ = barrier.derivatives(trial, mu, hessian=False)
+            counter[0] += 1
+            if gt is not None and ft <= f - 1e-4 * step * decrement:
+                accepted = True
+                break
+            step *= 0.5 if gt is not None else 0.2
+        if not accepted:
+            break
+        s_new, y_new = trial - y, gt - g
+        if float(s_new @ y_new) > 1e-12 * float(np.linalg.norm(s_new)) * float(np.linalg.norm(y_new)):
+            S.append(s_new)
+            Yc.append(y_new)
+            if len(S) > settings.lbfgs_memory:
+                S.pop(0)
+                Yc.pop(0)
+        y, f, g = trial, ft, gt
+        if settings.stop_below is not None and y[barrier.objective] < settings.stop_below:
+            break
+    return y, it, decrement
+
+
+def _truncated_cg(hvp, g: np.ndarray, M: np.ndarray, *, lam: float, maxit: int, tol: float, convex: bool):
+    """Approximate ``(H + lam M) d = -g`` by preconditioned conjugate gradients (preconditioner ``M``,
+    diagonal); stops at a relative residual ``tol``, after ``maxit`` products, or at negative
+    curvature (Steihaug), returning the last iterate (or the preconditioned gradient direction)."""
+    d = np.zeros_like(g)
+    r = -g.copy()
+    z = r / M
+    pdir = z.copy()
+    rz = float(r @ z)
+    gnorm = math.sqrt(max(float(g @ (g / M)), 0.0))
+    products = 0
+    for _ in range(maxit):
+        Hp = hvp(pdir) + lam * M * pdir
+        products += 1
+        curv = float(pdir @ Hp)
+        if curv <= 0.0:
+            if not d.any():
+                d = z.copy()
+            break
+        alpha = rz / curv
+        d += alpha * pdir
+        r -= alpha * Hp
+        z = r / M
+        rz_new = float(r @ z)
+        if math.sqrt(max(rz_new, 0.0)) <= tol * gnorm:
+            break
+        pdir = z + (rz_new / rz) * pdir
+        rz = rz_new
+    return d, products
+
+
+def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, settings: PathSettings,
+                     convex: bool, counter: list) -> tuple[np.ndarray, int, float]:
+    """Truncated Newton steps of one stage: exact Hessian-vector products, diagonal preconditioner."""
+    lam = 1e-8
+    decrement = math.inf
+    M = None
+    it = 0
+    for it in range(1, maxit + 1):
+        lin = barrier.linearize(y, mu)
+        counter[0] += 1
+        if lin is None:
+            raise VerificationError("barrier path: an iterate left the domain")
+        f, g = lin.value, lin.gradient
+        if M is None or it % 10 == 1:
+            M = group_diagonal(barrier, y, mu, g, samples=4, hvp=lin.hvp)
+        d, products = _truncated_cg(lin.hvp, g, M, lam=lam, maxit=settings.cg_iterations, tol=settings.cg_tol,
+                                    convex=convex)
+        counter[0] += products
+        decrement = -float(g @ d)
+        if decrement <= 0.0:
+            d = -g / M
+            decrement = -float(g @ d)
+        if decrement < settings.decrement_tol:
+            break
+        step, accepted = 1.0, False
+        for _ in range(40):
+            trial = y + step * d
+            ft = barrier.value(trial, mu)
+            counter[0] += 1
+            if ft <= f - 1e-4 * step * decrement:
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            lam = max(lam * 100.0, 1e-6)
+            if lam > 1e6:
+                break
+            continue
+        y = trial
+        lam = max(lam * (0.3 if step == 1.0 else 3.0), 1e-10)
+        if settings.stop_below is not None and y[barrier.objective] < settings.stop_below:
+            break
+    return y, it, decrement
+
+
+def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings = PathSettings(), convex: bool = False,
+                progress: Callable[[StageRecord], None] | None = None, barrier_parameter: float | None = None,
+                mu0: float | None = None,
+                recentre: Callable[[GapBarrier, np.ndarray], tuple[GapBarrier, np.ndarray]] | None = None) -> PathResult:
+    """Minimise ``y[objective]`` over the barrier's domain from the strictly feasible ``y0``.
+
+    ``barrier_parameter`` (the sum of the sizes of the log-determinants) lets the path stop early
+    once ``mu`` times it is below ``tol`` times the objective (the duality-gap estimate of a
+    log-det barrier). ``mu0`` overrides ``settings.mu0``. ``recentre``, called after every stage,
+    may return the barrier and the point in new coordinates (the returned ``y`` is then in them).
+    """
+    mu = settings.mu0 if mu0 is None else float(mu0)
+    if not np.isfinite(barrier.value(y0, mu)):
+        raise VerificationError("barrier path: the start is not strictly feasible")
+    t0 = time.perf_counter()
+    y = np.array(y0, dtype=float)
+    counter = [1]
+    history: list[StageRecord] = []
+    notes: list[str] = []
+    converged = False
+    newton = 0
+    last = float(y[barrier.objective])
+    for stage in range(settings.max_stages):
+        budget = settings.stage_iterations * (settings.first_stage_factor if stage == 0 else 1)
+        if settings.steps == "lbfgs":
+            y, its, decrement = _stage_lbfgs(barrier, y, mu, maxit=budget, settings=settings, counter=counter)
+        elif settings.steps == "newton-cg":
+            y, its, decrement = _stage_newton_cg(barrier, y, mu, maxit=budget, settings=settings, convex=convex,
+                                                 counter=counter)
+        else:
+            y, its, decrement = _stage(barrier, y, mu, maxit=budget, settings=settings, convex=convex, counter=counter)
+        newton += its
+        obj = float(y[barrier.objective])
+        rec = StageRecord(stage=stage, mu=mu, objective=obj, iterations=its, evaluations=counter[0],
+                          decrement=decrement, elapsed=time.perf_counter() - t0)
+        history.append(rec)
+        if progress is not None:
+            progress(rec)
+        if settings.stop_below is not None and obj < settings.stop_below:
+            converged = True
+            break
+        if stage >= 3 and abs(last - obj) <= settings.tol * abs(obj):
+            converged = True
+            break
+        if barrier_parameter is not None and mu * barrier_parameter * barrier.scale <= settings.tol * abs(obj) and stage >= 1:
+            converged = True
+            break
+        last = obj
+        mu *= settings.mu_factor
+        if recentre is not None:
+            barrier, y = recentre(barrier, y)
+    return PathResult(y=y, barrier=barrier, history=tuple(history), evaluations=counter[0], newton_iterations=newton,
+                      converged=converged, notes=tuple(notes))

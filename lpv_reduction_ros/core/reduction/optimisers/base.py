@@ -1,0 +1,110 @@
+"""What every optimiser of the fixed-structure engine shares: options, records, outcome, interface."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...analysis import L2Bound
+from ...errors import ModelValidationError
+
+__all__ = ["IterationRecord", "EngineOptions", "OptimiserOutcome", "Optimiser", "STEP_CHOICES"]
+
+#: Inner step choices (``steps=``); each optimiser documents which it uses.
+STEP_CHOICES = ("auto", "newton", "newton-cg", "lbfgs")
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One iteration of an optimiser (barrier methods: one stage; hybrid: one accepted step)."""
+
+    stage: int
+    iteration: int
+    gamma: float
+    step: float
+    mu: float
+    evaluations: int
+    elapsed: float
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    """The keyword options of :meth:`~..fixed_structure.FixedStructureSynthesis.optimise`, validated.
+
+    Attributes
+    ----------
+    tol : float
+        Relative decrease of gamma below which an optimiser stops.
+    maxit : int
+        Iteration limit (barrier methods: per stage, at most 60; hybrid: gradient steps).
+    steps : {"auto", "newton", "newton-cg", "lbfgs"}
+        Inner steps of the barrier methods (see each optimiser).
+    multiplier_cap : float or None
+        Joint barrier (``"barrier"``): trace caps of ``X`` and ``D_j`` in the start's coordinates.
+    first_stage_factor : int
+        Barrier methods: the first stage may take this many times the per-stage budget.
+    penalty : float or None
+        Riccati barrier (``"riccati"``): weight of the linear terms that bound the multipliers
+        (:class:`~...kyp.barrier.GapBarrier`); ``None`` for none.
+    """
+
+    tol: float = 1e-4
+    maxit: int = 400
+    steps: str = "auto"
+    multiplier_cap: float | None = 100.0
+    first_stage_factor: int = 5
+    penalty: float | None = 1.0
+
+    def __post_init__(self) -> None:
+        if self.steps not in STEP_CHOICES:
+            raise ModelValidationError(f"steps: must be one of {STEP_CHOICES}, got {self.steps!r}")
+        if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not math.isfinite(self.tol) or self.tol <= 0:
+            raise ModelValidationError(f"tol: must be a positive number, got {self.tol!r}")
+        if isinstance(self.maxit, bool) or not isinstance(self.maxit, int) or self.maxit < 1:
+            raise ModelValidationError(f"maxit: must be a positive integer, got {self.maxit!r}")
+        cap = self.multiplier_cap
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, (int, float)) or not math.isfinite(cap) or cap <= 1):
+            raise ModelValidationError(f"multiplier_cap: must be a number above 1 (the start has tr X = nx) or None, got {cap!r}")
+        fsf = self.first_stage_factor
+        if isinstance(fsf, bool) or not isinstance(fsf, int) or fsf < 1:
+            raise ModelValidationError(f"first_stage_factor: must be a positive integer, got {fsf!r}")
+        pen = self.penalty
+        if pen is not None and (isinstance(pen, bool) or not isinstance(pen, (int, float)) or not math.isfinite(pen) or pen <= 0):
+            raise ModelValidationError(f"penalty: must be a positive number or None, got {pen!r}")
+
+    @property
+    def stage_budget(self) -> int:
+        return min(self.maxit, 60)
+
+
+@dataclass(frozen=True, eq=False)
+class OptimiserOutcome:
+    """What an optimiser returns to the engine: the controller's entries and the evidence."""
+
+    theta: np.ndarray
+    #: a verified bound of the final closed loop found by the optimiser itself (or None)
+    certified: L2Bound | None
+    history: tuple[IterationRecord, ...]
+    n_evaluations: int
+    n_sdp: int
+    converged: bool
+    notes: tuple[str, ...] = field(default=())
+
+
+class Optimiser(ABC):
+    """A strategy of :class:`~..fixed_structure.FixedStructureSynthesis` (registered by ``name``)."""
+
+    #: the ``method=`` value
+    name: str = ""
+
+    @abstractmethod
+    def run(self, engine, theta0: np.ndarray, b0: L2Bound, *, options: EngineOptions,
+            progress: Callable[[IterationRecord], None] | None, t0: float) -> OptimiserOutcome:
+        """Locally minimise the certified bound from ``theta0`` (whose verified bound is ``b0``)."""
