@@ -7,6 +7,7 @@ structures are those of :data:`STRUCTURES` (the registry, :mod:`.registry`).
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation, structured_gramians
 from .closed_loop import ClosedLoopMap, ControllerShape, system_from_theta, theta_from_system
 from .config import ENGINE, ReductionConfig, ReductionSettings, load_reduction_config, reduction_config_from_mapping
+from .gramians_riccati import GRAMIAN_METHODS, riccati_gramians
 from .fixed_structure import ENGINE_REVISION, METHODS, FixedStructureSynthesis, IterationRecord, SynthesisResult
 from .registry import STRUCTURES, StructureKind, to_structure
 from .reductor import FixedStructureReductor, ReductionResult, reduction_generalized_plant
@@ -16,6 +17,7 @@ __all__ = [
     "BalancedTruncation", "GeneralizedGramians", "balanced_truncation", "structured_gramians",
     "ClosedLoopMap", "ControllerShape", "system_from_theta", "theta_from_system",
     "ENGINE", "ReductionConfig", "ReductionSettings", "load_reduction_config", "reduction_config_from_mapping",
+    "GRAMIAN_METHODS", "riccati_gramians",
     "ENGINE_REVISION", "METHODS", "FixedStructureSynthesis", "IterationRecord", "SynthesisResult",
     "STRUCTURES", "StructureKind", "to_structure",
     "FixedStructureReductor", "ReductionResult", "reduction_generalized_plant",

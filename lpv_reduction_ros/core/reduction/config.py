@@ -35,6 +35,7 @@ from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
 from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
 from .fixed_structure import DEFAULT_METHOD, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY
+from .gramians_riccati import resolve_gramian_method
 from .registry import STRUCTURES
 from .structure import Structure
 
@@ -73,6 +74,10 @@ class ReductionSettings:
         Barrier methods: Newton budget of the first stage, in per-stage budgets.
     penalty : float or None
         Riccati method: weight of the linear terms bounding the multipliers (None: none).
+    gramians : {"auto", "sdp", "riccati"}
+        How the structured Gramians of the balanced-truncation baseline are computed: an SDP, or
+        Riccati equations with searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"``
+        takes the SDP up to ``GRAMIAN_SDP_MAX_STATES`` states.
     starts : int
         Number of starts: the structured baseline, then (affine models) frozen balancing
         projections, then seeded random perturbations of relative size ``perturbation``; the
@@ -95,6 +100,7 @@ class ReductionSettings:
     multiplier_cap: float | None = field(default=MULTIPLIER_CAP, metadata=ENGINE)
     first_stage_factor: int = field(default=FIRST_STAGE_FACTOR, metadata=ENGINE)
     penalty: float | None = field(default=PENALTY, metadata=ENGINE)
+    gramians: str = "auto"
     starts: int = 1
     seed: int = 0
     perturbation: float = 0.05
@@ -116,6 +122,8 @@ class ReductionSettings:
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not self.tol > 0:
             raise ModelValidationError(f"tol: must be a positive number, got {self.tol!r}")
         _positive_int("maxit", self.maxit)
+        if self.gramians != "auto":
+            resolve_gramian_method(self.gramians, 0)
         _positive_int("starts", self.starts)
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ModelValidationError(f"seed: must be an integer, got {self.seed!r}")

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
-from ..errors import LPVError, ModelValidationError, UnstableSystemError, VerificationError
+from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem, difference
-from .balanced import BalancedTruncation, balanced_truncation, structured_gramians
+from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
+from .gramians_riccati import GRAMIAN_METHODS, resolve_gramian_method
 from .closed_loop import system_from_theta
 from .config import ReductionSettings
 from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult
@@ -101,15 +102,26 @@ class FixedStructureReductor:
             raise UnstableSystemError(f"model to reduce is unstable: frozen state matrix at rho={np.round(where, 6).tolist()} "
                                       f"has an eigenvalue with real part {worst:.3e}")
         self.plant = reduction_generalized_plant(self.G)
-        self._gramians = None
+        self._gramians: dict[str, GeneralizedGramians] = {}
 
-    def gramians(self):
-        if self._gramians is None:
-            self._gramians = structured_gramians(self.G)
-        return self._gramians
+    def gramians(self, method: str = "auto") -> GeneralizedGramians:
+        """The structured Gramians of G by ``method`` (``ReductionSettings.gramians``), computed once per method."""
+        name = resolve_gramian_method(method, self.G.nx)
+        if name not in self._gramians:
+            try:
+                self._gramians[name] = GRAMIAN_METHODS[name](self.G)
+            except InfeasibleError:
+                # scalar channel multipliers and the shift homotopy can miss Gramians that exist
+                # (several parameters); under "auto" the SDP, which decides, is tried then
+                if method != "auto":
+                    raise
+                name = "sdp"
+                if name not in self._gramians:
+                    self._gramians[name] = GRAMIAN_METHODS[name](self.G)
+        return self._gramians[name]
 
-    def baseline(self, order: int) -> BalancedTruncation:
-        return balanced_truncation(self.G, order, gramians=self.gramians())
+    def baseline(self, order: int, *, gramians: str = "auto") -> BalancedTruncation:
+        return balanced_truncation(self.G, order, gramians=self.gramians(gramians))
 
     def reduce(self, order: int, *, settings: ReductionSettings | None = None,
                progress: Callable[[IterationRecord], None] | None = None, **overrides) -> ReductionResult:
@@ -149,7 +161,7 @@ class FixedStructureReductor:
         struct = self.structure(int(order), s)
         timings = {}
         t = time.perf_counter()
-        bt = self.baseline(int(order))
+        bt = self.baseline(int(order), gramians=s.gramians)
         timings["gramians_and_truncation"] = time.perf_counter() - t
         # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
         # channels per parameter) is the same system with a smaller LMI, so certify that one.

@@ -1,0 +1,182 @@
+"""Scale bench: certified bounds and reductions of the benchmark chain for N = 10..100 masses.
+
+For each case (N masses = 2N states, n_rho parameters) and task it runs the new (Riccati) route
+and, where asked, the SDP route on the same case, each in a child process of its own with a time
+limit, and records the wall time, the child's peak resident memory, the certified bound, the
+verification margin of the certificate (largest eigenvalue of the bound LMI in numpy, which must
+be below ``-margin``) and the ratio of the times. Tasks:
+
+- ``bound``: ``certified_l2_bound(G)`` (``method="riccati"`` vs ``"sdp"``);
+- ``affine4``, ``affine8``, ``modal4``, ``modal8``: reduction to order 4 / 8 (``method="riccati"``
+  vs the joint barrier ``method="barrier"``, whose Newton system is over all of X); modal only for
+  one parameter.
+
+Every finished case is merged into ``bench/results/scale.json`` (keyed by case, so runs of subsets
+accumulate) and the table ``bench/results/scale.md`` is rewritten from it. The machine load is
+recorded with every case (1-minute load average at start and end).
+
+Run::
+
+    .venv/bin/python bench/bench_scale.py                          # every case, default limits
+    .venv/bin/python bench/bench_scale.py --n 10 25 --n-rho 1 --tasks bound affine4 --sdp
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TASKS = ("bound", "affine4", "affine8", "modal4", "modal8")
+NEW_ROUTE = {"bound": "riccati", "reduction": "riccati"}
+SDP_ROUTE = {"bound": "sdp", "reduction": "barrier"}
+
+
+def _child(spec: dict) -> dict:
+    """Run one case in this (child) process; the result as a dict."""
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    from lpv_reduction_ros.core import mass_spring_damper
+    from lpv_reduction_ros.core.analysis import certified_l2_bound
+    from lpv_reduction_ros.core.reduction import FixedStructureReductor, ReductionSettings
+
+    G = mass_spring_damper(n_masses=spec["N"], n_rho=spec["n_rho"])
+    task, route = spec["task"], spec["route"]
+    t0 = time.perf_counter()
+    with threadpool_limits(limits=2, user_api="blas"):
+        if task == "bound":
+            b = certified_l2_bound(G, method=NEW_ROUTE["bound"] if route == "new" else SDP_ROUTE["bound"])
+            extra = {"solver": b.solver.solver}
+        else:
+            structure, order = task[:-1], int(task[-1])
+            method = NEW_ROUTE["reduction"] if route == "new" else SDP_ROUTE["reduction"]
+            settings = ReductionSettings(structure=structure, method=method, maxit=60)
+            r = FixedStructureReductor(G).reduce(order, settings=settings)
+            b = r.bound
+            extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
+                     "timings": {k: v for k, v in r.timings.items() if isinstance(v, float)},
+                     "gramians": r.baseline.gramians.solver_status[0] or "sdp"}
+    wall = time.perf_counter() - t0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"gamma": float(b.gamma), "max_eigenvalue": float(b.max_eigenvalue), "margin": float(b.margin),
+            "time": wall, "peak_mb": peak_mb, "states": 2 * spec["N"], "verified": bool(b.max_eigenvalue < -b.margin)
+            if np.isfinite(b.max_eigenvalue) else False, **extra}
+
+
+def _run(spec: dict, timeout: float) -> dict:
+    load0 = os.getloadavg()[0]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="2", OMP_NUM_THREADS="2")
+    t0 = time.perf_counter()
+    try:
+        out = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True,
+                             timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return {"status": "timeout", "time_limit": timeout, "load": [load0, os.getloadavg()[0]]}
+    if out.returncode != 0:
+        tail = (out.stderr.strip().splitlines() or ["?"])[-1]
+        return {"status": "error", "error": tail[:300], "time": time.perf_counter() - t0, "load": [load0, os.getloadavg()[0]]}
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res.update(status="ok", load=[load0, os.getloadavg()[0]])
+    return res
+
+
+def _key(spec: dict) -> str:
+    return f"N={spec['N']} n_rho={spec['n_rho']} {spec['task']} {spec['route']}"
+
+
+def _fmt(r: dict | None, what: str) -> str:
+    if r is None:
+        return "-"
+    if r["status"] == "timeout":
+        return f"> {r['time_limit']:.0f} s" if what == "time" else "(limit)"
+    if r["status"] == "error":
+        return "error" if what == "time" else r["error"][:60]
+    if what == "time":
+        return f"{r['time']:.1f} s"
+    if what == "gamma":
+        return f"{r['gamma']:.6g}"
+    if what == "peak":
+        return f"{r['peak_mb']:.0f} MB"
+    if what == "check":
+        return f"{r['max_eigenvalue']:.1e} < -{r['margin']:.0e}" if r["verified"] else "NOT VERIFIED"
+    raise ValueError(what)
+
+
+def _table(results: dict) -> str:
+    lines = ["# Scale bench (`bench/bench_scale.py`)", "",
+             "Benchmark chain with N masses (2N states), n_rho parameters. New route: Riccati (X eliminated by KYP); "
+             "SDP route: cvxpy/Clarabel SDP for the bound, the joint barrier (Newton over all of X) for reductions. "
+             "Each case ran in a child process with a time limit; peak = the child's peak resident memory; "
+             "check = largest eigenvalue of the bound LMI in numpy (must be below -margin); load = 1-min load average "
+             "at start/end of the new-route case (2 cores, shared machine).", "",
+             "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
+             "bound rel. diff | time ratio SDP/new | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"]) for v in results.values()},
+                   key=lambda t: (t[1], t[0], TASKS.index(t[2])))
+    for N, n_rho, task in specs:
+        new = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "new"}))
+        old = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "sdp"}))
+        new_r = new["result"] if new else None
+        old_r = old["result"] if old else None
+        diff = ratio = "-"
+        if new_r and old_r and new_r["status"] == "ok" and old_r["status"] == "ok":
+            diff = f"{(new_r['gamma'] - old_r['gamma']) / old_r['gamma']:+.2%}"
+            ratio = f"{old_r['time'] / new_r['time']:.1f}"
+        elif new_r and old_r and new_r["status"] == "ok" and old_r["status"] == "timeout":
+            ratio = f"> {old_r['time_limit'] / new_r['time']:.1f}"
+        load = f"{new_r['load'][0]:.1f}/{new_r['load'][1]:.1f}" if new_r else "-"
+        ok = bool(new_r and new_r["status"] == "ok")
+        peak, gamma, check = (_fmt(new_r, "peak"), _fmt(new_r, "gamma"), _fmt(new_r, "check")) if ok else ("-", "-", "-")
+        old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else "-"
+        lines.append(f"| {N} | {2 * N} | {n_rho} | {task} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
+                     f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--n", type=int, nargs="+", default=[10, 25, 50, 100], help="numbers of masses")
+    ap.add_argument("--n-rho", type=int, nargs="+", default=[1, 10], help="numbers of parameters")
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    ap.add_argument("--sdp", action="store_true", help="also run the SDP route on each case")
+    ap.add_argument("--timeout", type=float, default=1200.0, help="time limit per new-route case [s]")
+    ap.add_argument("--sdp-timeout", type=float, default=300.0, help="time limit per SDP-route case [s]")
+    ap.add_argument("--results", type=Path, default=RESULTS / "scale.json")
+    args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(_child(json.loads(args.child))))
+        return 0
+    results = json.loads(args.results.read_text()) if args.results.exists() else {}
+    print(f"bench_scale: load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
+    for n_rho in args.n_rho:
+        for N in args.n:
+            for task in args.tasks:
+                if task.startswith("modal") and n_rho != 1:
+                    continue
+                if int(task[-1:] or 0) >= 2 * N and task != "bound":
+                    continue
+                routes = ["new", "sdp"] if args.sdp else ["new"]
+                for route in routes:
+                    spec = {"N": N, "n_rho": n_rho, "task": task, "route": route}
+                    res = _run(spec, args.timeout if route == "new" else args.sdp_timeout)
+                    results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M")}
+                    shown = {k: (round(v, 7) if isinstance(v, float) else v) for k, v in res.items() if k != "timings"}
+                    print(_key(spec), json.dumps(shown), flush=True)
+                    args.results.parent.mkdir(parents=True, exist_ok=True)
+                    args.results.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+                    (args.results.with_suffix(".md")).write_text(_table(results))
+    print(_table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,206 @@
+"""The Riccati route (X eliminated by the KYP lemma): bounds, certificates, derivatives, Gramians, errors.
+
+Cross-checks against independent methods: the SDP route (cvxpy/Clarabel) on the same systems,
+slycot's H-infinity norm (through python-control) for LTI systems, finite differences for every
+derivative, the numpy LMI check for every certificate.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+from test_analysis import assert_verification_beats_rounding, random_stable_lft, random_stable_lti
+
+from lpv_reduction_ros.core import (Block, IllPosedError, InfeasibleError, LFTSystem, ModelValidationError, Parameter,
+                                    UnstableSystemError, mass_spring_damper)
+from lpv_reduction_ros.core.analysis import certified_l2_bound, frozen_hinf_grid, verify_certificate
+from lpv_reduction_ros.core.kyp import GapBarrier, LMIFamily
+from lpv_reduction_ros.core.lft import difference
+from lpv_reduction_ros.core.reduction import (FixedStructureReductor, FixedStructureSynthesis, ReductionSettings,
+                                              balanced_truncation, reduction_generalized_plant, riccati_gramians,
+                                              structured_gramians, to_structure)
+from lpv_reduction_ros.core.reduction.gramians_riccati import _gramian_at, _raise
+from lpv_reduction_ros.core.reduction.starts import refactor_affine
+
+
+def _both(G):
+    return certified_l2_bound(G, method="riccati"), certified_l2_bound(G, method="sdp")
+
+
+# ------------------------------------------------------------------ bounds: Riccati == SDP
+@pytest.mark.parametrize("seed", range(5))
+def test_riccati_bound_equals_the_sdp_bound_on_random_lft_systems(seed):
+    G = random_stable_lft(np.random.default_rng(2000 + seed))
+    ric, sdp = _both(G)
+    assert ric.solver.solver == "riccati" and sdp.solver.solver != "riccati"
+    assert ric.gamma == pytest.approx(sdp.gamma, rel=5e-3), (ric.gamma, sdp.gamma)
+    assert ric.gamma >= frozen_hinf_grid(G, points_per_parameter=9).max * (1 - 1e-7)
+    # the certificate passes the numpy LMI check from scratch, beyond rounding. The route verifies
+    # in its re-centred coordinates (a congruence: the same inequality), where the margin, relative
+    # to the LMI's norm, is another number; in the original ones it verifies within 1e-4 of gamma.
+    gamma, lam = verify_certificate(G.merged(), ric.certificate, margin=ric.margin)
+    assert gamma == pytest.approx(ric.gamma, rel=1e-4) and lam < 0
+    assert_verification_beats_rounding(G, ric)
+
+
+@pytest.mark.parametrize("n_masses, n_rho", [(4, 2), (5, 1), (3, 3)])
+def test_riccati_bound_equals_the_sdp_bound_on_the_benchmark(n_masses, n_rho):
+    G = mass_spring_damper(n_masses=n_masses, n_rho=n_rho)
+    ric, sdp = _both(G)
+    assert ric.gamma == pytest.approx(sdp.gamma, rel=5e-3)
+    assert ric.max_eigenvalue < -ric.margin * 0  # verified (negative) at the reported gamma
+    assert_verification_beats_rounding(G, ric)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_riccati_bound_of_an_lti_system_is_slycots_hinf_norm(seed):
+    rng = np.random.default_rng(300 + seed)
+    G = random_stable_lti(rng, nx=int(rng.integers(2, 9)), nu=int(rng.integers(1, 3)), ny=int(rng.integers(1, 3)))
+    hinf, _ = control.linfnorm(control.ss(G.A, G.Bu, G.Cy, G.Dyu))  # slycot ab13dd
+    ric = certified_l2_bound(G, method="riccati")
+    assert ric.gamma == pytest.approx(float(hinf), rel=1e-4)
+    assert ric.gamma >= float(hinf) * (1 - 1e-9)
+
+
+def test_auto_takes_the_riccati_route_for_large_models_and_the_sdp_for_small():
+    small = certified_l2_bound(mass_spring_damper(n_masses=3, n_rho=1))
+    assert small.solver.solver != "riccati"
+    large = certified_l2_bound(mass_spring_damper(n_masses=25, n_rho=1))   # 50 states: 1275 SDP unknowns
+    assert large.solver.solver == "riccati"
+    assert large.gamma >= frozen_hinf_grid(mass_spring_damper(n_masses=25, n_rho=1), points_per_parameter=5).max
+
+
+# ------------------------------------------------------------------ bad input: the typed errors of the SDP route
+def test_bad_input_gives_the_typed_errors_on_the_riccati_route():
+    unstable = LFTSystem.from_lti([[0.5, 1.0], [0.0, -1.0]], [[0.0], [1.0]], [[1.0, 0.0]], [[0.0]])
+    with pytest.raises(UnstableSystemError, match="real part 5.000e-01"):
+        certified_l2_bound(unstable, method="riccati")
+    # frozen-stable but not quadratically stable: no constant X exists, so no bound
+    G = LFTSystem(A=[[0.0, 1.0], [-5.05, -0.1]], Bw=[[0.0], [-4.95]], Bu=[[0.0], [1.0]], Cv=[[1.0, 0.0]],
+                  Dvw=[[0.0]], Dvu=[[0.0]], Cy=[[1.0, 0.0]], Dyw=[[0.0]], Dyu=[[0.0]],
+                  parameters=(Parameter("k"),), blocks=(Block("k", 1),))
+    with pytest.raises(InfeasibleError):
+        certified_l2_bound(G, method="riccati")
+    # ill posed (I - Dvw delta singular at delta = 1): refused when the model is built
+    with pytest.raises(IllPosedError):
+        LFTSystem(A=[[-1.0]], Bw=[[1.0]], Bu=[[1.0]], Cv=[[1.0]], Dvw=[[1.0]], Dvu=[[0.0]], Cy=[[1.0]],
+                  Dyw=[[0.0]], Dyu=[[0.0]], parameters=(Parameter("r"),), blocks=(Block("r", 1),))
+    with pytest.raises(ModelValidationError, match="finite"):
+        LFTSystem.from_lti([[np.nan]], [[1.0]], [[1.0]], [[0.0]])
+    with pytest.raises(ModelValidationError, match="method: must be"):
+        certified_l2_bound(LFTSystem.from_lti([[-1.0]], [[1.0]], [[1.0]], [[0.0]]), method="hamiltonian")
+
+
+# ------------------------------------------------------------------ derivatives vs finite differences
+def _closed_loop_family():
+    """The reduction's closed-loop family at a strictly feasible point (balanced-truncation start)."""
+    G = mass_spring_damper(n_masses=3, n_rho=1).merged()
+    struct = to_structure(G, 2, "affine")
+    engine = FixedStructureSynthesis(reduction_generalized_plant(G), struct)
+    K = refactor_affine(balanced_truncation(G, 2).reduced)
+    from lpv_reduction_ros.core.reduction.registry import start_for
+    K = start_for(K, struct)
+    theta = engine._theta_of(K)
+    b = certified_l2_bound(engine.map.closed_loop_system(theta))
+    fam = LMIFamily.for_closed_loop(engine.map, struct)
+    y = fam.pack(theta, list(b.certificate.D), list(b.certificate.G), 1.3 * b.gamma)
+    return fam, y, b.gamma
+
+
+def _analysis_family():
+    G = mass_spring_damper(n_masses=3, n_rho=2).merged()
+    b = certified_l2_bound(G, method="sdp")
+    fam = LMIFamily.for_system(G)
+    return fam, fam.pack(np.zeros((0, 0)), list(b.certificate.D), list(b.certificate.G), 1.2 * b.gamma), b.gamma
+
+
+@pytest.mark.parametrize("make", [_closed_loop_family, _analysis_family], ids=["closed_loop", "analysis"])
+@pytest.mark.parametrize("penalty", [None, 1.0])
+def test_barrier_gradient_hvp_and_hessian_match_finite_differences(make, penalty):
+    fam, y, gamma = make()
+    bar = GapBarrier(fam, objective=fam.i_gamma, scale=gamma, penalty=penalty)
+    mu = 0.05
+    lin = bar.linearize(y, mu, batch=True)
+    assert lin is not None and np.isfinite(lin.value)
+    rng = np.random.default_rng(7)
+    H = lin.hessian()
+    np.testing.assert_allclose(H, H.T, rtol=1e-8, atol=1e-8 * np.abs(H).max())
+    for _ in range(3):
+        v = rng.standard_normal(fam.p)
+        v /= np.linalg.norm(v)
+        h = 1e-6   # central differences: truncation O(h^2 |f'''|), rounding O(eps |f| / h)
+        fd = (bar.value(y + h * v, mu) - bar.value(y - h * v, mu)) / (2 * h)
+        assert lin.gradient @ v == pytest.approx(fd, rel=1e-5, abs=1e-7 * np.abs(lin.gradient).max())
+        gp = bar.linearize(y + h * v, mu).gradient
+        gm = bar.linearize(y - h * v, mu).gradient
+        fd_h = (gp - gm) / (2 * h)
+        hv = lin.hvp(v)
+        np.testing.assert_allclose(hv, fd_h, rtol=1e-4, atol=1e-5 * np.abs(hv).max())
+        np.testing.assert_allclose(hv, H @ v, rtol=1e-9, atol=1e-10 * np.abs(hv).max())
+    # outside the domain (gamma far below the bound) there is no certificate: infinite value
+    low = y.copy()
+    low[fam.i_gamma] = 0.1 * gamma
+    assert bar.value(low, mu) == np.inf
+
+
+# ------------------------------------------------------------------ Gramians without an SDP
+def test_riccati_gramian_gradient_matches_finite_differences():
+    G = mass_spring_damper(n_masses=4, n_rho=2).merged()
+    args = (G.A, G.Bu, G.Cv, G.Dvu, G.Bw, G.Dvw)
+    sizes = [b.size for b in G.blocks]
+    sdp = structured_gramians(G)
+    import scipy.linalg as sla
+    Pd = sla.block_diag(*sdp.Pd) * 1.05 + 1e-3 * np.eye(sum(sizes))   # strictly inside
+    W, Wd = np.eye(G.nx), [0.3 * np.eye(r) for r in sizes]
+    q = _raise(args, Pd, 1e-7)
+    f, _, g = _gramian_at(args, Pd, q, W, Wd, sizes, gradient=True)
+    rng = np.random.default_rng(3)
+    off = np.cumsum([0] + sizes)
+    E = np.zeros_like(Pd)
+    for j, r in enumerate(sizes):
+        B = rng.standard_normal((r, r))
+        E[off[j]:off[j + 1], off[j]:off[j + 1]] = B + B.T
+    h = 1e-6
+    fd = (_gramian_at(args, Pd + h * E, q, W, Wd, sizes, gradient=False)[0]
+          - _gramian_at(args, Pd - h * E, q, W, Wd, sizes, gradient=False)[0]) / (2 * h)
+    an = sum(float(np.sum(gj * E[off[j]:off[j + 1], off[j]:off[j + 1]])) for j, gj in enumerate(g))
+    assert an == pytest.approx(fd, rel=1e-5)
+
+
+@pytest.mark.parametrize("n_masses, n_rho", [(6, 1), (3, 1)])
+def test_riccati_gramians_are_verified_and_give_a_certified_baseline(n_masses, n_rho):
+    G = mass_spring_damper(n_masses=n_masses, n_rho=n_rho).merged()
+    gram = riccati_gramians(G)   # verified in numpy inside (VerificationError otherwise)
+    assert gram.n_sdp == 0 and gram.solver_status == ("riccati", "riccati")
+    assert np.linalg.eigvalsh(gram.P)[0] > 0 and np.linalg.eigvalsh(gram.Q)[0] > 0
+    bt = balanced_truncation(G, 2, gramians=gram)
+    bound = certified_l2_bound(difference(G, refactor_affine(bt.reduced)))
+    # the a-priori bound of balanced truncation holds for any structured Gramians
+    assert bound.gamma <= bt.a_priori_bound * (1 + 1e-6)
+    assert bound.gamma >= frozen_hinf_grid(difference(G, bt.reduced), points_per_parameter=9).max * (1 - 1e-7)
+
+
+def test_riccati_gramians_say_so_where_scalar_multipliers_have_none(monkeypatch):
+    # two parameters on a 4-mass chain: Gramians exist (the SDP finds them) but not with scalar
+    # channel multipliers, and the shift homotopy does not reach them: a typed error, and "auto"
+    # falls back to the SDP
+    G = mass_spring_damper(n_masses=4, n_rho=2)
+    with pytest.raises(InfeasibleError, match="structured Gramian"):
+        riccati_gramians(G.merged())
+    from lpv_reduction_ros.core.reduction import gramians_riccati
+    monkeypatch.setattr(gramians_riccati, "GRAMIAN_SDP_MAX_STATES", 4)   # "auto" takes the Riccati route first
+    red = FixedStructureReductor(G)
+    assert red.gramians("auto").n_sdp > 0
+    with pytest.raises(InfeasibleError):
+        red.gramians("riccati")
+
+
+def test_gramian_method_is_a_validated_setting():
+    with pytest.raises(ModelValidationError, match="gramians: must be"):
+        ReductionSettings(gramians="lyapunov")
+    r = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1)).reduce(
+        2, settings=ReductionSettings(gramians="riccati", maxit=10))
+    assert r.baseline.gramians.n_sdp == 0
+    assert r.bound.gamma <= r.baseline_bound.gamma * (1 + 1e-9)
+    assert r.bound.gamma >= r.frozen_error.max * (1 - 1e-6)
