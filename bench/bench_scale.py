@@ -162,7 +162,7 @@ def main(argv=None) -> int:
             for task in args.tasks:
                 if task.startswith("modal") and n_rho != 1:
                     continue
-                if int(task[-1:] or 0) >= 2 * N and task != "bound":
+                if task != "bound" and int(task[-1]) >= 2 * N:
                     continue
                 routes = ["new", "sdp"] if args.sdp else ["new"]
                 for route in routes:
