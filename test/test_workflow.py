@@ -25,7 +25,8 @@ from lpv_reduction_ros.core.workflow import DesignWorkflow, controller_key, eval
 # ------------------------------------------------------------------ every field changes the key
 #: A valid other value for the string fields (a new string field must be listed here: the test says so).
 _OTHER_STRINGS = {("ReductionSettings", "structure"): ("lft", "affine"), ("ReductionSettings", "method"): ("hybrid", "barrier"),
-                  ("ReductionSettings", "steps"): ("newton", "auto"), ("SynthesisOptions", "method"): ("lmi", "riccati"),
+                  ("ReductionSettings", "steps"): ("newton", "auto"),
+                  ("ReductionSettings", "gramians"): ("riccati", "sdp"), ("SynthesisOptions", "method"): ("lmi", "riccati"),
                   ("SolverAttempt", "solver"): ("scs", "clarabel"), ("SolverAttempt", "label"): ("other", "another")}
 
 

@@ -169,8 +169,12 @@ class FixedStructureSynthesis:
         notes, converged = out.notes, out.converged
         K = self.controller(theta)
         cl = self.map.closed_loop_system(theta)
-        final = certified_l2_bound(cl)
-        n_sdp += int(final.solver.solver != "riccati")
+        optimiser = OPTIMISERS[method]
+        if cert_gamma is not None and not optimiser.final_analysis:
+            final = cert_gamma
+        else:
+            final = certified_l2_bound(cl)
+            n_sdp += int(final.solver.solver != "riccati")
         best = final
         if cert_gamma is not None and cert_gamma.gamma < final.gamma:
             best = cert_gamma

@@ -103,6 +103,11 @@ class Optimiser(ABC):
 
     #: the ``method=`` value
     name: str = ""
+    #: whether the engine re-analyses the final closed loop (multipliers optimised again for the
+    #: final controller). An optimiser whose own certificate is already the optimum over the
+    #: multipliers at its final point (the Riccati method: it optimises them jointly to the end)
+    #: sets False; the engine then analyses only if that certificate is missing.
+    final_analysis: bool = True
 
     @abstractmethod
     def run(self, engine, theta0: np.ndarray, b0: L2Bound, *, options: EngineOptions,

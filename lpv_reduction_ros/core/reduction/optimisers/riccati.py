@@ -53,6 +53,7 @@ class RiccatiOptimiser(Optimiser):
     """``method="riccati"`` (module docstring)."""
 
     name = "riccati"
+    final_analysis = False
 
     def run(self, engine, theta0, b0: L2Bound, *, options: EngineOptions, progress, t0) -> OptimiserOutcome:
         # many small factorisations: threads only add synchronisation (see analysis.riccati)
