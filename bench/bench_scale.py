@@ -80,7 +80,9 @@ def _run(spec: dict, timeout: float) -> dict:
     except subprocess.TimeoutExpired:
         return {"status": "timeout", "time_limit": timeout, "load": [load0, os.getloadavg()[0]]}
     if out.returncode != 0:
-        tail = (out.stderr.strip().splitlines() or ["?"])[-1]
+        # a negative code is a signal: -9 with no message is the kernel's out-of-memory killer
+        default = f"killed by signal {-out.returncode}" if out.returncode < 0 else f"exit {out.returncode}"
+        tail = (out.stderr.strip().splitlines() or [default])[-1]
         return {"status": "error", "error": tail[:300], "time": time.perf_counter() - t0, "load": [load0, os.getloadavg()[0]]}
     res = json.loads(out.stdout.strip().splitlines()[-1])
     res.update(status="ok", load=[load0, os.getloadavg()[0]])

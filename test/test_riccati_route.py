@@ -204,3 +204,4 @@ def test_gramian_method_is_a_validated_setting():
     assert r.baseline.gramians.n_sdp == 0
     assert r.bound.gamma <= r.baseline_bound.gamma * (1 + 1e-9)
     assert r.bound.gamma >= r.frozen_error.max * (1 - 1e-6)
+
