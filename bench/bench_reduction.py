@@ -67,7 +67,8 @@ def main() -> int:
         print(json.dumps(row), flush=True)
     stem = "reduction_full" if args.full else "reduction"
     atomic_write_text(out / f"{stem}.json", json.dumps({"rows": rows}, indent=1) + "\n")
-    lines = ["| N | n_rho | order | structure | method | certified bound | frozen lower bound | baseline (BT) bound | paper Table I | wall time (s) | evaluations | SDP solves |",
+    lines = ["| N | n_rho | order | structure | method | certified bound | frozen lower bound | baseline (BT) bound | "
+             "paper Table I | wall time (s) | evaluations | SDP solves |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = f"{r['paper_table_I']}" if r["paper_table_I"] is not None else ""

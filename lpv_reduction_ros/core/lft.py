@@ -1,6 +1,6 @@
 """LPV systems in linear fractional transformation (LFT) form.
 
-Convention (docs/architecture.md, shared design notes ``method.md``)::
+Convention (docs/architecture.md, docs/method.md)::
 
     [ xdot ]   [ A   Bw   Bu  ] [ x ]
     [ v    ] = [ Cv  Dvw  Dvu ] [ w ]        w = Delta(t) v
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np

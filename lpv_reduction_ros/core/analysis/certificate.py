@@ -21,6 +21,7 @@ import scipy.linalg as sla
 
 from ..errors import VerificationError
 from ..lft import LFTSystem
+from ..linalg import psd_sqrt
 
 #: Default relative verification margin: the LMI's largest eigenvalue must be below
 #: ``-VERIFY_MARGIN * scale`` with ``scale = max(1, ||F0||_2)`` (F0: the gamma-independent part); X and each D_j must have smallest
@@ -239,11 +240,6 @@ def unscale_certificate(cert: BoundCertificate, sc: Scaling) -> BoundCertificate
     return BoundCertificate(X=0.5 * (X + X.T), D=D, G=G, block_parameters=cert.block_parameters)
 
 
-def psd_sqrt(M: np.ndarray, floor_rel: float = 1e-9) -> np.ndarray:
-    w, V = np.linalg.eigh(0.5 * (M + M.T))
-    w = np.maximum(w, floor_rel * max(w.max(), 1e-300))
-    return (V * np.sqrt(w)) @ V.T
-
 
 
 def bound_from_certificate(sys: LFTSystem, certificate: BoundCertificate, *,
@@ -270,7 +266,8 @@ def bound_from_certificate(sys: LFTSystem, certificate: BoundCertificate, *,
     # (x -> X^{1/2} x, (v, w) -> D^{1/2} (v, w)): the LMI is congruent to the original one, and the
     # relative margins are meaningful there even when X spans many decades.
     try:
-        sc = Scaling(T=np.linalg.inv(psd_sqrt(certificate.X)), S=[psd_sqrt(Dj) for Dj in certificate.D])
+        sc = Scaling(T=np.linalg.inv(psd_sqrt(certificate.X, floor_rel=1e-9)),
+                     S=[psd_sqrt(Dj, floor_rel=1e-9) for Dj in certificate.D])
         Sinv = [np.linalg.inv(Sj) for Sj in sc.S]
     except np.linalg.LinAlgError as exc:
         raise VerificationError(f"certificate: cannot balance with it ({exc})") from exc

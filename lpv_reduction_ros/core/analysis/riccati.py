@@ -30,7 +30,8 @@ from ..errors import InfeasibleError, ModelValidationError, VerificationError
 from ..kyp.barrier import GapBarrier
 from ..kyp.family import LMIFamily
 from ..kyp.path import PathSettings, central_mu, follow_path
-from ..kyp.riccati import psd_sqrt, riccati_pair
+from ..kyp.riccati import riccati_pair
+from ..linalg import psd_sqrt
 from ..lft import LFTSystem
 from .certificate import (BoundCertificate, L2Bound, Scaling, SolverStats, apply_scaling, unscale_certificate,
                           verify_certificate)
@@ -193,8 +194,8 @@ def _recentre_step(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scal
         raise VerificationError("certified bound (riccati): re-centring at a point without a certificate")
     pt, pair = st.point, st.pair
     Xc = 0.5 * (pair.X_min + pair.X_max)
-    T = np.linalg.inv(psd_sqrt(Xc))
-    S = [psd_sqrt(d) for d in pt.D]
+    T = np.linalg.inv(psd_sqrt(Xc, floor_rel=0.0))
+    S = [psd_sqrt(d, floor_rel=0.0) for d in pt.D]
     step = Scaling(T=T, S=S)
     work = apply_scaling(msys, step)
     Si = [np.linalg.inv(s) for s in S]

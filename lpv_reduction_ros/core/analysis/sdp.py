@@ -13,8 +13,9 @@ import numpy as np
 
 from ..errors import InfeasibleError, ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
+from ..linalg import psd_sqrt
 from .certificate import (BoundCertificate, L2Bound, SolverStats, Scaling, apply_scaling, lmi_parts, lmi_scale,
-                          psd_sqrt, skew_basis, unscale_certificate, verify_certificate)
+                          skew_basis, unscale_certificate, verify_certificate)
 
 __all__ = ["SDP_SOLVERS", "sdp_bound"]
 
@@ -148,8 +149,8 @@ def sdp_bound(msys: LFTSystem, *, solver: str, eps: float, margin: float, max_pa
             eps_pass = max(10.0 * eps_pass, 10.0 * margin * lmi_scale(F0_f))
             # rescale with the (possibly inaccurate) solution and solve again
             Xw = cert_s.X
-            Tw = np.linalg.inv(psd_sqrt(Xw))
-            Sw = [psd_sqrt(Dj) for Dj in cert_s.D]
+            Tw = np.linalg.inv(psd_sqrt(Xw, floor_rel=1e-9))
+            Sw = [psd_sqrt(Dj, floor_rel=1e-9) for Dj in cert_s.D]
             sc = Scaling(T=sc.T @ Tw, S=[Sj_new @ Sj for Sj_new, Sj in zip(Sw, sc.S)])
     if best is not None:
         gamma, cert, lam, stats = best

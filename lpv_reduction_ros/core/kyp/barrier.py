@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import InfeasibleError
+from ..linalg import psd_sqrt
 from .family import FamilyPoint, LMIFamily
 from .riccati import LyapunovSolver, RiccatiPair, riccati_pair, sandwich
 
@@ -367,7 +368,7 @@ class Linearization:
             H += C + C.T + fam.second(W, pt) - (T2 + T2.T)
         # Gram terms of the log-determinants: tr(P dX_k P dX_l)
         iu, wt = _upper(nx)
-        Gk = sandwich(_psd_sqrt(P_gap), dX[+1] - dX[-1]).reshape(p, -1)[:, iu] * wt
+        Gk = sandwich(psd_sqrt(P_gap, floor_rel=0.0), dX[+1] - dX[-1]).reshape(p, -1)[:, iu] * wt
         H += Gk @ Gk.T
         for kind, _, s in st.caps:
             if kind == "X":
@@ -375,7 +376,7 @@ class Linearization:
                 H += np.outer(tr, tr) / s ** 2
         # -log det(-R): tr(nRi R_k nRi R_l) + tr(nRi R_kl)
         iu2, w2 = _upper(m)
-        Gr = sandwich(_psd_sqrt(nRi), F22_all).reshape(p, -1)[:, iu2] * w2
+        Gr = sandwich(psd_sqrt(nRi, floor_rel=0.0), F22_all).reshape(p, -1)[:, iu2] * w2
         W_R = np.zeros((NL, NL))
         W_R[nx:, nx:] = nRi
         H += Gr @ Gr.T + fam.second(W_R, pt)
@@ -386,7 +387,7 @@ class Linearization:
             Eb[np.arange(nvar), iud[0], iud[1]] = 1.0
             Eb[np.arange(nvar), iud[1], iud[0]] = 1.0
             iu3, w3 = _upper(r)
-            Ge = sandwich(_psd_sqrt(Di), Eb).reshape(nvar, -1)[:, iu3] * w3
+            Ge = sandwich(psd_sqrt(Di, floor_rel=0.0), Eb).reshape(nvar, -1)[:, iu3] * w3
             H[sl, sl] += Ge @ Ge.T
         for kind, j, s in st.caps:
             if kind == "D":
@@ -395,7 +396,3 @@ class Linearization:
                 H[sl, sl] += np.outer(e, e) / s ** 2
         return 0.5 * (H + H.T)
 
-
-def _psd_sqrt(M: np.ndarray) -> np.ndarray:
-    w, Q = np.linalg.eigh(0.5 * (M + M.T))
-    return (Q * np.sqrt(np.maximum(w, 0.0))) @ Q.T

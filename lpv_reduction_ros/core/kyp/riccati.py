@@ -26,7 +26,7 @@ from scipy.linalg import lapack
 
 from ..errors import InfeasibleError
 
-__all__ = ["RiccatiPair", "riccati_pair", "LyapunovSolver", "sandwich", "psd_sqrt"]
+__all__ = ["RiccatiPair", "riccati_pair", "LyapunovSolver", "sandwich"]
 
 #: Eigenvalues of the Hamiltonian closer to the imaginary axis than this fraction of its norm
 #: count as on the axis: the two invariant subspaces are then not numerically separable.
@@ -109,11 +109,6 @@ def sandwich(L: np.ndarray, M: np.ndarray) -> np.ndarray:
     Z = np.swapaxes(Z, 1, 2).reshape(p * a, n) @ L.T
     return np.swapaxes(Z.reshape(p, a, a), 1, 2)
 
-
-def psd_sqrt(M: np.ndarray) -> np.ndarray:
-    """Symmetric square root of a positive semidefinite matrix (negative rounding clipped)."""
-    w, V = np.linalg.eigh(0.5 * (M + M.T))
-    return (V * np.sqrt(np.maximum(w, 0.0))) @ V.T
 
 
 class LyapunovSolver:

@@ -218,7 +218,7 @@ class ClosedLoopMap:
         ``W`` is symmetric. The returned ``dX`` is symmetric; ``dD`` and ``dG`` are full q x q
         matrices (the caller restricts them to the block structure, symmetric / skew parts).
         """
-        nx, q, nd, nz = self.nx, self.q, self.nd, self.nz
+        nx, q, nd = self.nx, self.q, self.nd
         n = nx + q + nd
         M = self.closed_loop_matrix(theta)
         Mv = M[nx:nx + q]
