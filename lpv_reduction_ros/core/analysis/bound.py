@@ -17,8 +17,12 @@ from .sdp import sdp_bound
 __all__ = ["certified_l2_bound", "BOUND_METHODS", "AUTO_SDP_VARIABLES", "choose_method"]
 
 #: ``method="auto"`` takes the SDP route while its number of scalar unknowns
-#: (``nx (nx + 1) / 2 + sum r_j^2``) is at most this, the Riccati route above (bench/bench_scale.py).
-AUTO_SDP_VARIABLES = 600
+#: (``nx (nx + 1) / 2 + sum r_j^2``) is at most this, the Riccati route above. The SDP is exact
+#: where it finishes, the Riccati route can end above the optimum on error systems of small gain
+#: (docs/analysis.md, "Limits"), so the SDP is kept while it is affordable: at 1900 unknowns (the
+#: benchmark with N = 25, 50 states) it took 27 s and 0.8 GB, at 7550 (N = 50) more than 300 s
+#: (bench/results/scale.md); error systems of the N = 10 reductions (up to 28 states) stay below.
+AUTO_SDP_VARIABLES = 1500
 
 
 def _sdp(msys: LFTSystem, opts: dict, t0: float) -> L2Bound:

@@ -53,7 +53,10 @@ class RiccatiOptimiser(Optimiser):
     """``method="riccati"`` (module docstring)."""
 
     name = "riccati"
-    final_analysis = False
+    # the final closed loop is analysed again (auto: the SDP where it is small): on error systems
+    # of small gain the Riccati route's own path can end well above the optimum (docs/analysis.md,
+    # "Limits"), and the lower of the two verified values is reported
+    final_analysis = True
 
     def run(self, engine, theta0, b0: L2Bound, *, options: EngineOptions, progress, t0) -> OptimiserOutcome:
         # many small factorisations: threads only add synchronisation (see analysis.riccati)
