@@ -205,3 +205,90 @@ def test_gramian_method_is_a_validated_setting():
     assert r.bound.gamma <= r.baseline_bound.gamma * (1 + 1e-9)
     assert r.bound.gamma >= r.frozen_error.max * (1 - 1e-6)
 
+
+
+# ------------------------------------------------------------------ user models: several parameters, MIMO, a document
+def random_mimo_lft(rng, nx: int, *, nu: int = 2, ny: int = 3, sizes=(2, 3, 2)) -> LFTSystem:
+    """A dense stable MIMO LFT model with three parameters (physical ranges), affine (Dvw = 0).
+
+    The parameter channels are scaled so that the model is quadratically stable with margin
+    (``||Cv (sI - A)^{-1} Bw||`` well below 1 by a Lyapunov argument).
+    """
+    params = (Parameter("a", -1.0, 1.0), Parameter("b", 0.0, 2.0), Parameter("c", 10.0, 30.0))
+    blocks = tuple(Block(p.name, r) for p, r in zip(params, sizes))
+    q = sum(sizes)
+    A = rng.standard_normal((nx, nx)) / np.sqrt(nx)
+    A -= (np.max(np.linalg.eigvals(A).real) + 1.0) * np.eye(nx)
+    Bw = rng.standard_normal((nx, q)) / np.sqrt(nx)
+    Cv = rng.standard_normal((q, nx)) / np.sqrt(nx)
+    hinf = control.linfnorm(control.ss(A, Bw, Cv, np.zeros((q, q))))[0]
+    Bw *= 0.5 / float(hinf)
+    return LFTSystem(A=A, Bw=Bw, Bu=rng.standard_normal((nx, nu)), Cv=Cv, Dvw=np.zeros((q, q)),
+                     Dvu=0.3 * rng.standard_normal((q, nu)), Cy=rng.standard_normal((ny, nx)) / np.sqrt(nx),
+                     Dyw=0.3 * rng.standard_normal((ny, q)), Dyu=0.1 * rng.standard_normal((ny, nu)),
+                     parameters=params, blocks=blocks)
+
+
+def test_a_mimo_model_with_three_parameters_agrees_with_the_sdp():
+    G = random_mimo_lft(np.random.default_rng(11), 16)
+    ric, sdp = _both(G)
+    assert ric.gamma == pytest.approx(sdp.gamma, rel=5e-3)
+    assert ric.gamma >= frozen_hinf_grid(G, points_per_parameter=5).max * (1 - 1e-7)
+    assert_verification_beats_rounding(G, ric)
+
+
+def mimo_chain(n_masses: int, n_rho: int, seed: int = 0) -> LFTSystem:
+    """The benchmark chain with a second input and two more outputs (random directions): MIMO, several parameters."""
+    G = mass_spring_damper(n_masses=n_masses, n_rho=n_rho).merged()
+    rng = np.random.default_rng(seed)
+    nx = G.nx
+    b2 = rng.standard_normal((nx, 1)) / np.sqrt(nx)
+    C2 = rng.standard_normal((2, nx)) / np.sqrt(nx)
+    return LFTSystem(A=G.A, Bw=G.Bw, Bu=np.hstack([G.Bu, b2]), Cv=G.Cv, Dvw=G.Dvw, Dvu=np.hstack([G.Dvu, np.zeros((G.nw, 1))]),
+                     Cy=np.vstack([G.Cy, C2]), Dyw=np.vstack([G.Dyw, np.zeros((2, G.nw))]),
+                     Dyu=np.block([[G.Dyu, np.zeros((1, 1))], [np.zeros((2, 2))]]), parameters=G.parameters, blocks=G.blocks)
+
+
+def test_lpv_analyse_takes_a_mimo_document_with_three_parameters_on_the_riccati_route(tmp_path):
+    """30 states, 3 parameters, 2 inputs, 3 outputs, through the document and the CLI; equal to the SDP."""
+    import json
+    import subprocess
+    import sys
+
+    from lpv_reduction_ros.core import save_system
+    G = mimo_chain(15, 3)
+    path = save_system(tmp_path / "model.json", G, name="mimo_chain")
+    out = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.analyse", "--model", str(path), "--json",
+                          "--method", "riccati", "--grid-points", "3"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads(out.stdout)
+    cb = report["certified_bound"]
+    assert cb["solver"]["solver"] == "riccati"
+    assert cb["gamma"] >= report["frozen_lower_bound"]["max"] * (1 - 1e-7)
+    assert cb["gamma"] == pytest.approx(certified_l2_bound(G, method="sdp").gamma, rel=5e-3)
+    bad = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.analyse", "--model", str(path), "--method", "newton"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--method" in bad.stderr
+
+
+def test_auto_falls_back_to_the_sdp_where_the_riccati_route_cannot_start(monkeypatch):
+    """A dense random 60-state model with 9 input channels: its controllability Gramian has a condition
+    number near 1e13, the anti-stabilising Riccati solution at D = I is unusable and the Riccati route
+    cannot start (docs/analysis.md, "Limits"): a typed error, never a number. Under "auto" such a
+    failure hands the system to the SDP (shown here on a small system with the route made to fail,
+    so that the SDP is quick), with a warning."""
+    from lpv_reduction_ros.core.analysis import RiccatiFallbackWarning, bound
+    with pytest.raises(InfeasibleError):
+        certified_l2_bound(random_mimo_lft(np.random.default_rng(5), 60), method="riccati")
+
+    def failing(msys, opts, t0):
+        raise InfeasibleError("certified bound (riccati): no starting point for phase one was found")
+
+    monkeypatch.setitem(bound.BOUND_METHODS, "riccati", failing)
+    monkeypatch.setattr(bound, "AUTO_SDP_VARIABLES", 10)   # auto takes the Riccati route first
+    G = random_mimo_lft(np.random.default_rng(5), 8)
+    with pytest.warns(RiccatiFallbackWarning, match="no starting point"):
+        b = certified_l2_bound(G)
+    assert b.solver.solver != "riccati" and b.max_eigenvalue < 0
+    with pytest.raises(InfeasibleError):
+        certified_l2_bound(G, method="riccati")   # asked for explicitly: no fallback

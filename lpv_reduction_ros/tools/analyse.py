@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import __version__
-from ..core.analysis import VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid, parameter_grid
+from ..core.analysis import AUTO_SDP_VARIABLES, BOUND_METHODS, VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid, parameter_grid
 from ..core.document import load_system
 from ..core.sources import model_source
 from ..core.errors import ConfigError
@@ -50,6 +50,9 @@ def build_parser() -> ArgumentParser:
                         help="model document (JSON, docs/document-format.md); excludes the benchmark options")
     add_benchmark_options(parser)
     a = parser.add_argument_group("analysis")
+    a.add_argument("--method", choices=("auto", *sorted(BOUND_METHODS)), default="auto",
+                   help="route of the certified bound: the SDP, or the Riccati route (X eliminated; for large models); "
+                        f"auto: the SDP up to {AUTO_SDP_VARIABLES} unknowns (default auto; docs/analysis.md)")
     a.add_argument("--solver", choices=("clarabel", "scs"), default="clarabel",
                    help="SDP solver tried first (the other one is the fallback; default clarabel)")
     a.add_argument("--margin", type=float, default=VERIFY_MARGIN,
@@ -98,7 +101,7 @@ def frozen_grid(system: LFTSystem, *, grid_points: int, max_grid_points: int) ->
     return np.vstack([diagonal, grid]), "diagonal, plus vertices if few enough and seeded random points"
 
 
-def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float = VERIFY_MARGIN,
+def analyse_system(system: LFTSystem, *, method: str = "auto", solver: str = "clarabel", margin: float = VERIFY_MARGIN,
                    grid_points: int = 21, max_grid_points: int = 500) -> dict:
     """Certified bound and frozen-grid lower bound of ``system`` as a JSON-ready dict.
 
@@ -116,7 +119,7 @@ def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float
     grid, grid_kind = frozen_grid(system, grid_points=grid_points, max_grid_points=max_grid_points)
     frozen = frozen_hinf_grid(system, grid)
     t_frozen = time.perf_counter() - t0
-    bound = certified_l2_bound(system, solver=solver, margin=margin)
+    bound = certified_l2_bound(system, method=method, solver=solver, margin=margin)
     k = int(frozen.values.argmax())
     return {
         "certified_bound": {**bound.to_dict(), **lmi_dimensions(system)},
@@ -190,7 +193,7 @@ def _main(argv: Sequence[str] | None) -> int:
                  "benchmark": spec.to_dict()}
     t_model = time.perf_counter() - t0
     with stdout_to_stderr() if args.json else contextlib.nullcontext():
-        result = analyse_system(system, solver=args.solver, margin=args.margin, grid_points=args.grid_points,
+        result = analyse_system(system, method=args.method, solver=args.solver, margin=args.margin, grid_points=args.grid_points,
                                 max_grid_points=args.max_grid_points)
     result["timings"] = {"build_model": t_model, **result["timings"], "total": time.perf_counter() - t0}
     report = {"tool": PROG, "version": __version__, "model": {**model, **_describe_model(system)}, **result}

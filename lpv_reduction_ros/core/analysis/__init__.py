@@ -23,7 +23,7 @@ Modules: :mod:`.certificate` (certificates, the LMI, verification), :mod:`.sdp`,
 :mod:`.bound` (the entry point), :mod:`.frozen` (grids, frozen H-infinity norms, responses).
 """
 
-from .bound import AUTO_SDP_VARIABLES, BOUND_METHODS, certified_l2_bound, choose_method
+from .bound import AUTO_SDP_FALLBACK_VARIABLES, AUTO_SDP_VARIABLES, BOUND_METHODS, RiccatiFallbackWarning, certified_l2_bound, choose_method
 from .certificate import (VERIFY_MARGIN, BoundCertificate, L2Bound, SolverStats, bound_from_certificate, bound_lmi,
                           certificate_arrays, certificate_from_arrays, verify_certificate)
 from .frozen import (FrozenNorms, frozen_hinf_grid, frozen_sigma, frozen_stability, frozen_step,
@@ -39,6 +39,8 @@ __all__ = [
     "VERIFY_MARGIN",
     "BOUND_METHODS",
     "AUTO_SDP_VARIABLES",
+    "AUTO_SDP_FALLBACK_VARIABLES",
+    "RiccatiFallbackWarning",
     "choose_method",
     "bound_lmi",
     "verify_certificate",

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
 
-from ..errors import ModelValidationError, UnstableSystemError
+from ..errors import InfeasibleError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem
 from .certificate import VERIFY_MARGIN, L2Bound
 from .frozen import frozen_stability, parameter_grid
 from .riccati import RiccatiSettings, riccati_bound
 from .sdp import sdp_bound
 
-__all__ = ["certified_l2_bound", "BOUND_METHODS", "AUTO_SDP_VARIABLES", "choose_method"]
+__all__ = ["certified_l2_bound", "BOUND_METHODS", "AUTO_SDP_VARIABLES", "AUTO_SDP_FALLBACK_VARIABLES", "choose_method",
+           "RiccatiFallbackWarning"]
 
 #: ``method="auto"`` takes the SDP route while its number of scalar unknowns
 #: (``nx (nx + 1) / 2 + sum r_j^2``) is at most this, the Riccati route above. The SDP is exact
@@ -38,10 +40,22 @@ def _riccati(msys: LFTSystem, opts: dict, t0: float) -> L2Bound:
 BOUND_METHODS: dict[str, Callable[[LFTSystem, dict, float], L2Bound]] = {"sdp": _sdp, "riccati": _riccati}
 
 
+#: Under ``"auto"``, a failed Riccati route falls back to the SDP up to this many unknowns
+#: (about 85 states; beyond, the SDP takes longer than the user would wait, bench/results/scale.md).
+AUTO_SDP_FALLBACK_VARIABLES = 4000
+
+
+class RiccatiFallbackWarning(UserWarning):
+    """``method="auto"``: the Riccati route failed and the SDP route computed the bound."""
+
+
+def _sdp_unknowns(msys: LFTSystem) -> int:
+    return msys.nx * (msys.nx + 1) // 2 + sum(b.size ** 2 for b in msys.blocks)
+
+
 def choose_method(msys: LFTSystem) -> str:
     """The route ``method="auto"`` takes for a merged system."""
-    n_sdp = msys.nx * (msys.nx + 1) // 2 + sum(b.size ** 2 for b in msys.blocks)
-    return "sdp" if n_sdp <= AUTO_SDP_VARIABLES else "riccati"
+    return "sdp" if _sdp_unknowns(msys) <= AUTO_SDP_VARIABLES else "riccati"
 
 
 def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "clarabel", eps: float = 1e-9,
@@ -108,4 +122,13 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
     opts = {"solver": solver, "eps": eps, "margin": margin, "max_passes": max_passes, "fallback": fallback,
             "solver_options": solver_options, "riccati": riccati if riccati is not None else RiccatiSettings(),
             "progress": progress}
-    return BOUND_METHODS[route](msys, opts, t0)
+    try:
+        return BOUND_METHODS[route](msys, opts, t0)
+    except (InfeasibleError, VerificationError) as exc:
+        # The Riccati route's failure to start or to verify is not a proof that no certificate
+        # exists (its start D = I can be numerically unusable where the anti-stabilising Riccati
+        # solution is ill-conditioned, docs/analysis.md "Limits"); the SDP decides while affordable.
+        if method != "auto" or route != "riccati" or _sdp_unknowns(msys) > AUTO_SDP_FALLBACK_VARIABLES:
+            raise
+        warnings.warn(f"certified bound: the Riccati route failed ({exc}); solving the SDP", RiccatiFallbackWarning, stacklevel=2)
+        return BOUND_METHODS["sdp"](msys, opts, t0)

@@ -176,8 +176,9 @@ def _phase_one(msys: LFTSystem, settings: RiccatiSettings) -> tuple[np.ndarray, 
     path = settings.path_settings(fam.p, _barrier_parameter(fam), stop_below=-1e-3 * max(s, 1.0), gap0=1.0)
     res = follow_path(barrier, y, settings=path, convex=True)
     if res.y[fam.i_slack] >= 0.0:
-        raise InfeasibleError("certified bound (riccati): no D/G multipliers with a constant Lyapunov matrix exist "
-                              f"(phase one ended with slack {res.y[fam.i_slack]:.3e} > 0)")
+        # not a proof: the path can stall on ill-conditioned problems (docs/analysis.md, "Limits")
+        raise InfeasibleError("certified bound (riccati): phase one found no D/G multipliers with a constant Lyapunov "
+                              f"matrix (it ended with slack {res.y[fam.i_slack]:.3e} > 0; the SDP route decides)")
     return res.y[:fam.i_slack], res.newton_iterations
 
 
