@@ -72,6 +72,7 @@ setup(
             'scheduling_node = lpv_reduction_ros.nodes.scheduling_node:main',
             'controller_node = lpv_reduction_ros.nodes.controller_node:main',
             'recorder_node = lpv_reduction_ros.nodes.recorder_node:main',
+            'loop_node = lpv_reduction_ros.nodes.loop_node:main',
         ],
     },
 )

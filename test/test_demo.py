@@ -141,8 +141,9 @@ def test_quick_demo_ros_loops_match_offline(quick_report):
         assert off["max_y"] <= 1e-9 * off["max_abs_y_offline"], off
         assert off["max_u"] <= 1e-9 * off["max_abs_u_offline"], off
         assert off["max_abs_y_offline"] > 0.5  # the reference step moved the plant
-        assert ros["loops"][name]["exit_codes"] == {m: 0 for m in ros["loops"][name]["exit_codes"]}
-        assert len(ros["loops"][name]["exit_codes"]) == 5
+        # the default: the five nodes composed in one loop_node process (ros_loops.composed)
+        assert ros["loops"][name]["composed"] is True
+        assert ros["loops"][name]["exit_codes"] == {"loop_node": 0}
         # the reduction node ran on the design's parameter file (config/quick/*.yaml) through the same workflow:
         # a cache hit, and the controller in the bag is the demo's, matrix for matrix
         assert ros["loops"][name]["reduction_node_cache_hit"] is True

@@ -15,7 +15,7 @@ import pytest
 
 from lpv_reduction_ros import ros_processes as rosproc
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
-from nodes_helpers import (CONFIG, Probe, assert_matches, controller_text, loop_reference, node_module,
+from nodes_helpers import (CONFIG, Probe, controller_text, loop_reference, node_module,
                            node_parameters, test_controllers)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
@@ -63,8 +63,9 @@ def test_lockstep_loop_matches_offline_simulation(design_model, plant, controlle
         for proc in (controller, scheduling, reduction):
             assert proc.stop() == 0, proc.output()
     sim = loop_reference(plant, K, N_STEPS)
-    assert_matches(y, sim.y[:, 0], what=f"y ({design_model})")
-    assert_matches(u, sim.u[:, 0], what=f"u ({design_model})")
+    # Exactly: the nodes run the simulator's steppers, and DDS carries float64 bit for bit.
+    assert float(np.max(np.abs(y - sim.y[:, 0]))) == 0.0, f"y ({design_model})"
+    assert float(np.max(np.abs(u - sim.u[:, 0]))) == 0.0, f"u ({design_model})"
     assert np.max(np.abs(sim.y)) > 0.1  # the reference step moved the plant: a non-trivial comparison
     assert "summary: mode=lockstep" in plant_proc.output()
     assert "samples=200" in plant_proc.output()

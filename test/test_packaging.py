@@ -32,6 +32,7 @@ EXPECTED_CONSOLE_SCRIPTS = {
     "scheduling_node": "lpv_reduction_ros.nodes.scheduling_node:main",
     "controller_node": "lpv_reduction_ros.nodes.controller_node:main",
     "recorder_node": "lpv_reduction_ros.nodes.recorder_node:main",
+    "loop_node": "lpv_reduction_ros.nodes.loop_node:main",
 }
 REQUIRED_DEPENDS = {"rclpy", "std_msgs", "sensor_msgs", "rosgraph_msgs", "builtin_interfaces",
                     "python3-numpy", "python3-scipy", "python3-yaml", "python3-matplotlib"}

@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Sequence
 
@@ -34,7 +35,9 @@ __all__ = [
     "TOPIC_MEASUREMENT", "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_CLOCK",
     "LATCHED_QOS", "LOOP_QOS", "CLOCK_QOS", "MODES",
     "stamp_from_ns", "ns_from_stamp", "joint_state", "float_array",
-    "read_joint_field", "read_loop_sample", "JointStateWriter", "declare", "declare_float_array", "warn_unknown_parameters", "run_node",
+    "read_joint_field", "read_loop_sample", "JointStateWriter", "declare", "declare_float_array",
+    "declare_string_array", "warn_unknown_parameters", "run_node",
+    "run_nodes",
     "NodeConfigError", "declare_plant_source", "load_plant", "LockstepBuffer", "LOCKSTEP_BUFFER",
 ]
 
@@ -236,6 +239,15 @@ def declare_float_array(node: Node, name: str, description: str, *, default: Seq
     return tuple(float(v) for v in value)
 
 
+def declare_string_array(node: Node, name: str, description: str) -> tuple[str, ...]:
+    """Declare a STRING_ARRAY parameter (by type); a tuple of its strings, empty when unset."""
+    from rclpy.parameter import Parameter
+
+    desc = ParameterDescriptor(description=description, read_only=True)
+    value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY, desc).value
+    return tuple(str(v) for v in value) if value else ()
+
+
 def warn_unknown_parameters(node: Node) -> None:
     """Log a warning for every override in the parameter files that this node did not declare.
 
@@ -280,6 +292,8 @@ class _StopFlag:
 
 
 TEARDOWN_TIMEOUT_S = 8.0
+#: Composed processes: poll the executor at least this often while in-process deliveries run.
+BUS_POLL_PERIOD_S = 0.005
 
 
 @contextlib.contextmanager
@@ -303,11 +317,31 @@ def teardown_watchdog(node_name: str, code: int, timeout: float):
 def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
     """Create the node with ``factory(context=...)``, spin it, and return the exit code.
 
+    The one node of a process; :func:`run_nodes` (used by ``loop_node``) does the same for several
+    nodes on one executor.
+    """
+    return run_nodes(node_name, lambda context, nodes: nodes.append(factory(context=context)), args)
+
+
+def run_nodes(process_name: str, build: Callable[..., None], args: Sequence[str] | None = None, *, bus=None) -> int:
+    """Create the nodes with ``build(context, nodes)``, spin them on ONE executor, return the exit code.
+
+    ``build`` appends each node to the list ``nodes`` as soon as it exists, so that the nodes made
+    before one that fails to start still get their exit work and teardown (a recorder closes its bag).
+    ``bus`` (a :class:`.local_bus.LocalBus`, composed processes): its in-process deliveries are run
+    by this thread between executor events; while deliveries are pending the executor is polled
+    (``spin_once(0)``) every :data:`BUS_POLL_PERIOD_S`, so timers and DDS messages are served
+    within that time while the loop runs. Not after every batch: measured here, a poll costs
+    70 us on an idle core and about 1.7 ms under load (the thread gives up the CPU).
+
     - Configuration errors at start (wrong-typed or out-of-range parameters, invalid files or
       profiles) print one clear line ``<node>: configuration error: ...`` to stderr and return 2.
-    - SIGINT and SIGTERM return 0 after the node's ``on_exit`` (summary) and destruction.
+    - SIGINT and SIGTERM return 0 after the nodes' ``on_exit`` (summary) and destruction.
     - A node that finishes on its own (e.g. the plant after ``n_steps``) completes its ``done``
-      future (attribute, :class:`rclpy.task.Future`) and the function returns ``node.exit_code``.
+      future (attribute, :class:`rclpy.task.Future`); the process then ends with the first
+      non-zero ``node.exit_code`` (else 0). The executor first keeps spinning for the largest
+      ``linger_after_done`` (seconds) of the nodes, so that an in-process recorder takes the
+      last messages from DDS.
     - ``node.on_exit()`` (optional) runs after the executor stopped, unguarded (the recorder closes
       its bag there); a non-zero int it returns becomes the exit code. Every node, the recorder
       included, runs through this one function.
@@ -338,48 +372,67 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
             rclpy.init(args=list(sys.argv if args is None else args), context=context,
                        signal_handler_options=SignalHandlerOptions.NO)
         except Exception as exc:  # bad --ros-args, missing params file
-            print(f"{node_name}: cannot start ROS: {exc}", file=sys.stderr)
+            print(f"{process_name}: cannot start ROS: {exc}", file=sys.stderr)
             return 1
-        node = None
+        nodes: list[Node] = []
         executor = None
         code = 1  # an exception out of the loop
         try:
             try:
                 executor = _make_executor(context)
-                node = factory(context=context)
+                build(context, nodes)
+                # again: a library loaded while the nodes were made (scipy's own OpenBLAS) ignores the first limit
+                threadpool_limits(limits=1, user_api="blas")
             except Exception as exc:
                 if _is_parameter_error(exc):
-                    print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
+                    print(f"{process_name}: configuration error: {exc}", file=sys.stderr)
                     code = 2
                     return code
-                print(f"{node_name}: failed to start: {exc}", file=sys.stderr)
+                print(f"{process_name}: failed to start: {exc}", file=sys.stderr)
                 traceback.print_exc()
                 return code
-            executor.add_node(node)
-            done = getattr(node, "done", None)
+            for node in nodes:
+                executor.add_node(node)
+            dones = [d for d in (getattr(node, "done", None) for node in nodes) if d is not None]
             try:
-                while stop.signal is None and context.ok() and not (done is not None and done.done()):
-                    executor.spin_once(timeout_sec=0.1)
+                polled = time.monotonic()
+                while stop.signal is None and context.ok() and not any(d.done() for d in dones):
+                    if bus is not None and bus.queue:
+                        bus.drain()
+                        now = time.monotonic()
+                        if now - polled < BUS_POLL_PERIOD_S:
+                            continue
+                        executor.spin_once(timeout_sec=0.0)
+                        polled = now
+                    else:
+                        executor.spin_once(timeout_sec=0.1)
+                        polled = time.monotonic()
+                linger = max([float(getattr(node, "linger_after_done", 0.0)) for node in nodes] + [0.0])
+                end = time.monotonic() + linger
+                while linger > 0 and stop.signal is None and context.ok() and time.monotonic() < end:
+                    if bus is not None:
+                        bus.drain()
+                    executor.spin_once(timeout_sec=0.02)
             except ExternalShutdownException:
                 pass
-            code = int(getattr(node, "exit_code", 0))
+            code = next((c for c in (int(getattr(node, "exit_code", 0)) for node in nodes) if c), 0)
         finally:
-            # The node's own exit work (summary, files) runs unguarded; the ROS/DDS teardown around
+            # The nodes' own exit work (summary, files) runs unguarded; the ROS/DDS teardown around
             # it is guarded: a teardown that hangs (seen about once in ten demo runs: a node
             # needed SIGKILL 15 s after SIGINT; DDS teardown hangs are a known class of bug) must
             # not turn a finished node into a killed one.
             if executor is not None:
-                with teardown_watchdog(node_name, code, TEARDOWN_TIMEOUT_S):
+                with teardown_watchdog(process_name, code, TEARDOWN_TIMEOUT_S):
                     executor.shutdown()
-            if node is not None:
+            for node in nodes:
                 on_exit = getattr(node, "on_exit", None)
                 if on_exit is not None:
                     # an exit code from the exit work (the recorder's bag could not be closed) wins over 0
                     exit_work = on_exit()
                     if isinstance(exit_work, int) and exit_work and code == 0:
                         code = exit_work
-            with teardown_watchdog(node_name, code, TEARDOWN_TIMEOUT_S):
-                if node is not None:
+            with teardown_watchdog(process_name, code, TEARDOWN_TIMEOUT_S):
+                for node in reversed(nodes):
                     node.destroy_node()
                 rclpy.try_shutdown(context=context)
         return code

@@ -49,10 +49,11 @@ from ..core.integrity import read_key_file
 from ..core.scheduling import sample_time_ns
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
                      TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError,
-                     declare, declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+                     declare, declare_plant_source, declare_string_array, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
                                restore_document, validate_controller_text)
 from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
+from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "controller_node"
 
@@ -72,12 +73,13 @@ class ControllerConfig:
     safe_output: float
     persist_file: str
     contract: ControllerContract
+    controller_files: tuple[str, ...] = ()
 
 
 class ControllerNode(Node):
     """The controller node (module docstring)."""
 
-    def __init__(self, *, context=None) -> None:
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
         from rcl_interfaces.msg import ParameterDescriptor
 
@@ -104,7 +106,11 @@ class ControllerNode(Node):
         key_file = declare(self, "key_file", "", "HMAC key file; set: documents must be signed with this key")
         max_states = declare(self, "max_controller_states", 200, "largest controller order accepted", min_value=0,
                              max_value=1000)
-        warn_unknown_parameters(self)
+        controller_files = declare_string_array(
+            self, "controller_files", "controller documents loaded at start and checked as those of the topic (the "
+            "last one controls); unset: wait for the topic")
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         if mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {mode!r}")
         if not names or len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
@@ -130,7 +136,7 @@ class ControllerNode(Node):
             raise NodeConfigError(f"parameter {exc}") from None
         cfg = ControllerConfig(sample_time=sample_time, mode=mode, parameter_names=tuple(names), u_limits=u_limits,
                                output_limit=output_limit, state_limit=state_limit, safe_output=safe_output,
-                               persist_file=persist_file, contract=contract)
+                               persist_file=persist_file, contract=contract, controller_files=controller_files)
         self.ts_ns = sample_time_ns(cfg.sample_time)
         self.cfg = cfg
         self.names = cfg.parameter_names
@@ -154,13 +160,15 @@ class ControllerNode(Node):
         self.counts = {"samples": 0, "saturated": 0, "malformed": 0, "stale": 0, "rejected_documents": 0,
                        "accepted_documents": 0, "repeats": 0, "safe_outputs": 0, "new_runs": 0}
         self.write_u = JointStateWriter(["F_u"])
-        self.pub_u = self.create_publisher(JointState, TOPIC_CONTROL, LOOP_QOS)
+        self.pub_u = loop_publisher(self, JointState, TOPIC_CONTROL, LOOP_QOS, bus)
         if cfg.persist_file:
             self._restore()
+        for path in cfg.controller_files:
+            self._load_file(path)
         self.create_subscription(String, TOPIC_CONTROLLER, self._on_document, LATCHED_QOS)
-        self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
-        self.create_subscription(JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS)
-        self.create_subscription(JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS)
+        loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
+        loop_subscription(self, JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS, bus)
+        loop_subscription(self, JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS, bus)
         self.doc_watch = PublisherWatch(self, TOPIC_CONTROLLER, what="the last document to arrive replaces the "
                                         "controller; run one producer")
         limits = "none" if cfg.u_limits is None else f"[{cfg.u_limits[0]}, {cfg.u_limits[1]}]"
@@ -181,6 +189,17 @@ class ControllerNode(Node):
             self.get_logger().error(f"persist_file {self.cfg.persist_file}: not restored ({printable(str(exc), 300)})")
             return
         self._activate(accepted, text, how="restored from persist_file")
+
+    def _load_file(self, path: str) -> None:
+        """A document of ``controller_files``: one the node would not accept is a configuration error."""
+        try:
+            text = restore_document(path)
+            if text is None:
+                raise NodeConfigError(f"parameter controller_files: {path} does not exist")
+            accepted = validate_controller_text(text, self.cfg.contract, u_limits=self.cfg.u_limits)
+        except (DocumentError, OSError, UnicodeDecodeError) as exc:
+            raise NodeConfigError(f"parameter controller_files: {path}: {printable(str(exc), 300)}") from None
+        self._activate(accepted, text, how=f"loaded from {path}")
 
     def _on_document(self, msg: String) -> None:
         # The last line of defence: nothing a document contains may stop the node (issue 13).

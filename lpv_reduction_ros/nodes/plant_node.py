@@ -47,6 +47,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOP
                      TOPIC_STATE, JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array,
                      declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
+from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "plant_node"
 
@@ -69,7 +70,7 @@ class PlantConfig:
 class PlantNode(Node):
     """The plant node (module docstring)."""
 
-    def __init__(self, *, context=None) -> None:
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
         source = declare_plant_source(self)
         cfg = PlantConfig(
@@ -90,7 +91,8 @@ class PlantNode(Node):
                 f"start sample 0 only when {TOPIC_MEASUREMENT} has this many subscribers (e.g. controller + "
                 "recorder, so a recorder misses nothing); 0: start at once", min_value=0, max_value=1000),
         )
-        warn_unknown_parameters(self)
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         if cfg.mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
         if cfg.mode == "lockstep" and not cfg.publish_clock:
@@ -133,12 +135,12 @@ class PlantNode(Node):
 
         self.write_y = JointStateWriter(["y"], frame_id=self.run)
         self.write_x = JointStateWriter(self.state_names, frame_id=self.run)
-        self.pub_y = self.create_publisher(JointState, TOPIC_MEASUREMENT, LOOP_QOS)
-        self.pub_x = self.create_publisher(JointState, TOPIC_STATE, LOOP_QOS)
-        self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS) if cfg.publish_clock else None
+        self.pub_y = loop_publisher(self, JointState, TOPIC_MEASUREMENT, LOOP_QOS, bus)
+        self.pub_x = loop_publisher(self, JointState, TOPIC_STATE, LOOP_QOS, bus)
+        self.pub_clock = loop_publisher(self, Clock, TOPIC_CLOCK, CLOCK_QOS, bus) if cfg.publish_clock else None
         self.clock_msg = Clock()  # reused: only the stamp changes (publish serialises before returning)
-        self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
-        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS)
+        loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
+        loop_subscription(self, JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS, bus)
         self.t_start = time.monotonic()
         self.last_progress = time.monotonic()
         self.started = False
@@ -202,6 +204,8 @@ class PlantNode(Node):
             self.pub_x.publish(self.write_x(t_ns, position=self.x))
 
     def _on_scheduling(self, msg: JointState) -> None:
+        if self.done.done():
+            return  # finished: in a composed loop the executor may still spin (a recorder drains)
         got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)
         if got is None:
             return
@@ -252,6 +256,8 @@ class PlantNode(Node):
         self._publish_measurement(then_clock=then_clock)
 
     def _on_control(self, msg: JointState) -> None:
+        if self.done.done():
+            return
         got = read_loop_sample(self, msg, "effort", ["F_u"], "control", self.ts_ns)
         if got is None:
             return
@@ -331,7 +337,7 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ free running
     def _tick(self) -> None:
         now = time.monotonic()
-        if self.rho is None or not self.started:
+        if self.rho is None or not self.started or self.done.done():
             return  # no scheduling value (or not all subscribers) yet: the loop has not started
         if self.next_deadline is None:
             self.next_deadline = now

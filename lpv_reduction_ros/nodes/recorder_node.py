@@ -47,7 +47,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..core.bags import DOCUMENT_TOPICS, JOINT_STATE, LOOP_TOPICS, STRING
 from ..core.errors import ConfigError
-from .common import declare, run_node
+from .common import declare, run_node, warn_unknown_parameters
+from .local_bus import LocalBus, loop_subscription
 
 NODE_NAME = "recorder_node"
 
@@ -66,6 +67,9 @@ _TYPE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*")
 
 # rosbag2's spelling of an infinite duration in offered_qos_profiles.
 _INFINITE = (9223372036, 854775807)
+#: While messages arrive, the writer thread takes them in batches this often [s].
+BATCH_WAIT_S = 0.02
+BATCH_MAX = 2000
 
 
 @dataclass(frozen=True)
@@ -255,20 +259,43 @@ class BagWriterThread:
         next_flush = time.monotonic() + period
         closed = False
         try:
+            busy = False
             while True:
+                if busy:
+                    # Messages are arriving: take them in batches, one wake-up per batch. Woken per
+                    # message, this thread and a loop in the same process (loop_node) handed the GIL
+                    # back and forth for every message: 60 instead of thousands of steps/s.
+                    time.sleep(BATCH_WAIT_S)
                 try:
                     item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+                    busy = True
                 except queue.Empty:
                     item = None
+                    busy = False
                 if item is self._STOP:
                     break
-                if item is not None and not self.error:
-                    topic, stamp, data = item
+                stop = False
+                taken = 0
+                while item is not None:
+                    taken += 1
+                    if not self.error:
+                        topic, stamp, data = item
+                        try:
+                            writer.write(connections[topic], stamp, data)
+                            self.written[topic] += 1
+                        except Exception as err:  # disk full, I/O error: stop writing, report at close
+                            self._fail(f"writing {topic} failed: {err}")
+                    if taken >= BATCH_MAX:
+                        break  # the flush below stays on time under a backlog
                     try:
-                        writer.write(connections[topic], stamp, data)
-                        self.written[topic] += 1
-                    except Exception as err:  # disk full, I/O error: stop writing, report at close
-                        self._fail(f"writing {topic} failed: {err}")
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        item = None
+                    if item is self._STOP:
+                        stop = True
+                        break
+                if stop:
+                    break
                 if time.monotonic() >= next_flush:
                     next_flush = time.monotonic() + period
                     if not self.error and self.written != self.durable:
@@ -320,7 +347,11 @@ class BagWriterThread:
 class RecorderNode(Node):
     """rclpy node: raw deep-queue subscriptions feeding a :class:`BagWriterThread`."""
 
-    def __init__(self, *, context=None) -> None:
+    #: In a composed loop (loop_node) the process keeps spinning this long after the plant has
+    #: finished, so that the last messages reach the bag (:func:`.common.run_nodes`).
+    linger_after_done = 0.5
+
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         # No /rosout: the final counts are logged after the context is shut down, when a rosout
         # publisher could only fail; the console log is the recorder's report.
         super().__init__(NODE_NAME, context=context, enable_rosout=False)
@@ -339,13 +370,15 @@ class RecorderNode(Node):
             status_period=declare(self, "status_period", 5.0, "seconds between progress logs (0: none)",
                                   min_value=0.0),
         )
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         classes = {spec.name: message_class(spec.msgtype) for spec in self.config.topics}
         self.writer = BagWriterThread(self.config, self.get_logger())
         self._closed = False
         try:
             for spec in self.config.topics:
-                self.create_subscription(classes[spec.name], spec.name, self._callback(spec.name),
-                                         subscription_qos(spec, self.config.queue_depth), raw=True)
+                loop_subscription(self, classes[spec.name], spec.name, self._callback(spec.name),
+                                  subscription_qos(spec, self.config.queue_depth), bus, raw=True)
         except BaseException:
             self.finish()  # leave a closed (empty) bag rather than one without metadata
             raise

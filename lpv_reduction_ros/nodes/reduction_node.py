@@ -47,6 +47,7 @@ from ..core.workflow import DESIGN_MODELS, DesignProcess
 from ..resources import find_config
 from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare,
                      declare_plant_source, run_node, warn_unknown_parameters)
+from .local_bus import LocalBus
 
 NODE_NAME = "reduction_node"
 
@@ -109,7 +110,7 @@ def load_precomputed(cfg: ReductionNodeConfig) -> Publication:
 class ReductionNode(Node):
     """The reduction/synthesis node (module docstring)."""
 
-    def __init__(self, *, context=None) -> None:
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
         cfg = ReductionNodeConfig(
             plant=declare_plant_source(self),
@@ -124,7 +125,8 @@ class ReductionNode(Node):
             design_model_file=declare(self, "design_model_file", "", "with controller_file: its design model document"),
             bounds_file=declare(self, "bounds_file", "", "with controller_file: bounds JSON to publish"),
         )
-        warn_unknown_parameters(self)
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         if cfg.design_model not in DESIGN_MODELS:
             raise NodeConfigError(f"parameter design_model: must be one of {list(DESIGN_MODELS)}, got {cfg.design_model!r}")
         if (cfg.design_model_file or cfg.bounds_file) and not cfg.controller_file:

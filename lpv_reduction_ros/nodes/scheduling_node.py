@@ -31,6 +31,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, T
                      NodeConfigError, declare, declare_float_array, declare_plant_source, load_plant, ns_from_stamp,
                      run_node, warn_unknown_parameters)
 from .loop_identity import new_instance_id
+from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "scheduling_node"
 
@@ -82,7 +83,7 @@ class SchedulingConfig:
 class SchedulingNode(Node):
     """The scheduling source (module docstring)."""
 
-    def __init__(self, *, context=None) -> None:
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
         source = declare_plant_source(self)
         cfg = SchedulingConfig(
@@ -96,7 +97,8 @@ class SchedulingNode(Node):
             rho=declare_profile(self, "rho", DEFAULT_RHO, "scheduling profile"),
             reference=declare_profile(self, "reference", DEFAULT_REFERENCE, "reference profile"),
         )
-        warn_unknown_parameters(self)
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         if cfg.mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
         self.ts_ns = sample_time_ns(cfg.sample_time)
@@ -109,13 +111,13 @@ class SchedulingNode(Node):
         self.instance = new_instance_id()
         self.write_rho = JointStateWriter(self.names, frame_id=f"scheduling/{self.instance}")
         self.write_r = JointStateWriter(["r"], frame_id=f"scheduling/{self.instance}")
-        self.pub_rho = self.create_publisher(JointState, TOPIC_SCHEDULING, LOOP_QOS)
-        self.pub_r = self.create_publisher(JointState, TOPIC_REFERENCE, LOOP_QOS)
+        self.pub_rho = loop_publisher(self, JointState, TOPIC_SCHEDULING, LOOP_QOS, bus)
+        self.pub_r = loop_publisher(self, JointState, TOPIC_REFERENCE, LOOP_QOS, bus)
         self.sent_up_to = -1
         self.last_tick = -1
         self.n_published = 0
         if cfg.mode == "lockstep":
-            self.create_subscription(Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS)
+            loop_subscription(self, Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS, bus)
         else:
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
             self.t0 = time.monotonic()

@@ -1,8 +1,9 @@
 """The demo's ROS stage: one lockstep closed loop over DDS per controller, recorded to a bag.
 
-For each controller: recorder, reduction node, scheduling, controller and full plant node as real
-processes (:mod:`lpv_reduction_ros.ros_processes`, the runner the tests use) on a private
-ROS_DOMAIN_ID. The reduction node gets the design's own parameter file: with the cache it designs
+For each controller: recorder, reduction node, scheduling, controller and full plant node in one
+``loop_node`` process on one executor (the composed loop; ``ros_loops.composed: false`` runs them
+as five processes), started with :mod:`lpv_reduction_ros.ros_processes` (the runner the tests use)
+on a private ROS_DOMAIN_ID. The reduction node gets the design's own parameter file: with the cache it designs
 through the workflow from the same settings as the demo (a cache hit) and the published controller
 is checked to equal the demo's matrix for matrix; with ``--no-cache`` it publishes the demo's
 controller document (``controller_file``). The bags are compared with each other
@@ -50,10 +51,49 @@ def _start(nodes: NodeGroup, module: str, args: list[str], env: dict, log_dir: P
                        log_path=log_dir / f"{module}.log")
 
 
+def _run_composed_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduction_args: list[str], model_file: Path,
+                       bag: Path, env: dict, log_dir: Path) -> dict:
+    """One lockstep loop in ONE process (loop_node: the five nodes on one executor, same files); one bag."""
+    s = cfg.ros_loops
+    log_dir.mkdir(parents=True)
+    # Node-specific overrides (``-p <node>:<name>:=value``): one process reads every node's section.
+    own = [a if a == "-p" else f"reduction_node:{a}" for a in reduction_args]
+    args = ["--params-file", str(s.plant_file), "--params-file", str(s.scheduling_file), "--params-file", str(param_file),
+            "-p", "loop_node:nodes:=[recorder_node, reduction_node, scheduling_node, controller_node, plant_node]",
+            "-p", f"model_file:={model_file}", *own, "-p", f"recorder_node:output:={bag}", "-p", "recorder_node:status_period:=0.0",
+            "-p", f"plant_node:n_steps:={s.n_steps}", "-p", "plant_node:wait_for_subscribers:=2"]
+    nodes = NodeGroup(stop_timeout=15.0)
+    t0 = time.perf_counter()
+    try:
+        proc = _start(nodes, "loop_node", args, env, log_dir)
+        try:
+            code = proc.wait(timeout=s.timeout)
+        except Exception:
+            raise RosLoopError(f"loop_node did not finish within {s.timeout:g} s: {proc.tail()}") from None
+    finally:
+        nodes.stop_all()
+    out = proc.output()
+    if code != 0:
+        raise RosLoopError(f"{cname}: loop_node exited with {code}; logs in {log_dir}: {proc.tail()}")
+    summary = [ln.split("summary:", 1)[1].strip() for ln in out.splitlines() if "[plant_node]: summary:" in ln]
+    stats = dict(item.split("=", 1) for item in summary[-1].split(", ") if "=" in item) if summary else {}
+    if "steps_per_second" not in stats:
+        raise RosLoopError(f"{cname}: loop_node printed no plant summary; logs in {log_dir}: {proc.tail()}")
+    return {"wall_time": time.perf_counter() - t0, "loop_wall_time": float(stats["loop_seconds"]),
+            "steps_per_second": float(stats["steps_per_second"]), "plant_summary": summary[-1],
+            "exit_codes": {"loop_node": code}, "reduction_node_cache_hit": "cache hit" in out, "composed": True}
+
+
 def _run_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduction_args: list[str], model_file: Path, bag: Path,
               env: dict, log_dir: Path) -> dict:
-    """One lockstep loop: the reduction node publishes the controller, the full plant runs n_steps; one bag."""
+    """One lockstep loop: the reduction node publishes the controller, the full plant runs n_steps; one bag.
+
+    Composed (one loop_node process) unless the settings say ``composed: false`` (five processes).
+    """
     s = cfg.ros_loops
+    if s.composed:
+        return _run_composed_loop(cname, cfg=cfg, param_file=param_file, reduction_args=reduction_args,
+                                  model_file=model_file, bag=bag, env=env, log_dir=log_dir)
     log_dir.mkdir(parents=True)
     model = ["-p", f"model_file:={model_file}"]
     nodes = NodeGroup(stop_timeout=15.0)
@@ -96,7 +136,7 @@ def _run_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduction_args
                            f"it; SIGTERM, then SIGKILL, follow 15 s after an unanswered SIGINT); logs in {log_dir}: {tails}")
     return {"wall_time": time.perf_counter() - t0, "loop_wall_time": loop_time, "steps_per_second": s.n_steps / loop_time,
             "plant_summary": summary[-1].split("summary:", 1)[1].strip() if summary else "", "exit_codes": codes,
-            "reduction_node_cache_hit": "cache hit" in reduction_log}
+            "reduction_node_cache_hit": "cache hit" in reduction_log, "composed": False}
 
 
 def _offline_loop(G, K, cfg: DemoSettings, param_file: Path):

@@ -83,16 +83,21 @@ class FigureSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class RosLoopSettings:
-    """The ROS closed-loop stage: plant and scheduling parameter files, run length, timeout."""
+    """The ROS closed-loop stage: plant and scheduling parameter files, run length, timeout.
+
+    ``composed`` (default true): the five nodes of a loop run in one ``loop_node`` process on one
+    executor; false: each node is a process of its own.
+    """
 
     n_steps: int
     plant_file: Path
     scheduling_file: Path
     timeout: float
+    composed: bool = True
 
     def to_dict(self) -> dict:
         return {"n_steps": self.n_steps, "plant_file": str(self.plant_file), "scheduling_file": str(self.scheduling_file),
-                "timeout": self.timeout}
+                "timeout": self.timeout, "composed": self.composed}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -172,11 +177,14 @@ def load_demo_settings(path: str | os.PathLike, *, variant: str) -> DemoSettings
         raise ConfigError(f"{variant}.figures: need 0 < omega lo < hi, n >= 2, step_time > 0, step_points >= 2")
     evaluation = EvaluationSettings.from_mapping(sec.get("evaluation") or {}, where=f"{variant}.evaluation")
     ros = sec.get("ros_loops") or {}
-    known = {"n_steps", "plant", "scheduling", "timeout"}
+    known = {"n_steps", "plant", "scheduling", "timeout", "composed"}
     if not isinstance(ros, dict) or set(ros) - known:
         raise ConfigError(f"{variant}.ros_loops: expected a mapping with keys among {sorted(known)}")
     where = f"{variant}.ros_loops"
-    ros_loops = RosLoopSettings(
+    composed = ros.get("composed", True)
+    if not isinstance(composed, bool):
+        raise ConfigError(f"{where}.composed: expected true or false, got {composed!r}")
+    ros_loops = RosLoopSettings(composed=composed,
         n_steps=_number(ros, "n_steps", 2000, int, where, 10), timeout=_number(ros, "timeout", 120.0, float, where, 1e-3),
         plant_file=resolve_config_file(ros.get("plant", "plant.yaml"), base, f"{where}.plant"),
         scheduling_file=resolve_config_file(ros.get("scheduling", "scheduling.yaml"), base, f"{where}.scheduling"))

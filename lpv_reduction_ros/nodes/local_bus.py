@@ -1,0 +1,204 @@
+"""In-process delivery between the nodes of one composed process (``loop_node``).
+
+What rclcpp calls intra-process communication, for rclpy (which has none): a loop topic whose
+publishing node runs in the same process is delivered to that process's subscribers directly,
+without serialisation and DDS, and is published on DDS as well whenever another subscriber (another
+process) is matched. A subscriber in the process (the recorder too: it gets the serialised bytes)
+then has no DDS subscription for that topic, so it never receives a message twice; a topic
+whose publisher is not in the process (a node replaced by a separate process) is subscribed over
+DDS as usual. So topics, messages and QoS stay those of docs/topics.md for every other process.
+
+Delivery is queued (first in, first out) and the queue is drained by the thread that spins the
+executor (:func:`.common.run_nodes`), between executor events: a callback never runs inside another
+node's ``publish``. What is delivered is a snapshot (:class:`LocalJointState`, :class:`LocalClock`)
+with the attributes the nodes read (stamp, frame_id, names, the float64 arrays), so a publisher may
+reuse its message object at once; the float64 values are the ones DDS would carry, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable
+
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+
+__all__ = ["LocalBus", "LocalPublisher", "LocalJointState", "LocalClock", "joint_state_cdr_length", "loop_publisher",
+           "loop_subscription"]
+
+
+class _Stamp:
+    __slots__ = ("sec", "nanosec")
+
+    def __init__(self, sec: int, nanosec: int) -> None:
+        self.sec = sec
+        self.nanosec = nanosec
+
+
+class _Header:
+    __slots__ = ("stamp", "frame_id")
+
+    def __init__(self, stamp: _Stamp, frame_id: str) -> None:
+        self.stamp = stamp
+        self.frame_id = frame_id
+
+
+class LocalJointState:
+    """Snapshot of a ``sensor_msgs/JointState`` for in-process delivery (the attributes the nodes read)."""
+
+    __slots__ = ("header", "name", "position", "velocity", "effort")
+
+    def __init__(self, msg) -> None:
+        h = msg.header
+        self.header = _Header(_Stamp(h.stamp.sec, h.stamp.nanosec), h.frame_id)
+        self.name = msg.name
+        # The writers assign a new array per sample (nodes/common.py JointStateWriter): kept, not copied.
+        self.position = msg.position
+        self.velocity = msg.velocity
+        self.effort = msg.effort
+
+
+class LocalClock:
+    """Snapshot of a ``rosgraph_msgs/Clock``."""
+
+    __slots__ = ("clock",)
+
+    def __init__(self, msg) -> None:
+        self.clock = _Stamp(msg.clock.sec, msg.clock.nanosec)
+
+
+_SNAPSHOTS = {"JointState": LocalJointState, "Clock": LocalClock}
+
+
+def _cdr_string(off: int, text: str) -> int:
+    off += -off % 4
+    return off + 4 + len(text.encode("utf-8")) + 1
+
+
+def _cdr_doubles(off: int, n: int) -> int:
+    off += -off % 4
+    off += 4
+    if n:
+        off += -off % 8
+        off += 8 * n
+    return off
+
+
+def joint_state_cdr_length(msg) -> int:
+    """Length of the CDR encoding (with its 4-byte encapsulation header) of a JointState.
+
+    ``rclpy.serialization.serialize_message`` returns a buffer with a few bytes of garbage after
+    the message (measured: 8 bytes for a one-joint JointState, varying with the content); DDS
+    carries the exact length, and rosbags refuses any other. XCDR1 layout: primitives aligned to
+    their size, relative to the end of the encapsulation header.
+    """
+    off = _cdr_string(8, msg.header.frame_id)  # stamp: sec, nanosec
+    off += -off % 4
+    off += 4
+    for name in msg.name:
+        off = _cdr_string(off, name)
+    for values in (msg.position, msg.velocity, msg.effort):
+        off = _cdr_doubles(off, len(values))
+    return 4 + off
+
+
+_CDR_LENGTHS = {"JointState": joint_state_cdr_length, "Clock": lambda msg: 12}
+
+
+class LocalBus:
+    """The in-process topics of one composed process and the queue of pending deliveries.
+
+    Parameters
+    ----------
+    local_topics : iterable of str
+        Topics whose publisher runs in this process (known before any node is made, so that a
+        subscriber made before its publisher already subscribes locally; :meth:`configure`).
+    """
+
+    def __init__(self, local_topics: Iterable[str] = ()) -> None:
+        self.local_topics: frozenset[str] = frozenset()
+        self.subscribers: dict[str, list[Callable]] = {}
+        self.raw_subscribers: dict[str, list[Callable]] = {}
+        self.queue: deque = deque()
+        self.delivered = 0
+        self.configure(local_topics)
+
+    def configure(self, local_topics: Iterable[str]) -> None:
+        """Set the in-process topics (before any node of the process is made)."""
+        if any(self.subscribers.values()) or any(self.raw_subscribers.values()):
+            raise RuntimeError("LocalBus.configure: nodes are subscribed already")
+        self.local_topics = frozenset(local_topics)
+        self.subscribers = {t: [] for t in self.local_topics}
+        self.raw_subscribers = {t: [] for t in self.local_topics}
+
+    def subscribe(self, topic: str, callback: Callable, *, raw: bool = False) -> None:
+        (self.raw_subscribers if raw else self.subscribers)[topic].append(callback)
+
+    def post(self, topic: str, snapshot) -> None:
+        for callback in self.subscribers[topic]:
+            self.queue.append((callback, snapshot))
+
+    def post_raw(self, topic: str, data: bytes) -> None:
+        for callback in self.raw_subscribers[topic]:
+            self.queue.append((callback, data))
+
+    def drain(self, limit: int = 64) -> int:
+        """Run up to ``limit`` pending deliveries (they may queue more); returns how many ran."""
+        queue = self.queue
+        n = 0
+        while queue and n < limit:
+            callback, snapshot = queue.popleft()
+            callback(snapshot)
+            n += 1
+        self.delivered += n
+        return n
+
+
+class LocalPublisher:
+    """A loop topic's publisher in a composed process: in-process delivery, DDS when matched."""
+
+    def __init__(self, publisher, bus: LocalBus, topic: str, snapshot: Callable, cdr_length: Callable) -> None:
+        self.publisher = publisher
+        self.bus = bus
+        self.topic = topic
+        self._snapshot = snapshot
+        self._cdr_length = cdr_length
+        self._local = bus.subscribers[topic]
+        self._raw = bus.raw_subscribers[topic]
+
+    def publish(self, msg) -> None:
+        if self._local:
+            self.bus.post(self.topic, self._snapshot(msg))
+        if self._raw:
+            # the CDR bytes DDS would carry (what a raw subscription receives): the recorder's input
+            self.bus.post_raw(self.topic, serialize_message(msg)[:self._cdr_length(msg)])
+        if self.publisher.get_subscription_count():
+            self.publisher.publish(msg)
+
+    def get_subscription_count(self) -> int:
+        """Matched DDS subscriptions plus the in-process subscribers."""
+        return self.publisher.get_subscription_count() + len(self._local) + len(self._raw)
+
+    @property
+    def topic_name(self) -> str:
+        return self.publisher.topic_name
+
+
+def loop_publisher(node: Node, msg_type, topic: str, qos, bus: LocalBus | None):
+    """``node.create_publisher``; in a composed process a :class:`LocalPublisher` around it."""
+    publisher = node.create_publisher(msg_type, topic, qos)
+    if bus is None or topic not in bus.local_topics:
+        return publisher
+    return LocalPublisher(publisher, bus, topic, _SNAPSHOTS[msg_type.__name__], _CDR_LENGTHS[msg_type.__name__])
+
+
+def loop_subscription(node: Node, msg_type, topic: str, callback: Callable, qos, bus: LocalBus | None, *,
+                      raw: bool = False) -> None:
+    """``node.create_subscription``, or the in-process subscription when the publisher is in the process.
+
+    ``raw``: the callback takes the serialised message (bytes), as with rclpy's ``raw=True``.
+    """
+    if bus is not None and topic in bus.local_topics:
+        bus.subscribe(topic, callback, raw=raw)
+    else:
+        node.create_subscription(msg_type, topic, callback, qos, raw=raw)

@@ -1,0 +1,87 @@
+"""The composed loop (``loop_node``: recorder, scheduling, controller and plant nodes in one process)
+gives exactly the offline sampled-data simulation (max |dy| = max |du| = 0), for the three design
+models' parameter files. test_nodes_loop.py checks the same equality for the separate processes, so
+composed == separate == offline, sample for sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lpv_reduction_ros import ros_processes as rosproc
+from lpv_reduction_ros.core.bags import load_loop_run
+from lpv_reduction_ros.core.benchmark import mass_spring_damper
+from nodes_helpers import CONFIG, controller_text, loop_reference, node_module, test_controllers
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+N_STEPS = 300
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return mass_spring_damper()
+
+
+def loop_command(*args: str) -> list[str]:
+    return rosproc.module_command(node_module("loop_node"), "--ros-args", "--params-file", str(CONFIG / "plant.yaml"),
+                                  "--params-file", str(CONFIG / "scheduling.yaml"), *args)
+
+
+@pytest.mark.parametrize("design_model", ["full", "reduced", "modal"])
+def test_composed_loop_equals_the_offline_simulation_exactly(design_model, plant, tmp_path, start_node):
+    K = test_controllers(plant)[design_model]
+    doc = tmp_path / f"K_{design_model}.json"
+    doc.write_text(controller_text(K, design_model))
+    bag = tmp_path / "bag"
+    proc = start_node(loop_command(
+        "--params-file", str(CONFIG / f"{design_model}.yaml"),
+        "-p", "loop_node:nodes:=[recorder_node, scheduling_node, controller_node, plant_node]",
+        "-p", f"controller_node:controller_files:=[{doc}]", "-p", f"recorder_node:output:={bag}",
+        "-p", f"plant_node:n_steps:={N_STEPS}", "-p", "plant_node:wait_for_subscribers:=2"))
+    assert proc.wait(timeout=90) == 0, proc.output()
+    out = proc.output()
+    assert "composed loop: recorder_node, scheduling_node, controller_node, plant_node in one process" in out
+    assert f"samples={N_STEPS}," in out and "ignoring parameters" not in out, out
+    run = load_loop_run(bag)
+    sim = loop_reference(plant, K, N_STEPS)
+    assert run.t.size == N_STEPS
+    np.testing.assert_array_equal(run.t, sim.t)
+    assert float(np.max(np.abs(run.y - sim.y[:, 0]))) == 0.0
+    assert float(np.max(np.abs(run.u - sim.u[:, 0]))) == 0.0
+    assert np.max(np.abs(sim.y)) > 0.1  # the reference step moved the plant: a non-trivial comparison
+
+
+def test_composed_loop_reports_unknown_parameters_and_bad_node_names(tmp_path, start_node):
+    proc = start_node(loop_command("-p", "loop_node:nodes:=[plant_node, bogus_node]"))
+    assert proc.wait(timeout=30) == 2
+    assert "loop_node: configuration error: parameter nodes" in proc.output()
+
+
+def test_in_process_recorder_bytes_decode_to_the_published_message():
+    """The composed recorder gets ``serialize_message`` cut to the CDR length (rclpy's buffer has garbage
+    after the message, which rosbags rejects): every field decodes back exactly."""
+    import array
+
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+
+    from lpv_reduction_ros.nodes.local_bus import joint_state_cdr_length
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for n in range(4):
+        for frame_id in ("", "a", "run/abcdef012345", "\u00e4\u00f6"):
+            for nv in (0, 1, 3):
+                msg = JointState()
+                msg.header.stamp.sec, msg.header.stamp.nanosec = 7, 10_000_000
+                msg.header.frame_id = frame_id
+                msg.name = ["x" * (i + 1) for i in range(n)]
+                msg.position = array.array("d", [0.1 * i - 1.0 for i in range(n)])
+                msg.velocity = array.array("d", [1.5] * nv)
+                data = serialize_message(msg)
+                out = store.deserialize_cdr(data[:joint_state_cdr_length(msg)], "sensor_msgs/msg/JointState")
+                assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (7, 10_000_000, frame_id)
+                assert list(out.name) == msg.name and out.position.tolist() == msg.position.tolist()
+                assert out.velocity.tolist() == msg.velocity.tolist() and out.effort.size == 0
