@@ -29,6 +29,7 @@ from ..core.benchmark import COUPLINGS, MassSpringDamperSpec
 from ..core.errors import LPVError
 from ..core.lft import LFTSystem
 from ..core.sources import ModelSource, model_source
+from .node_help import help_text, wants_help
 
 __all__ = [
     "TOPIC_CONTROLLER", "TOPIC_DESIGN_MODEL", "TOPIC_BOUNDS", "TOPIC_SCHEDULING", "TOPIC_REFERENCE",
@@ -318,8 +319,14 @@ def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] |
     """Create the node with ``factory(context=...)``, spin it, and return the exit code.
 
     The one node of a process; :func:`run_nodes` (used by ``loop_node``) does the same for several
-    nodes on one executor.
+    nodes on one executor. ``--help`` (before any ``--ros-args``) prints the parameters the node
+    class declares (``factory.read_parameters``, nodes/node_help.py) and returns 0 without
+    starting ROS.
     """
+    if wants_help(args):
+        doc = sys.modules[factory.__module__].__doc__ or ""
+        sys.stdout.write(help_text(node_name, doc.split("\n\n")[0], factory.read_parameters))
+        return 0
     return run_nodes(node_name, lambda context, nodes: nodes.append(factory(context=context)), args)
 
 

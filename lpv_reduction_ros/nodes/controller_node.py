@@ -53,6 +53,7 @@ from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLL
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
                                restore_document, validate_controller_text)
 from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
+from .diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "controller_node"
@@ -79,36 +80,51 @@ class ControllerConfig:
 class ControllerNode(Node):
     """The controller node (module docstring)."""
 
-    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
-        super().__init__(NODE_NAME, context=context)
+    @staticmethod
+    def read_parameters(node) -> dict:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); their values by name."""
         from rcl_interfaces.msg import ParameterDescriptor
 
-        names = self.declare_parameter(
+        names = node.declare_parameter(
             "parameter_names", ["rho_1"],
             ParameterDescriptor(description="scheduling parameter names (as on /lpv/scheduling)", read_only=True)).value
-        source = declare_plant_source(self)  # the scheduling ranges are the plant's parameter ranges
-        saturate = declare(self, "saturate", False, "saturate the force to [u_min, u_max]")
-        u_min = declare(self, "u_min", -1.0, "lower force limit (used when saturate is true)")
-        u_max = declare(self, "u_max", 1.0, "upper force limit (used when saturate is true)")
-        sample_time = declare(self, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
+        source = declare_plant_source(node)  # the scheduling ranges are the plant's parameter ranges
+        saturate = declare(node, "saturate", False, "saturate the force to [u_min, u_max]")
+        u_min = declare(node, "u_min", -1.0, "lower force limit (used when saturate is true)")
+        u_max = declare(node, "u_max", 1.0, "upper force limit (used when saturate is true)")
+        sample_time = declare(node, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
                               min_value=1e-9, max_value=3600.0)
-        mode = declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}")
-        allow_unstable = declare(self, "allow_unstable", False,
+        mode = declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}")
+        allow_unstable = declare(node, "allow_unstable", False,
                                  "accept controllers whose discretisation is not stable on the scheduling grid")
-        output_limit = declare(self, "output_limit", 1e6, "watchdog: largest |u| of a healthy loop",
+        output_limit = declare(node, "output_limit", 1e6, "watchdog: largest |u| of a healthy loop",
                                min_value=1e-300)
-        state_limit = declare(self, "state_limit", 1e6, "watchdog: largest controller state norm of a healthy loop",
+        state_limit = declare(node, "state_limit", 1e6, "watchdog: largest controller state norm of a healthy loop",
                               min_value=1e-300)
-        safe_output = declare(self, "safe_output", 0.0, "force published once the watchdog has tripped")
-        persist_file = declare(self, "persist_file", "",
+        safe_output = declare(node, "safe_output", 0.0, "force published once the watchdog has tripped")
+        persist_file = declare(node, "persist_file", "",
                                "keep the last accepted controller document in this file and restore it at start; "
                                "empty: none")
-        key_file = declare(self, "key_file", "", "HMAC key file; set: documents must be signed with this key")
-        max_states = declare(self, "max_controller_states", 200, "largest controller order accepted", min_value=0,
+        key_file = declare(node, "key_file", "", "HMAC key file; set: documents must be signed with this key")
+        max_states = declare(node, "max_controller_states", 200, "largest controller order accepted", min_value=0,
                              max_value=1000)
         controller_files = declare_string_array(
-            self, "controller_files", "controller documents loaded at start and checked as those of the topic (the "
+            node, "controller_files", "controller documents loaded at start and checked as those of the topic (the "
             "last one controls); unset: wait for the topic")
+        return {"names": names, "source": source, "saturate": saturate, "u_min": u_min, "u_max": u_max,
+                "sample_time": sample_time, "mode": mode, "allow_unstable": allow_unstable,
+                "output_limit": output_limit, "state_limit": state_limit, "safe_output": safe_output,
+                "persist_file": persist_file, "key_file": key_file, "max_states": max_states,
+                "controller_files": controller_files}
+
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
+        super().__init__(NODE_NAME, context=context)
+        p = self.read_parameters(self)
+        names, source, saturate, u_min, u_max = p["names"], p["source"], p["saturate"], p["u_min"], p["u_max"]
+        sample_time, mode, allow_unstable = p["sample_time"], p["mode"], p["allow_unstable"]
+        output_limit, state_limit, safe_output = p["output_limit"], p["state_limit"], p["safe_output"]
+        persist_file, key_file, max_states = p["persist_file"], p["key_file"], p["max_states"]
+        controller_files = p["controller_files"]
         if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
             warn_unknown_parameters(self)
         if mode not in MODES:
@@ -171,6 +187,7 @@ class ControllerNode(Node):
         loop_subscription(self, JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS, bus)
         self.doc_watch = PublisherWatch(self, TOPIC_CONTROLLER, what="the last document to arrive replaces the "
                                         "controller; run one producer")
+        self.diagnostics = NodeDiagnostics(self, self.health)
         limits = "none" if cfg.u_limits is None else f"[{cfg.u_limits[0]}, {cfg.u_limits[1]}]"
         self.get_logger().info(
             f"controller node {self.instance}: scheduling {list(self.names)} over {list(contract.scheduling_ranges)}, "
@@ -370,6 +387,36 @@ class ControllerNode(Node):
         self.counts["samples"] += 1
         self.counts["saturated"] += int(saturated)
         return True
+
+    # ------------------------------------------------------------------ health
+    def waiting_for(self) -> str:
+        """What the controller waits for now (diagnostics)."""
+        if self.active is None:
+            return f"a valid controller document on {TOPIC_CONTROLLER}"
+        if self.cfg.mode == "free_running":
+            return "nothing (free running)"
+        k = min(self.meas) if self.meas else self.last_k + 1
+        missing = [what for what, buf in (("measurement y_k", self.meas), ("scheduling rho_k", self.rho),
+                                          ("reference r_k", self.ref)) if k not in buf]
+        return f"{', '.join(missing)} (k={k})" if missing else f"nothing (k={k})"
+
+    def health(self) -> Health:
+        c = self.counts
+        active = self.active
+        if self.guard.tripped:
+            level, message = ERROR, f"watchdog tripped: {printable(self.guard.reason, 120)}; publishing the safe output"
+        elif active is None:
+            level, message = WARN, "no controller yet"
+        else:
+            level, message = OK, f"controlling with {printable(active.label, 80)}"
+        dropped = c["stale"] + sum(b.dropped for b in (self.rho, self.ref, self.meas))
+        return Health(level=level, message=message, waiting_for=self.waiting_for(), samples=c["samples"],
+                      values={"controller sha256": active.sha256 if active is not None else "none",
+                              "controller": printable(active.label, 80) if active is not None else "none",
+                              "deadline misses": 0, "dropped": dropped, "rejected": c["rejected_documents"] + c["malformed"],
+                              "rejected documents": c["rejected_documents"], "malformed": c["malformed"],
+                              "repeats": c["repeats"], "safe outputs": c["safe_outputs"], "saturated": c["saturated"],
+                              "plant run": self.run or "none", "instance": self.instance})
 
     def on_exit(self) -> None:
         text = ", ".join(f"{k}={v}" for k, v in self.counts.items())

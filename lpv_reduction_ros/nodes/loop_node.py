@@ -21,6 +21,7 @@ for ever) or on SIGINT/SIGTERM, after every node's summary (the recorder closes 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -34,6 +35,7 @@ from .common import (TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_REFERE
                      NodeConfigError, run_nodes)
 from .controller_node import ControllerNode
 from .local_bus import LocalBus
+from .node_help import help_text, wants_help
 from .plant_node import PlantNode
 from .recorder_node import RecorderNode
 from .reduction_node import ReductionNode
@@ -112,6 +114,10 @@ def build_loop(context, nodes: list, *, bus: LocalBus) -> None:
 
 def main(args=None) -> int:
     """Entry point (``loop_node``); returns the process exit code."""
+    if wants_help(args):
+        sections = {name: cls.read_parameters for name, cls in NODE_CLASSES.items()}
+        sys.stdout.write(help_text(NODE_NAME, __doc__.split("\n\n")[0], loop_parameters, sections=sections))
+        return 0
     bus = LocalBus()
     return run_nodes(NODE_NAME, partial(build_loop, bus=bus), args, bus=bus)
 

@@ -41,12 +41,14 @@ from sensor_msgs.msg import JointState
 
 from ..core.document import atomic_write_text
 from ..core.errors import ConfigError, LPVError
+from ..core.sources import ModelSource
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
                      TOPIC_STATE, JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array,
                      declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
+from .diagnostics import OK, WARN, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "plant_node"
@@ -70,27 +72,33 @@ class PlantConfig:
 class PlantNode(Node):
     """The plant node (module docstring)."""
 
-    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
-        super().__init__(NODE_NAME, context=context)
-        source = declare_plant_source(self)
+    @staticmethod
+    def read_parameters(node) -> tuple[ModelSource, PlantConfig]:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); the plant source and config."""
+        source = declare_plant_source(node)
         cfg = PlantConfig(
-            sample_time=declare(self, "sample_time", 0.01, "sample time Ts [s] (a whole number of nanoseconds)",
+            sample_time=declare(node, "sample_time", 0.01, "sample time Ts [s] (a whole number of nanoseconds)",
                                 min_value=1e-9, max_value=3600.0),
-            mode=declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
-            rate=declare(self, "rate", 0.0, "free-running wall-clock rate [Hz]; 0: 1/sample_time", min_value=0.0,
+            mode=declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
+            rate=declare(node, "rate", 0.0, "free-running wall-clock rate [Hz]; 0: 1/sample_time", min_value=0.0,
                          max_value=1e6),
-            n_steps=declare(self, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
-            publish_clock=declare(self, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
-            retransmit_period=declare(self, "retransmit_period", 0.5,
+            n_steps=declare(node, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
+            publish_clock=declare(node, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
+            retransmit_period=declare(node, "retransmit_period", 0.5,
                                       "lockstep: re-send the pending request after this many seconds [s]",
                                       min_value=0.01, max_value=60.0),
-            initial_state=declare_float_array(self, "initial_state", "initial plant state x(0) (nx values); unset: zero"),
-            stats_file=declare(self, "stats_file", "", "write a JSON run summary to this file at exit; empty: none"),
+            initial_state=declare_float_array(node, "initial_state", "initial plant state x(0) (nx values); unset: zero"),
+            stats_file=declare(node, "stats_file", "", "write a JSON run summary to this file at exit; empty: none"),
             wait_for_subscribers=declare(
-                self, "wait_for_subscribers", 0,
+                node, "wait_for_subscribers", 0,
                 f"start sample 0 only when {TOPIC_MEASUREMENT} has this many subscribers (e.g. controller + "
                 "recorder, so a recorder misses nothing); 0: start at once", min_value=0, max_value=1000),
         )
+        return source, cfg
+
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
+        super().__init__(NODE_NAME, context=context)
+        source, cfg = self.read_parameters(self)
         if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
             warn_unknown_parameters(self)
         if cfg.mode not in MODES:
@@ -158,6 +166,7 @@ class PlantNode(Node):
             self.next_deadline: float | None = None
             self.last_tick: float | None = None
             self.create_timer(self.period, self._tick)
+        self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(
             f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
             f"n_steps={cfg.n_steps or 'unlimited'}, run {self.run}"
@@ -374,6 +383,33 @@ class PlantNode(Node):
         if self.t_first_sample is None:
             self.t_first_sample = now
         self.t_last_sample = now
+
+    # ------------------------------------------------------------------ health
+    def waiting_for(self) -> str:
+        """What the plant waits for now (diagnostics)."""
+        if self.done.done():
+            return "nothing (finished)"
+        if not self.started:
+            return (f"{self.cfg.wait_for_subscribers} subscribers of {TOPIC_MEASUREMENT} "
+                    f"(have {self.pub_y.get_subscription_count()})")
+        if self.cfg.mode == "free_running":
+            return "a first scheduling value" if self.rho is None else "nothing (free running)"
+        what = f"control u_k on {TOPIC_CONTROL}" if self.rho is not None else f"scheduling rho_k on {TOPIC_SCHEDULING}"
+        return f"{what} (k={self.k}, {time.monotonic() - self.last_progress:.3f} s)"
+
+    def health(self) -> Health:
+        c = self.counts
+        rejected = c["foreign_control"] + c["unrequested_control"]
+        stalled = (self.started and not self.done.done() and self.cfg.mode == "lockstep"
+                   and time.monotonic() - self.last_progress > self.cfg.retransmit_period)
+        level = WARN if stalled else OK
+        message = ("finished" if self.done.done() else "stalled: re-sending the pending request" if stalled
+                   else "running" if self.started else "waiting to start")
+        return Health(level=level, message=message, waiting_for=self.waiting_for(), samples=c["samples"],
+                      values={"step k": self.k, "mode": self.cfg.mode, "deadline misses": c["missed_deadlines"],
+                              "dropped": c["stale"] + c["stale_control"] + self.early_rho.dropped,
+                              "rejected": rejected, "malformed": c["malformed"], "retransmits": c["retransmits"],
+                              "run": self.run, "controller instance": self.control_lock.instance or "none"})
 
     # ------------------------------------------------------------------ end
     def _finish(self) -> None:

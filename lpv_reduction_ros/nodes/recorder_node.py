@@ -48,6 +48,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..core.bags import DOCUMENT_TOPICS, JOINT_STATE, LOOP_TOPICS, STRING
 from ..core.errors import ConfigError
 from .common import declare, run_node, warn_unknown_parameters
+from .diagnostics import ERROR, OK, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_subscription
 
 NODE_NAME = "recorder_node"
@@ -351,25 +352,32 @@ class RecorderNode(Node):
     #: finished, so that the last messages reach the bag (:func:`.common.run_nodes`).
     linger_after_done = 0.5
 
+    @staticmethod
+    def read_parameters(node) -> dict:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); their values by name."""
+        return {
+            "topics": declare(node, "topics", list(DEFAULT_TOPICS),
+                              "topics to record; 'name' for loop topics, 'name:pkg/msg/Type' for others"),
+            "latched": declare(node, "latched_topics", list(DOCUMENT_TOPICS),
+                               "topics subscribed TRANSIENT_LOCAL (latched documents)"),
+            "flush_period": declare(node, "flush_period", 1.0, "seconds between flushes to disk: at most this much is "
+                                    "lost on kill -9 or a full disk", min_value=0.01, max_value=60.0),
+            "output": declare(node, "output", "", "bag directory to create (must not exist)"),
+            "storage": declare(node, "storage", "mcap", f"bag storage, one of {list(STORAGES)}"),
+            "queue_depth": declare(node, "queue_depth", MIN_QUEUE_DEPTH,
+                                   f"subscription queue depth (>= {MIN_QUEUE_DEPTH})", min_value=MIN_QUEUE_DEPTH),
+            "status_period": declare(node, "status_period", 5.0, "seconds between progress logs (0: none)",
+                                     min_value=0.0),
+        }
+
     def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         # No /rosout: the final counts are logged after the context is shut down, when a rosout
         # publisher could only fail; the console log is the recorder's report.
         super().__init__(NODE_NAME, context=context, enable_rosout=False)
-        topics = declare(self, "topics", list(DEFAULT_TOPICS),
-                         "topics to record; 'name' for loop topics, 'name:pkg/msg/Type' for others")
-        latched = declare(self, "latched_topics", list(DOCUMENT_TOPICS),
-                          "topics subscribed TRANSIENT_LOCAL (latched documents)")
-        self.config = RecorderConfig(
-            flush_period=declare(self, "flush_period", 1.0, "seconds between flushes to disk: at most this much is "
-                                 "lost on kill -9 or a full disk", min_value=0.01, max_value=60.0),
-            output=declare(self, "output", "", "bag directory to create (must not exist)"),
-            topics=parse_topics(topics, latched),
-            storage=declare(self, "storage", "mcap", f"bag storage, one of {list(STORAGES)}"),
-            queue_depth=declare(self, "queue_depth", MIN_QUEUE_DEPTH,
-                                f"subscription queue depth (>= {MIN_QUEUE_DEPTH})", min_value=MIN_QUEUE_DEPTH),
-            status_period=declare(self, "status_period", 5.0, "seconds between progress logs (0: none)",
-                                  min_value=0.0),
-        )
+        p = self.read_parameters(self)
+        self.config = RecorderConfig(flush_period=p["flush_period"], output=p["output"],
+                                     topics=parse_topics(p["topics"], p["latched"]), storage=p["storage"],
+                                     queue_depth=p["queue_depth"], status_period=p["status_period"])
         if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
             warn_unknown_parameters(self)
         classes = {spec.name: message_class(spec.msgtype) for spec in self.config.topics}
@@ -384,6 +392,8 @@ class RecorderNode(Node):
             raise
         if self.config.status_period > 0.0:
             self.create_timer(self.config.status_period, self._status)
+        # the recorder's own progress line (status_period) is its periodic log: no second one
+        self.diagnostics = NodeDiagnostics(self, self.health, log_period=0.0)
         self.get_logger().info(f"recording {len(self.config.topics)} topics to {self.config.output} "
                                f"({self.config.storage}): {[s.name for s in self.config.topics]}")
 
@@ -399,6 +409,15 @@ class RecorderNode(Node):
         self.get_logger().info(f"status: received={sum(self.writer.received.values())} "
                                f"written={sum(self.writer.written.values())} "
                                f"on_disk={sum(self.writer.durable.values())} pending={self.writer.pending}")
+
+    def health(self) -> Health:
+        w = self.writer
+        received = sum(w.received.values())
+        level, message = (ERROR, f"not writing: {w.error}") if w.error else (OK, f"recording to {self.config.output}")
+        return Health(level=level, message=message, waiting_for="messages" if not received else "nothing",
+                      samples=received, values={"written": sum(w.written.values()), "on disk": sum(w.durable.values()),
+                                                "pending": w.pending, "flushes": w.flushes, "deadline misses": 0,
+                                                "dropped": 0, "rejected": 0})
 
     def on_exit(self) -> int:
         """The runner's exit hook: close the bag (:meth:`finish`)."""

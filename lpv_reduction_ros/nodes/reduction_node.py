@@ -41,12 +41,14 @@ from ..core.cache import ResultCache, default_cache_dir
 from ..core.control_design import SynthesisSettings, load_synthesis_settings
 from ..core.document import SystemDocument, load_system
 from ..core.errors import ConfigError, DocumentError, LPVError
+from ..core.integrity import check_integrity
 from ..core.reduction.config import ReductionConfig, load_reduction_config
 from ..core.sources import ModelSource
 from ..core.workflow import DESIGN_MODELS, DesignProcess
 from ..resources import find_config
 from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare,
                      declare_plant_source, run_node, warn_unknown_parameters)
+from .diagnostics import ERROR, OK, Health, NodeDiagnostics
 from .local_bus import LocalBus
 
 NODE_NAME = "reduction_node"
@@ -110,21 +112,27 @@ def load_precomputed(cfg: ReductionNodeConfig) -> Publication:
 class ReductionNode(Node):
     """The reduction/synthesis node (module docstring)."""
 
+    @staticmethod
+    def read_parameters(node) -> ReductionNodeConfig:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); the config."""
+        cfg = ReductionNodeConfig(
+            plant=declare_plant_source(node),
+            design_model=declare(node, "design_model", "full", f"model the controller is designed on: {list(DESIGN_MODELS)}"),
+            reduction_config=declare(node, "reduction_config", "",
+                                     "lpv-reduce config of the design model (reduced, modal); a path or a bundled config name"),
+            synthesis_config=declare(node, "synthesis_config", "",
+                                     "lpv-synthesise config whose weights and synthesis options are used; empty: the defaults"),
+            cache_dir=declare(node, "cache_dir", "", f"result cache folder; empty: the default ({default_cache_dir()})"),
+            use_cache=declare(node, "use_cache", True, "read and write the result cache"),
+            controller_file=declare(node, "controller_file", "", "publish this precomputed controller document"),
+            design_model_file=declare(node, "design_model_file", "", "with controller_file: its design model document"),
+            bounds_file=declare(node, "bounds_file", "", "with controller_file: bounds JSON to publish"),
+        )
+        return cfg
+
     def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
-        cfg = ReductionNodeConfig(
-            plant=declare_plant_source(self),
-            design_model=declare(self, "design_model", "full", f"model the controller is designed on: {list(DESIGN_MODELS)}"),
-            reduction_config=declare(self, "reduction_config", "",
-                                     "lpv-reduce config of the design model (reduced, modal); a path or a bundled config name"),
-            synthesis_config=declare(self, "synthesis_config", "",
-                                     "lpv-synthesise config whose weights and synthesis options are used; empty: the defaults"),
-            cache_dir=declare(self, "cache_dir", "", f"result cache folder; empty: the default ({default_cache_dir()})"),
-            use_cache=declare(self, "use_cache", True, "read and write the result cache"),
-            controller_file=declare(self, "controller_file", "", "publish this precomputed controller document"),
-            design_model_file=declare(self, "design_model_file", "", "with controller_file: its design model document"),
-            bounds_file=declare(self, "bounds_file", "", "with controller_file: bounds JSON to publish"),
-        )
+        cfg = self.read_parameters(self)
         if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
             warn_unknown_parameters(self)
         if cfg.design_model not in DESIGN_MODELS:
@@ -138,6 +146,9 @@ class ReductionNode(Node):
         self.pub_controller = self.create_publisher(String, TOPIC_CONTROLLER, LATCHED_QOS)
         self.pub_model = self.create_publisher(String, TOPIC_DESIGN_MODEL, LATCHED_QOS)
         self.pub_bounds = self.create_publisher(String, TOPIC_BOUNDS, LATCHED_QOS)
+        self.published: str = ""  # sha256 of the published controller document
+        self.failed = ""
+        self.diagnostics = NodeDiagnostics(self, self.health)
         if cfg.controller_file:
             self._publish(load_precomputed(cfg), "controller_file")
             return
@@ -160,7 +171,8 @@ class ReductionNode(Node):
         return load_reduction_config(find_config(cfg.reduction_config, "parameter reduction_config"))
 
     def _publish(self, result: Publication, origin: str) -> None:
-        for pub, text in ((self.pub_controller, result.controller.dumps()),
+        controller_text = result.controller.dumps()
+        for pub, text in ((self.pub_controller, controller_text),
                           (self.pub_model, result.design_model.dumps() if result.design_model is not None else None),
                           (self.pub_bounds, json.dumps({"design_model": self.cfg.design_model, **result.bounds},
                                                        allow_nan=False))):
@@ -168,9 +180,22 @@ class ReductionNode(Node):
                 msg = String()
                 msg.data = text
                 pub.publish(msg)
+        # the content hash the controller node checks and reports (core/integrity.py)
+        self.published = check_integrity(json.loads(controller_text))
         model = "with" if result.design_model is not None else "without"
         self.get_logger().info(f"published controller ({self.cfg.design_model} design model, from {origin}, "
                                f"nx={result.controller.system.nx}) {model} design model document")
+
+    def health(self) -> Health:
+        if self.failed:
+            level, message, waiting = ERROR, f"design failed: {self.failed[:120]}", "nothing"
+        elif self.published:
+            level, message, waiting = OK, f"published the {self.cfg.design_model} controller", "nothing (latched)"
+        else:
+            level, message, waiting = OK, f"designing the {self.cfg.design_model} controller", "the design computation"
+        return Health(level=level, message=message, waiting_for=waiting, samples=int(bool(self.published)),
+                      values={"controller sha256": self.published or "none", "design model": self.cfg.design_model,
+                              "deadline misses": 0, "dropped": 0, "rejected": 0})
 
     def on_exit(self) -> None:
         """The runner's exit hook: a design still computing in its child process is ended."""
@@ -198,6 +223,7 @@ class ReductionNode(Node):
                           "computation" if self.job.computed else "cache")
         except LPVError as exc:
             log.error(f"design failed: {exc}")
+            self.failed = str(exc)
             self.exit_code = 1
             self.done.set_result(False)
 

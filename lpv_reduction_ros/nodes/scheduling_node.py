@@ -25,12 +25,14 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from ..core.sources import ModelSource
 from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, profile_from_spec, sample_time_ns,
                                scheduling_from_spec)
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter,
                      NodeConfigError, declare, declare_float_array, declare_plant_source, load_plant, ns_from_stamp,
                      run_node, warn_unknown_parameters)
 from .loop_identity import new_instance_id
+from .diagnostics import OK, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "scheduling_node"
@@ -83,20 +85,26 @@ class SchedulingConfig:
 class SchedulingNode(Node):
     """The scheduling source (module docstring)."""
 
+    @staticmethod
+    def read_parameters(node) -> tuple[ModelSource, SchedulingConfig]:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); the plant source and config."""
+        source = declare_plant_source(node)
+        cfg = SchedulingConfig(
+            sample_time=declare(node, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
+                                min_value=1e-9, max_value=3600.0),
+            mode=declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
+            rate=declare(node, "rate", 0.0, "free-running publish rate [Hz]; 0: 1/sample_time", min_value=0.0,
+                         max_value=1e6),
+            lookahead=declare(node, "lookahead", 1, "lockstep: also answer this many future samples per tick",
+                              min_value=0, max_value=1000),
+            rho=declare_profile(node, "rho", DEFAULT_RHO, "scheduling profile"),
+            reference=declare_profile(node, "reference", DEFAULT_REFERENCE, "reference profile"),
+        )
+        return source, cfg
+
     def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
-        source = declare_plant_source(self)
-        cfg = SchedulingConfig(
-            sample_time=declare(self, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
-                                min_value=1e-9, max_value=3600.0),
-            mode=declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
-            rate=declare(self, "rate", 0.0, "free-running publish rate [Hz]; 0: 1/sample_time", min_value=0.0,
-                         max_value=1e6),
-            lookahead=declare(self, "lookahead", 1, "lockstep: also answer this many future samples per tick",
-                              min_value=0, max_value=1000),
-            rho=declare_profile(self, "rho", DEFAULT_RHO, "scheduling profile"),
-            reference=declare_profile(self, "reference", DEFAULT_REFERENCE, "reference profile"),
-        )
+        source, cfg = self.read_parameters(self)
         if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
             warn_unknown_parameters(self)
         if cfg.mode not in MODES:
@@ -116,12 +124,15 @@ class SchedulingNode(Node):
         self.sent_up_to = -1
         self.last_tick = -1
         self.n_published = 0
+        self.n_rejected_ticks = 0
         if cfg.mode == "lockstep":
             loop_subscription(self, Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS, bus)
         else:
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
             self.t0 = time.monotonic()
             self.create_timer(1.0 / rate, self._tick)
+        self.t_last_tick: float | None = None
+        self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(f"scheduling {list(self.names)}: rho {cfg.rho.kind}, reference {cfg.reference.kind}, "
                                f"mode={cfg.mode}")
 
@@ -138,11 +149,13 @@ class SchedulingNode(Node):
     def _on_clock(self, msg: Clock) -> None:
         t_ns = ns_from_stamp(msg.clock)
         if t_ns % self.ts_ns:
+            self.n_rejected_ticks += 1
             self.get_logger().error(
                 f"ignoring /clock {t_ns} ns: not a multiple of the sample time {self.ts_ns} ns "
                 "(is sample_time the same on every node?)", throttle_duration_sec=2.0)
             return
         k = t_ns // self.ts_ns
+        self.t_last_tick = time.monotonic()
         last = k + self.cfg.lookahead
         # A tick at or before the last one is the plant re-sending a pending request: answer again.
         first = k if k <= self.last_tick else max(k, self.sent_up_to + 1)
@@ -155,6 +168,18 @@ class SchedulingNode(Node):
         elapsed = time.monotonic() - self.t0
         k = int(math.floor(elapsed / self.cfg.sample_time + 0.5))
         self.publish_sample(k)
+
+    def health(self) -> Health:
+        if self.cfg.mode == "free_running":
+            waiting = "nothing (free running)"
+        elif self.t_last_tick is None:
+            waiting = f"the first tick on {TOPIC_CLOCK} (a plant)"
+        else:
+            waiting = f"the next tick on {TOPIC_CLOCK} (last {time.monotonic() - self.t_last_tick:.3f} s ago, k={self.last_tick})"
+        return Health(level=OK, message="publishing" if self.n_published else "waiting for the plant",
+                      waiting_for=waiting, samples=self.n_published,
+                      values={"mode": self.cfg.mode, "lookahead": self.cfg.lookahead, "sent up to k": self.sent_up_to,
+                              "deadline misses": 0, "dropped": 0, "rejected": self.n_rejected_ticks})
 
     def on_exit(self) -> None:
         self.get_logger().info(f"summary: published {self.n_published} samples")
