@@ -16,6 +16,8 @@
   <depend>sensor_msgs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>diagnostic_msgs</depend>
+  <depend>std_srvs</depend>
   <depend>python3-numpy</depend>
   <depend>python3-scipy</depend>
   <depend>python3-yaml</depend>

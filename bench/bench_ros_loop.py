@@ -1,22 +1,30 @@
-"""Benchmark of the ROS 2 loop between separate processes (prints figures; writes JSON).
+"""Benchmark of the ROS 2 loop: composed (one process) and separate processes (prints figures; writes JSON).
 
-1. Lockstep closed loop (plant + scheduling + controller nodes + reduction node publishing a
-   precomputed controller): steps per second of the running loop (first to last sample, from the
-   plant's summary), for the EventsExecutor (default) and the SingleThreadedExecutor
-   (``LPV_ROS_EXECUTOR=single``), with a constant rho (transport-bound: discretisations cached)
-   and a sine rho (one matrix exponential per sample in plant and controller).
-   A minimal two-process ping-pong (one JointState each way) is measured first, under the same
-   load, as the transport baseline.
+1. Lockstep closed loop (plant + scheduling + controller nodes; the controller from
+   ``controller_files``): steps per second of the running loop (first to last sample, from the
+   plant's summary), composed (``loop_node``: one process, one executor, in-process delivery) and
+   as separate processes, for the EventsExecutor (default) and, separate only, the
+   SingleThreadedExecutor (``LPV_ROS_EXECUTOR=single``), with a constant rho (transport-bound:
+   discretisations cached) and a sine rho (one matrix exponential per sample in plant and
+   controller). A minimal two-process ping-pong (one JointState each way) is measured first, in
+   the same run, as the transport baseline; the ratios composed / separate and separate /
+   ping-pong are printed.
    CPU time per step of each node process (user + system, all threads, from the kernel's
    accounting: ``wait4`` for the plant, ``/proc/<pid>/stat`` for the others, read when the plant
    has finished) is the difference between the run of ``--steps`` samples and a short run of
    ``--cpu-steps`` samples (which cancels start-up and discovery); the same for the ping-pong
    (CPU per round trip of each side). On a machine whose free cores are the bottleneck, the sum
    over the processes bounds the rate: ``steps/s <= free cores / sum of CPU per step``.
-2. Free running at 1 kHz: p50/p99/max of the plant's loop period and missed deadlines.
+2. Free running at 100 Hz and 1 kHz, composed and separate, for ``--rt-seconds`` (60) each:
+   latency from publishing the measurement y_k (stamped t_k) to receiving the control stamped t_k
+   (plant's steady clock; p50/p99/max), missed deadlines (ticks more than one period late), late
+   controls (arriving after the next tick), tick lateness (jitter) p50/p99/max and the period's
+   standard deviation. The nodes run their executor in a dedicated thread with the gc frozen and
+   disabled, on steady-clock timers (nodes/realtime.py).
 
-Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--cpu-steps 500] [--domain 77]``; results in
-``bench/results/ros_loop.json``. Numbers depend on the machine and its load (printed with them).
+Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60]
+[--domain 77]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend on the machine and its
+load: ``uptime`` is recorded at start and end.
 """
 
 from __future__ import annotations
@@ -148,60 +156,140 @@ def node(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"lpv_reduction_ros.nodes.{name}", "--ros-args", *args]
 
 
-def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: float, rho: list[str]) -> dict:
-    """Run the four nodes until the plant has done ``steps`` samples.
+def _start(workdir: Path, env: dict, procs: list, logs: list, args: list[str]) -> subprocess.Popen:
+    log = open(workdir / f"{args[2].rsplit('.', 1)[-1]}-{len(procs)}-{time.monotonic_ns()}.log", "wb")
+    logs.append(log)
+    procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+    return procs[-1]
 
-    Returns the plant's summary with ``"cpu"``: CPU seconds of the plant, controller and
-    scheduling processes (start-up included) when the plant has finished.
+
+def _stop(procs: list, logs: list) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    for log in logs:
+        log.close()
+
+
+def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: float, rho: list[str],
+             composed: bool = False) -> dict:
+    """Run the loop until the plant has done ``steps`` samples (composed: one loop_node process).
+
+    Returns the plant's summary with ``"cpu"``: CPU seconds of each process (start-up included)
+    when the plant has finished (composed: ``{"loop": ...}``).
     """
     stats = workdir / f"stats-{mode}-{time.monotonic_ns()}.json"
     common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}"]
-    procs = []
-    logs = []
-
-    def start(args):
-        log = open(workdir / f"{args[2].rsplit('.', 1)[-1]}-{len(procs)}.log", "wb")
-        logs.append(log)
-        procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
-        return procs[-1]
-
+    ctrl = ["-p", f"controller_files:=[{workdir / 'K.json'}]"]
+    procs: list = []
+    logs: list = []
     try:
-        start(node("reduction_node", "--params-file", str(CONFIG / "full.yaml"), "-p",
-                   f"controller_file:={workdir / 'K.json'}"))
-        start(node("controller_node", "--params-file", str(CONFIG / "full.yaml"), *common))
-        start(node("scheduling_node", "--params-file", str(CONFIG / "scheduling.yaml"), *common, *rho))
-        plant = start(node("plant_node", "--params-file", str(CONFIG / "plant.yaml"), *common,
-                           "-p", f"n_steps:={steps}", "-p", f"stats_file:={stats}"))
-        rc, plant_cpu = wait_cpu(plant, 600)
-        cpu = {"plant": plant_cpu, "controller": cpu_seconds(procs[1].pid), "scheduling": cpu_seconds(procs[2].pid)}
+        if composed:
+            loop = _start(workdir, env, procs, logs, node(
+                "loop_node", "--params-file", str(CONFIG / "plant.yaml"), "--params-file", str(CONFIG / "scheduling.yaml"),
+                "--params-file", str(CONFIG / "full.yaml"), *common, *rho,
+                "-p", f"controller_node:controller_files:=[{workdir / 'K.json'}]",
+                "-p", f"plant_node:n_steps:={steps}", "-p", f"plant_node:stats_file:={stats}"))
+            rc, cpu_loop = wait_cpu(loop, 900)
+            cpu = {"loop": cpu_loop}
+        else:
+            c = _start(workdir, env, procs, logs, node("controller_node", "--params-file", str(CONFIG / "full.yaml"), *common, *ctrl))
+            sch = _start(workdir, env, procs, logs, node("scheduling_node", "--params-file", str(CONFIG / "scheduling.yaml"),
+                                                        *common, *rho))
+            plant = _start(workdir, env, procs, logs, node("plant_node", "--params-file", str(CONFIG / "plant.yaml"), *common,
+                                                          "-p", f"n_steps:={steps}", "-p", f"stats_file:={stats}",
+                                                          "-p", "wait_for_subscribers:=1"))
+            rc, plant_cpu = wait_cpu(plant, 900)
+            cpu = {"plant": plant_cpu, "controller": cpu_seconds(c.pid), "scheduling": cpu_seconds(sch.pid)}
         if rc != 0:
-            raise RuntimeError(f"plant_node exited with {rc}; logs in {workdir}")
+            raise RuntimeError(f"the plant exited with {rc}; logs in {workdir}")
         return {**json.loads(stats.read_text()), "cpu": cpu}
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for log in logs:
-            log.close()
+        _stop(procs, logs)
+
+
+def uptime() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], composed: bool) -> dict:
+    env = {**env, "LPV_ROS_EXECUTOR": executor}
+    steps = a.composed_steps if composed else a.steps
+    short = run_loop(env, workdir, steps=a.cpu_steps, mode="lockstep", sample_time=0.01, rho=rho, composed=composed)
+    s = run_loop(env, workdir, steps=steps, mode="lockstep", sample_time=0.01, rho=rho, composed=composed)
+    cpu = cpu_per_step(s["cpu"], short["cpu"], steps, a.cpu_steps)
+    row = {"form": "composed" if composed else "separate", "executor": executor, "rho": label, "steps": s["samples"],
+           "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"], "retransmits": s["retransmits"],
+           "cpu_us_per_step": cpu, "load_average_1min": os.getloadavg()[0]}
+    print(f"lockstep  {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
+          f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); CPU per step: "
+          + ", ".join(f"{k} {v:.0f} us" for k, v in cpu.items()) + f" (load {row['load_average_1min']:.2f})", flush=True)
+    return row
+
+
+def free_running_row(env, workdir, a, *, rate: float, composed: bool, rho: list[str]) -> dict:
+    steps = int(round(a.rt_seconds * rate))
+    s = run_loop({**env, "LPV_ROS_EXECUTOR": "events"}, workdir, steps=steps, mode="free_running",
+                 sample_time=1.0 / rate, rho=rho, composed=composed)
+    keys = ("samples", "missed_deadlines", "stale_control", "latency_p50", "latency_p99", "latency_max", "latency_count",
+            "lateness_p50", "lateness_p99", "lateness_max", "period_p50", "period_p99", "period_max", "jitter_std",
+            "nominal_period")
+    row = {"form": "composed" if composed else "separate", "rate_hz": rate, "seconds": a.rt_seconds,
+           **{k: s.get(k) for k in keys}, "load_average_1min": os.getloadavg()[0]}
+    ms = 1e3
+    print(f"free running {rate:6.0f} Hz {row['form']:8s}: latency p50 {row['latency_p50'] * ms:.3f} ms, p99 "
+          f"{row['latency_p99'] * ms:.3f} ms, max {row['latency_max'] * ms:.3f} ms; missed deadlines {row['missed_deadlines']} "
+          f"of {row['samples']} ({100 * row['missed_deadlines'] / max(1, row['samples']):.2f} %), late controls "
+          f"{row['stale_control']}; tick lateness p99 {row['lateness_p99'] * ms:.3f} ms, max {row['lateness_max'] * ms:.3f} ms, "
+          f"period std {row['jitter_std'] * ms:.3f} ms (load {row['load_average_1min']:.2f})", flush=True)
+    return row
+
+
+def markdown(results: dict) -> str:
+    m = results["machine"]
+    lines = ["# ROS loop benchmark (bench/bench_ros_loop.py)", "",
+             f"Python {m['python']}, {m['cpus']} CPUs. Load: `{m['uptime_at_start']}` at start, `{m.get('uptime_at_end', '')}` "
+             f"at end. {m.get('note', '')}", "",
+             f"Ping-pong baseline (two processes, one JointState each way, EventsExecutor): "
+             f"{results['pingpong_round_trips_per_second']:.0f} round trips/s.", "",
+             "| loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|"]
+    for r in results["lockstep"]:
+        lines.append(f"| {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
+                     + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items()) + " |")
+    lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
+              "| free running | rate | latency p50 / p99 / max (ms) | missed deadlines | late controls | "
+              "tick lateness p99 / max (ms) | period std (ms) |",
+              "|---|---|---|---|---|---|---|"]
+    for r in results["free_running"]:
+        lines.append(f"| {r['form']} | {r['rate_hz']:.0f} Hz, {r['seconds']:g} s | {r['latency_p50'] * 1e3:.3f} / "
+                     f"{r['latency_p99'] * 1e3:.3f} / {r['latency_max'] * 1e3:.3f} | {r['missed_deadlines']} of {r['samples']} "
+                     f"({100 * r['missed_deadlines'] / max(1, r['samples']):.2f} %) | {r['stale_control']} | "
+                     f"{r['lateness_p99'] * 1e3:.3f} / {r['lateness_max'] * 1e3:.3f} | {r['jitter_std'] * 1e3:.3f} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=3000, help="lockstep samples per run")
+    ap.add_argument("--steps", type=int, default=3000, help="lockstep samples per separate-process run")
+    ap.add_argument("--composed-steps", type=int, default=30000, help="lockstep samples per composed run")
     ap.add_argument("--cpu-steps", type=int, default=500,
                     help="samples of the short runs whose CPU time is subtracted (start-up, discovery)")
-    ap.add_argument("--free-steps", type=int, default=3000, help="free-running samples at 1 kHz")
+    ap.add_argument("--rt-seconds", type=float, default=60.0, help="seconds of each free-running run")
+    ap.add_argument("--rates", default="100,1000", help="free-running rates [Hz]")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
     ap.add_argument("--only", choices=("all", "lockstep"), default="all")
-    ap.add_argument("--executors", default="events,single")
+    ap.add_argument("--executors", default="events,single", help="executors of the separate-process runs")
+    ap.add_argument("--note", default="", help="a remark stored with the results (e.g. what else ran)")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_loop.json"))
     a = ap.parse_args(argv)
     G = mass_spring_damper()
+    if not 0 < a.cpu_steps < min(a.steps, a.composed_steps):
+        ap.error("--cpu-steps must be positive and smaller than --steps and --composed-steps")
     with tempfile.TemporaryDirectory(prefix="bench_ros_loop-") as tmp:
         workdir = Path(tmp)
         (workdir / "K.json").write_text(dumps_system(pid(G.parameters[0]), kind="controller",
@@ -211,10 +299,9 @@ def main(argv=None) -> int:
         constant = ["-p", "rho.kind:=constant", "-p", "rho.value:=0.3"]
         sine = ["-p", "rho.kind:=sine", "-p", "rho.amplitude:=0.8", "-p", "rho.period:=4.0"]
         results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                               "load_average_at_start": list(os.getloadavg())},
-                   "lockstep": [], "free_running": None}
-        if not 0 < a.cpu_steps < a.steps:
-            ap.error("--cpu-steps must be positive and smaller than --steps")
+                               "load_average_at_start": list(os.getloadavg()), "uptime_at_start": uptime(), "note": a.note},
+                   "lockstep": [], "free_running": []}
+        print(f"uptime: {results['machine']['uptime_at_start']}", flush=True)
         pp_short = pingpong(base_env, workdir, a.cpu_steps)
         pp = pingpong(base_env, workdir, a.steps)
         base = pp["round_trips_per_second"]
@@ -224,38 +311,32 @@ def main(argv=None) -> int:
         print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s, CPU per round "
               f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
               flush=True)
+        for label, rho in (("constant rho", constant), ("sine rho", sine)):
+            results["lockstep"].append(lockstep_row(base_env, workdir, a, executor="events", label=label, rho=rho, composed=True))
         for executor in a.executors.split(","):
             for label, rho in (("constant rho", constant), ("sine rho", sine)):
-                env = {**base_env, "LPV_ROS_EXECUTOR": executor}
-                short = run_loop(env, workdir, steps=a.cpu_steps, mode="lockstep", sample_time=0.01, rho=rho)
-                s = run_loop(env, workdir, steps=a.steps, mode="lockstep", sample_time=0.01, rho=rho)
-                cpu = cpu_per_step(s["cpu"], short["cpu"], a.steps, a.cpu_steps)
-                row = {"executor": executor, "rho": label, "steps": s["samples"],
-                       "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"],
-                       "retransmits": s["retransmits"], "cpu_us_per_step": cpu,
-                       "load_average_1min": os.getloadavg()[0]}
-                results["lockstep"].append(row)
-                print(f"lockstep  executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
-                      f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); "
-                      f"CPU per step: plant {cpu['plant']:.0f} us, controller {cpu['controller']:.0f} us, "
-                      f"scheduling {cpu['scheduling']:.0f} us, sum {sum(cpu.values()):.0f} us "
-                      f"(load {row['load_average_1min']:.2f})", flush=True)
-        if a.only == "lockstep":
-            atomic_write_text(a.out, json.dumps(results, indent=1) + "\n")
-            return 0
-        s = run_loop({**base_env, "LPV_ROS_EXECUTOR": "events"}, workdir, steps=a.free_steps, mode="free_running",
-                     sample_time=0.001, rho=constant)
-        fr = {k: s[k] for k in ("samples", "missed_deadlines", "stale_control", "period_p50", "period_p99",
-                                "period_max", "nominal_period")}
-        results["free_running"] = fr
-        print(f"free running 1 kHz: period p50 {fr['period_p50'] * 1e3:.3f} ms, p99 {fr['period_p99'] * 1e3:.3f} ms, "
-              f"max {fr['period_max'] * 1e3:.3f} ms, missed deadlines {fr['missed_deadlines']} of {fr['samples']}, "
-              f"stale controls {fr['stale_control']}", flush=True)
+                results["lockstep"].append(lockstep_row(base_env, workdir, a, executor=executor, label=label, rho=rho,
+                                                        composed=False))
+
+        def rate(form, label):
+            return next(r["steps_per_second"] for r in results["lockstep"]
+                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label)
+
+        results["ratios"] = {"composed / separate (constant rho)": rate("composed", "constant rho") / rate("separate", "constant rho"),
+                             "composed / separate (sine rho)": rate("composed", "sine rho") / rate("separate", "sine rho"),
+                             "separate / ping-pong (constant rho)": rate("separate", "constant rho") / base}
+        print("ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), flush=True)
+        if a.only == "all":
+            for hz in (float(r) for r in a.rates.split(",")):
+                for composed in (True, False):
+                    results["free_running"].append(free_running_row(base_env, workdir, a, rate=hz, composed=composed,
+                                                                     rho=constant))
         results["machine"]["load_average_at_end"] = list(os.getloadavg())
-        print(f"load average (1/5/15 min) at start {results['machine']['load_average_at_start']}, "
-              f"at end {results['machine']['load_average_at_end']}")
+        results["machine"]["uptime_at_end"] = uptime()
+        print(f"uptime at end: {results['machine']['uptime_at_end']}")
     atomic_write_text(a.out, json.dumps(results, indent=1) + "\n")
-    print(f"wrote {a.out}")
+    atomic_write_text(str(Path(a.out).with_suffix(".md")), markdown(results))
+    print(f"wrote {a.out} and {Path(a.out).with_suffix('.md')}")
     return 0
 
 

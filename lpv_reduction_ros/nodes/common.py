@@ -30,6 +30,7 @@ from ..core.errors import LPVError
 from ..core.lft import LFTSystem
 from ..core.sources import ModelSource, model_source
 from .node_help import help_text, wants_help
+from .realtime import realtime_process
 
 __all__ = [
     "TOPIC_CONTROLLER", "TOPIC_DESIGN_MODEL", "TOPIC_BOUNDS", "TOPIC_SCHEDULING", "TOPIC_REFERENCE",
@@ -294,7 +295,7 @@ class _StopFlag:
 
 TEARDOWN_TIMEOUT_S = 8.0
 #: Composed processes: poll the executor at least this often while in-process deliveries run.
-BUS_POLL_PERIOD_S = 0.005
+BUS_POLL_PERIOD_S = 0.02
 
 
 @contextlib.contextmanager
@@ -313,6 +314,38 @@ def teardown_watchdog(node_name: str, code: int, timeout: float):
         yield
     finally:
         timer.cancel()
+
+
+def _spin(executor, context, stop, dones, bus, nodes) -> None:
+    """The spin loop of :func:`run_nodes` (until a signal, shutdown, or a node's ``done``)."""
+    try:
+        polled = time.monotonic()
+        while stop.signal is None and context.ok() and not any(d.done() for d in dones):
+            if bus is not None and bus.queue:
+                bus.drain()
+                now = time.monotonic()
+                if now - polled < BUS_POLL_PERIOD_S:
+                    continue
+                executor.spin_once(timeout_sec=0.0)
+                polled = now
+            else:
+                executor.spin_once(timeout_sec=0.1)
+                polled = time.monotonic()
+        linger = max([float(getattr(node, "linger_after_done", 0.0)) for node in nodes] + [0.0])
+        end = time.monotonic() + linger
+        while linger > 0 and stop.signal is None and context.ok() and time.monotonic() < end:
+            if bus is not None:
+                bus.drain()
+            executor.spin_once(timeout_sec=0.02)
+    except ExternalShutdownException:
+        pass
+
+
+def _spin_guarded(executor, context, stop, dones, bus, nodes, failure: list) -> None:
+    try:
+        _spin(executor, context, stop, dones, bus, nodes)
+    except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
+        failure.append(exc)
 
 
 def run_node(node_name: str, factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
@@ -339,7 +372,7 @@ def run_nodes(process_name: str, build: Callable[..., None], args: Sequence[str]
     by this thread between executor events; while deliveries are pending the executor is polled
     (``spin_once(0)``) every :data:`BUS_POLL_PERIOD_S`, so timers and DDS messages are served
     within that time while the loop runs. Not after every batch: measured here, a poll costs
-    70 us on an idle core and about 1.7 ms under load (the thread gives up the CPU).
+    70 us on an idle core and 0.7-1.7 ms under load (the thread gives up the CPU).
 
     - Configuration errors at start (wrong-typed or out-of-range parameters, invalid files or
       profiles) print one clear line ``<node>: configuration error: ...`` to stderr and return 2.
@@ -401,27 +434,20 @@ def run_nodes(process_name: str, build: Callable[..., None], args: Sequence[str]
             for node in nodes:
                 executor.add_node(node)
             dones = [d for d in (getattr(node, "done", None) for node in nodes) if d is not None]
-            try:
-                polled = time.monotonic()
-                while stop.signal is None and context.ok() and not any(d.done() for d in dones):
-                    if bus is not None and bus.queue:
-                        bus.drain()
-                        now = time.monotonic()
-                        if now - polled < BUS_POLL_PERIOD_S:
-                            continue
-                        executor.spin_once(timeout_sec=0.0)
-                        polled = now
-                    else:
-                        executor.spin_once(timeout_sec=0.1)
-                        polled = time.monotonic()
-                linger = max([float(getattr(node, "linger_after_done", 0.0)) for node in nodes] + [0.0])
-                end = time.monotonic() + linger
-                while linger > 0 and stop.signal is None and context.ok() and time.monotonic() < end:
-                    if bus is not None:
-                        bus.drain()
-                    executor.spin_once(timeout_sec=0.02)
-            except ExternalShutdownException:
-                pass
+            realtime = any(getattr(node, "realtime", False) for node in nodes)
+            with realtime_process(realtime):
+                if realtime:
+                    # a dedicated executor thread; this (main) thread only waits and takes the signals
+                    failure: list[BaseException] = []
+                    thread = threading.Thread(target=_spin_guarded, name="executor",
+                                              args=(executor, context, stop, dones, bus, nodes, failure))
+                    thread.start()
+                    while thread.is_alive():
+                        thread.join(0.1)
+                    if failure:
+                        raise failure[0]
+                else:
+                    _spin(executor, context, stop, dones, bus, nodes)
             code = next((c for c in (int(getattr(node, "exit_code", 0)) for node in nodes) if c), 0)
         finally:
             # The nodes' own exit work (summary, files) runs unguarded; the ROS/DDS teardown around

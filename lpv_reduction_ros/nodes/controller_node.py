@@ -154,6 +154,7 @@ class ControllerNode(Node):
                                output_limit=output_limit, state_limit=state_limit, safe_output=safe_output,
                                persist_file=persist_file, contract=contract, controller_files=controller_files)
         self.ts_ns = sample_time_ns(cfg.sample_time)
+        self.realtime = cfg.mode == "free_running"  # dedicated executor thread, gc frozen (realtime.py)
         self.cfg = cfg
         self.names = cfg.parameter_names
         self.guard = guard

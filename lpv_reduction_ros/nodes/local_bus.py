@@ -17,6 +17,7 @@ reuse its message object at once; the float64 values are the ones DDS would carr
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Callable, Iterable
 
@@ -25,6 +26,10 @@ from rclpy.serialization import serialize_message
 
 __all__ = ["LocalBus", "LocalPublisher", "LocalJointState", "LocalClock", "joint_state_cdr_length", "loop_publisher",
            "loop_subscription"]
+
+
+#: How long a publisher trusts its last count of matched DDS subscriptions [s].
+DDS_COUNT_PERIOD_S = 0.02
 
 
 class _Stamp:
@@ -165,6 +170,17 @@ class LocalPublisher:
         self._cdr_length = cdr_length
         self._local = bus.subscribers[topic]
         self._raw = bus.raw_subscribers[topic]
+        self._dds = 0
+        self._dds_checked = -1.0
+
+    def _dds_subscribers(self) -> int:
+        # Asked at most every DDS_COUNT_PERIOD_S (the call costs 3-4 us, a fifth of an in-process step);
+        # DDS discovery of a new subscriber takes far longer than that anyway.
+        now = time.monotonic()
+        if now - self._dds_checked >= DDS_COUNT_PERIOD_S:
+            self._dds = self.publisher.get_subscription_count()
+            self._dds_checked = now
+        return self._dds
 
     def publish(self, msg) -> None:
         if self._local:
@@ -172,12 +188,13 @@ class LocalPublisher:
         if self._raw:
             # the CDR bytes DDS would carry (what a raw subscription receives): the recorder's input
             self.bus.post_raw(self.topic, serialize_message(msg)[:self._cdr_length(msg)])
-        if self.publisher.get_subscription_count():
+        if self._dds_subscribers():
             self.publisher.publish(msg)
 
     def get_subscription_count(self) -> int:
-        """Matched DDS subscriptions plus the in-process subscribers."""
-        return self.publisher.get_subscription_count() + len(self._local) + len(self._raw)
+        """Matched DDS subscriptions (asked now) plus the in-process subscribers."""
+        self._dds_checked = -1.0
+        return self._dds_subscribers() + len(self._local) + len(self._raw)
 
     @property
     def topic_name(self) -> str:

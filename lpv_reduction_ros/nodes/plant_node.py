@@ -49,6 +49,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOP
                      declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 from .diagnostics import OK, WARN, Health, NodeDiagnostics
+from .realtime import FreeRunStats, steady_timer
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "plant_node"
@@ -129,9 +130,10 @@ class PlantNode(Node):
                        "stale_control": 0, "foreign_control": 0, "unrequested_control": 0}
         self.run = new_instance_id()
         # A restarted controller is taken over after the old one was silent this long (loop_identity.py).
+        # free running: the process runs its executor in a dedicated thread with the gc frozen (realtime.py)
+        self.realtime = cfg.mode == "free_running"
         self.control_lock = ControlSourceLock(takeover_after=max(1.0, 2.0 * cfg.retransmit_period))
         self.throttle = Throttle(2.0)
-        self.periods: list[float] = []
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
         if source.kind == "file" or plant.nx % 2:
@@ -165,7 +167,8 @@ class PlantNode(Node):
             self.period = 1.0 / rate
             self.next_deadline: float | None = None
             self.last_tick: float | None = None
-            self.create_timer(self.period, self._tick)
+            self.stats = FreeRunStats(self.period)
+            steady_timer(self, self.period, self._tick)
         self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(
             f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
@@ -280,6 +283,7 @@ class PlantNode(Node):
         if self.cfg.mode == "free_running":
             if not self._from_locked(instance, now, k):
                 return
+            self.stats.control(k, now)
             if k + 1 < self.k:
                 self.counts["stale_control"] += 1
             self.u_latest = u
@@ -350,10 +354,9 @@ class PlantNode(Node):
             return  # no scheduling value (or not all subscribers) yet: the loop has not started
         if self.next_deadline is None:
             self.next_deadline = now
-        if self.last_tick is not None:
-            self.periods.append(now - self.last_tick)
-        self.last_tick = now
         late = now - self.next_deadline
+        self.stats.tick(now, self.last_tick, late)
+        self.last_tick = now
         if late > self.period:
             missed = int(late // self.period)
             self.counts["missed_deadlines"] += missed
@@ -369,6 +372,7 @@ class PlantNode(Node):
             if self.throttle("tick"):
                 self.get_logger().error(f"cannot use scheduling value {rho.tolist()} at k={self.k}: {exc}")
             return
+        self.stats.published(self.k, time.monotonic())
         self._publish_clock()
         self._publish_measurement()
         self.x = self.stepper.advance(self.x, self.u_latest, rho)
@@ -424,10 +428,8 @@ class PlantNode(Node):
             # Rate of the running loop (first to last completed sample), without start-up/discovery.
             loop = self.t_last_sample - self.t_first_sample
             out.update(loop_seconds=loop, steps_per_second=(self.counts["samples"] - 1) / loop if loop > 0 else 0.0)
-        if self.periods:
-            p = np.array(self.periods)
-            out.update(period_p50=float(np.percentile(p, 50)), period_p99=float(np.percentile(p, 99)),
-                       period_max=float(p.max()), nominal_period=self.period)
+        if self.cfg.mode == "free_running":
+            out.update(self.stats.summary())
         return out
 
     def on_exit(self) -> None:

@@ -33,6 +33,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, T
                      run_node, warn_unknown_parameters)
 from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
+from .realtime import steady_timer
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "scheduling_node"
@@ -125,12 +126,13 @@ class SchedulingNode(Node):
         self.last_tick = -1
         self.n_published = 0
         self.n_rejected_ticks = 0
+        self.realtime = cfg.mode == "free_running"
         if cfg.mode == "lockstep":
             loop_subscription(self, Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS, bus)
         else:
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
             self.t0 = time.monotonic()
-            self.create_timer(1.0 / rate, self._tick)
+            steady_timer(self, 1.0 / rate, self._tick)
         self.t_last_tick: float | None = None
         self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(f"scheduling {list(self.names)}: rho {cfg.rho.kind}, reference {cfg.reference.kind}, "
