@@ -45,6 +45,8 @@ __all__ = [
     "PlantStepper",
     "ControllerStepper",
     "simulate_sampled_loop",
+    "simulate_switched_loop",
+    "bumpless_state",
     "simulate_open_loop",
 ]
 
@@ -392,6 +394,58 @@ def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_tim
             Y[k], E[k], U[k] = y, e, u
     return LoopTrace(t=t, rho=rho, r=r, y=Y, u=U, e=E, x=X, xk=XK, x_final=x, xk_final=xk,
                      sample_time=float(sample_time), names=names, n_saturated=int(n_sat))
+
+
+def bumpless_state(old: ControllerStepper, xk_old: np.ndarray, new: ControllerStepper, e: np.ndarray,
+                   rho: np.ndarray) -> np.ndarray:
+    """The state of ``new`` at a switch that makes its output equal to ``old``'s (bumpless transfer).
+
+    At the switch sample ``k`` (error ``e_k``, scheduling ``rho_k``) the old controller would output
+    ``u = C_old xk_old + D_old e_k`` (before saturation); the new one starts from the minimum-norm
+    least-squares solution of ``C_new xk = u - D_new e_k`` (exact when ``C_new`` has full row rank),
+    so the control does not jump. A new controller without states starts with none.
+    """
+    _, _, C_old, D_old = old.matrices(rho)
+    u = C_old @ xk_old + D_old @ e
+    _, _, C, D = new.matrices(rho)
+    if C.shape[1] == 0:
+        return np.zeros(0)
+    return np.linalg.lstsq(C, u - D @ e, rcond=None)[0]
+
+
+def simulate_switched_loop(plant: LFTSystem, controllers: Sequence[LFTSystem], *, switch_steps: Sequence[int],
+                           sample_time: float, n_steps: int, scheduling, reference, x0=None,
+                           u_limits: tuple[float, float] | None = None) -> tuple[LoopTrace, ...]:
+    """The sampled-data loop whose controller switches at sample boundaries, bumplessly.
+
+    ``controllers[0]`` runs from sample 0 with zero state, ``controllers[i]`` from sample
+    ``switch_steps[i - 1]`` on, starting from :func:`bumpless_state` (the controller node's switch,
+    docs/topics.md). Returns one :class:`LoopTrace` per controller (consecutive samples; their
+    controller states differ in size).
+    """
+    n = _check_steps(n_steps)
+    steps = [int(k) for k in switch_steps]
+    if len(steps) != len(controllers) - 1 or any(not a < b for a, b in zip([0] + steps, steps + [n])):
+        raise ConfigError(f"switch_steps: need {len(controllers) - 1} increasing steps in (0, {n}), got {steps}")
+    names = _scheduling_names(scheduling, plant)
+    bounds = [0] + steps + [n]
+    traces: list[LoopTrace] = []
+    x, xk = x0, None
+    for i, K in enumerate(controllers):
+        start, stop = bounds[i], bounds[i + 1]
+        if i:
+            old = ControllerStepper(controllers[i - 1], sample_time=sample_time, scheduling_names=names, u_limits=u_limits)
+            new = ControllerStepper(K, sample_time=sample_time, scheduling_names=names, u_limits=u_limits)
+            t = sample_times(sample_time, 1, start_step=start)
+            rho = _profile_matrix("scheduling", scheduling, t, len(names))[0]
+            y = PlantStepper(plant, sample_time=sample_time, scheduling_names=names).output(x, rho)
+            e = _profile_matrix("reference", reference, t, plant.ny)[0] - y
+            xk = bumpless_state(old, xk, new, e, rho)
+        trace = simulate_sampled_loop(plant, K, sample_time=sample_time, n_steps=stop - start, scheduling=scheduling,
+                                      reference=reference, x0=x, xk0=xk, u_limits=u_limits, start_step=start)
+        traces.append(trace)
+        x, xk = trace.x_final, trace.xk_final
+    return tuple(traces)
 
 
 def simulate_open_loop(plant: LFTSystem, *, sample_time: float, n_steps: int, scheduling, input_profile,

@@ -53,6 +53,7 @@ from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLL
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
                                restore_document, validate_controller_text)
 from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
+from .controller_switch import SWITCH_QOS, TOPIC_SWITCH, ControllerLibrary, SwitchingMixin, controller_key
 from .diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
@@ -77,7 +78,7 @@ class ControllerConfig:
     controller_files: tuple[str, ...] = ()
 
 
-class ControllerNode(Node):
+class ControllerNode(SwitchingMixin, Node):
     """The controller node (module docstring)."""
 
     @staticmethod
@@ -108,6 +109,10 @@ class ControllerNode(Node):
         key_file = declare(node, "key_file", "", "HMAC key file; set: documents must be signed with this key")
         max_states = declare(node, "max_controller_states", 200, "largest controller order accepted", min_value=0,
                              max_value=1000)
+        active_controller = declare(node, "active_controller", "", "key (design_model: full, reduced, modal) of the "
+                                    "accepted document that controls; empty: the latest accepted. Settable while "
+                                    "running: the switch is bumpless, at the next sample (nodes/controller_switch.py)",
+                                    read_only=False)
         controller_files = declare_string_array(
             node, "controller_files", "controller documents loaded at start and checked as those of the topic (the "
             "last one controls); unset: wait for the topic")
@@ -115,7 +120,7 @@ class ControllerNode(Node):
                 "sample_time": sample_time, "mode": mode, "allow_unstable": allow_unstable,
                 "output_limit": output_limit, "state_limit": state_limit, "safe_output": safe_output,
                 "persist_file": persist_file, "key_file": key_file, "max_states": max_states,
-                "controller_files": controller_files}
+                "controller_files": controller_files, "active_controller": active_controller}
 
     def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
@@ -125,6 +130,7 @@ class ControllerNode(Node):
         output_limit, state_limit, safe_output = p["output_limit"], p["state_limit"], p["safe_output"]
         persist_file, key_file, max_states = p["persist_file"], p["key_file"], p["max_states"]
         controller_files = p["controller_files"]
+        self.library = ControllerLibrary(p["active_controller"])
         if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
             warn_unknown_parameters(self)
         if mode not in MODES:
@@ -178,11 +184,13 @@ class ControllerNode(Node):
                        "accepted_documents": 0, "repeats": 0, "safe_outputs": 0, "new_runs": 0}
         self.write_u = JointStateWriter(["F_u"])
         self.pub_u = loop_publisher(self, JointState, TOPIC_CONTROL, LOOP_QOS, bus)
+        self.pub_switch = self.create_publisher(String, TOPIC_SWITCH, SWITCH_QOS)
         if cfg.persist_file:
             self._restore()
         for path in cfg.controller_files:
             self._load_file(path)
         self.create_subscription(String, TOPIC_CONTROLLER, self._on_document, LATCHED_QOS)
+        self.add_on_set_parameters_callback(self._on_parameters)  # active_controller (controller_switch.py)
         loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
         loop_subscription(self, JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS, bus)
         loop_subscription(self, JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS, bus)
@@ -249,12 +257,20 @@ class ControllerNode(Node):
         self.get_logger().error(f"rejected controller document ({keep}): {printable(reason, 400)}")
 
     def _activate(self, accepted: AcceptedController, text: str, *, how: str) -> None:
-        self.active = accepted
         self.doc_text = text
+        self.counts["accepted_documents"] += 1
+        key, controls = self.library.add(accepted)
+        if not controls:
+            self.get_logger().info(f"controller {how}: {printable(accepted.label)} kept as {key!r} (active_controller is "
+                                   f"{self.library.selected!r})")
+            return
+        self._control_with(accepted, how=how)
+
+    def _control_with(self, accepted: AcceptedController, *, how: str) -> None:
+        self.active = accepted
         self.xk = np.zeros(accepted.document.system.nx)
         self.guard.reset()
         self.last_u = None
-        self.counts["accepted_documents"] += 1
         system = accepted.document.system
         self.get_logger().info(f"controller {how}: {printable(accepted.label)}, nx={system.nx}, nw={system.nw}; "
                                "controller state reset to zero")
@@ -361,8 +377,10 @@ class ControllerNode(Node):
     def _compute(self, k: int, rho: np.ndarray, r: np.ndarray, y: np.ndarray) -> bool:
         if self.active is None:
             return False
-        stepper = self.active.stepper
         e = r - y
+        if self.library.pending:
+            self._switch(k, e, rho)
+        stepper = self.active.stepper
         x_next = self.xk
         fault = self.guard.reason
         saturated = False
@@ -417,7 +435,10 @@ class ControllerNode(Node):
                               "deadline misses": 0, "dropped": dropped, "rejected": c["rejected_documents"] + c["malformed"],
                               "rejected documents": c["rejected_documents"], "malformed": c["malformed"],
                               "repeats": c["repeats"], "safe outputs": c["safe_outputs"], "saturated": c["saturated"],
-                              "plant run": self.run or "none", "instance": self.instance})
+                              "plant run": self.run or "none", "instance": self.instance,
+                              "active controller": controller_key(active) if active is not None else "none",
+                              "switches": len(self.library.switches),
+                              "last switch": self.library.switches[-1].to_json() if self.library.switches else "none"})
 
     def on_exit(self) -> None:
         text = ", ".join(f"{k}={v}" for k, v in self.counts.items())

@@ -54,8 +54,12 @@ from .local_bus import LocalBus, loop_subscription
 NODE_NAME = "recorder_node"
 
 #: Topic -> message type of the loop (docs/architecture.md).
-KNOWN_TYPES: dict[str, str] = {**{t: JOINT_STATE for t in LOOP_TOPICS.values()}, **{t: STRING for t in DOCUMENT_TOPICS}}
-DEFAULT_TOPICS: tuple[str, ...] = (*LOOP_TOPICS.values(), *DOCUMENT_TOPICS)
+#: The controller node's switch events (nodes/controller_switch.py), latched like the documents.
+TOPIC_SWITCH = "/lpv/controller_switch"
+KNOWN_TYPES: dict[str, str] = {**{t: JOINT_STATE for t in LOOP_TOPICS.values()}, **{t: STRING for t in DOCUMENT_TOPICS},
+                               TOPIC_SWITCH: STRING}
+DEFAULT_TOPICS: tuple[str, ...] = (*LOOP_TOPICS.values(), *DOCUMENT_TOPICS, TOPIC_SWITCH)
+LATCHED_TOPICS: tuple[str, ...] = (*DOCUMENT_TOPICS, TOPIC_SWITCH)
 STORAGES = ("mcap", "sqlite3")
 MIN_QUEUE_DEPTH = 1000
 #: Message packages a recorded topic may use (common_interfaces and the ROS core message packages).
@@ -358,7 +362,7 @@ class RecorderNode(Node):
         return {
             "topics": declare(node, "topics", list(DEFAULT_TOPICS),
                               "topics to record; 'name' for loop topics, 'name:pkg/msg/Type' for others"),
-            "latched": declare(node, "latched_topics", list(DOCUMENT_TOPICS),
+            "latched": declare(node, "latched_topics", list(LATCHED_TOPICS),
                                "topics subscribed TRANSIENT_LOCAL (latched documents)"),
             "flush_period": declare(node, "flush_period", 1.0, "seconds between flushes to disk: at most this much is "
                                     "lost on kill -9 or a full disk", min_value=0.01, max_value=60.0),
