@@ -53,10 +53,14 @@ def test_composed_loop_equals_the_offline_simulation_exactly(design_model, plant
     assert np.max(np.abs(sim.y)) > 0.1  # the reference step moved the plant: a non-trivial comparison
 
 
-def test_composed_loop_reports_unknown_parameters_and_bad_node_names(tmp_path, start_node):
+def test_composed_loop_names_bad_node_names_and_the_node_of_a_configuration_error(tmp_path, start_node):
     proc = start_node(loop_command("-p", "loop_node:nodes:=[plant_node, bogus_node]"))
     assert proc.wait(timeout=30) == 2
     assert "loop_node: configuration error: parameter nodes" in proc.output()
+    # a node's configuration error names the node (several nodes read the same files)
+    proc = start_node(loop_command("-p", "plant_node:mode:=no_such_mode"))
+    assert proc.wait(timeout=30) == 2
+    assert "loop_node: configuration error: plant_node: parameter mode:" in proc.output()
 
 
 def test_in_process_recorder_bytes_decode_to_the_published_message():

@@ -26,7 +26,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+
+from ..core.errors import LPVError
 
 # Imported here, not when the loop is built: every numerical library (scipy's own OpenBLAS too) must
 # be loaded before run_nodes limits BLAS to one thread (a library loaded later ignores the limit:
@@ -105,7 +108,10 @@ def build_loop(context, nodes: list, *, bus: LocalBus) -> None:
         config_node.destroy_node()
     bus.configure(t for name in cfg.nodes for t in PUBLISHES.get(name, ()))
     for name in cfg.nodes:
-        nodes.append(NODE_CLASSES[name](context=context, bus=bus))
+        try:
+            nodes.append(NODE_CLASSES[name](context=context, bus=bus))
+        except (LPVError, ParameterException) as exc:  # name the node: several read the same files
+            raise NodeConfigError(f"{name}: {exc}") from exc
     _report_unknown(nodes)
     first = nodes[0].get_logger()
     first.info(f"composed loop: {', '.join(cfg.nodes)} in one process on one executor; in-process delivery of "

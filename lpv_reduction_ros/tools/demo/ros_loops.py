@@ -74,7 +74,9 @@ def _run_composed_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduc
         nodes.stop_all()
     out = proc.output()
     if code != 0:
-        raise RosLoopError(f"{cname}: loop_node exited with {code}; logs in {log_dir}: {proc.tail()}")
+        errors = [ln for ln in out.splitlines() if "configuration error" in ln or "failed to start" in ln]
+        raise RosLoopError(f"{cname}: loop_node exited with {code}; logs in {log_dir}: "
+                           + (" | ".join(errors[-2:]) if errors else proc.tail()))
     summary = [ln.split("summary:", 1)[1].strip() for ln in out.splitlines() if "[plant_node]: summary:" in ln]
     stats = dict(item.split("=", 1) for item in summary[-1].split(", ") if "=" in item) if summary else {}
     if "steps_per_second" not in stats:
