@@ -17,7 +17,8 @@
    over the processes bounds the rate: ``steps/s <= free cores / sum of CPU per step``.
 2. Free running at 100 Hz and 1 kHz, composed and separate, for ``--rt-seconds`` (60) each:
    latency from publishing the measurement y_k (stamped t_k) to receiving the control stamped t_k
-   (plant's steady clock; p50/p99/max), missed deadlines (ticks more than one period late), late
+   (plant's steady clock; p50/p99/max), missed deadlines (periods skipped because a tick started
+   more than one period late, of all deadlines: samples + missed), late
    controls (arriving after the next tick), tick lateness (jitter) p50/p99/max and the period's
    standard deviation. The nodes run their executor in a dedicated thread with the gc frozen and
    disabled, on steady-clock timers (nodes/realtime.py).
@@ -244,7 +245,8 @@ def free_running_row(env, workdir, a, *, rate: float, composed: bool, rho: list[
     ms = 1e3
     print(f"free running {rate:6.0f} Hz {row['form']:8s}: latency p50 {row['latency_p50'] * ms:.3f} ms, p99 "
           f"{row['latency_p99'] * ms:.3f} ms, max {row['latency_max'] * ms:.3f} ms; missed deadlines {row['missed_deadlines']} "
-          f"of {row['samples']} ({100 * row['missed_deadlines'] / max(1, row['samples']):.2f} %), late controls "
+          f"of {row['samples'] + row['missed_deadlines']} deadlines "
+          f"({100 * row['missed_deadlines'] / max(1, row['samples'] + row['missed_deadlines']):.2f} %), late controls "
           f"{row['stale_control']}; tick lateness p99 {row['lateness_p99'] * ms:.3f} ms, max {row['lateness_max'] * ms:.3f} ms, "
           f"period std {row['jitter_std'] * ms:.3f} ms (load {row['load_average_1min']:.2f})", flush=True)
     return row
@@ -267,8 +269,10 @@ def markdown(results: dict) -> str:
               "|---|---|---|---|---|---|---|"]
     for r in results["free_running"]:
         lines.append(f"| {r['form']} | {r['rate_hz']:.0f} Hz, {r['seconds']:g} s | {r['latency_p50'] * 1e3:.3f} / "
-                     f"{r['latency_p99'] * 1e3:.3f} / {r['latency_max'] * 1e3:.3f} | {r['missed_deadlines']} of {r['samples']} "
-                     f"({100 * r['missed_deadlines'] / max(1, r['samples']):.2f} %) | {r['stale_control']} | "
+                     f"{r['latency_p99'] * 1e3:.3f} / {r['latency_max'] * 1e3:.3f} | {r['missed_deadlines']} of "
+                     f"{r['samples'] + r['missed_deadlines']} "
+                     f"({100 * r['missed_deadlines'] / max(1, r['samples'] + r['missed_deadlines']):.2f} %) | "
+                     f"{r['stale_control']} | "
                      f"{r['lateness_p99'] * 1e3:.3f} / {r['lateness_max'] * 1e3:.3f} | {r['jitter_std'] * 1e3:.3f} |")
     return "\n".join(lines) + "\n"
 
@@ -282,7 +286,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-seconds", type=float, default=60.0, help="seconds of each free-running run")
     ap.add_argument("--rates", default="100,1000", help="free-running rates [Hz]")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
-    ap.add_argument("--only", choices=("all", "lockstep"), default="all")
+    ap.add_argument("--only", choices=("all", "lockstep", "free"), default="all",
+                    help="free: the ping-pong and the free-running runs only (a rerun of those)")
     ap.add_argument("--executors", default="events,single", help="executors of the separate-process runs")
     ap.add_argument("--note", default="", help="a remark stored with the results (e.g. what else ran)")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_loop.json"))
@@ -312,8 +317,10 @@ def main(argv=None) -> int:
               f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
               flush=True)
         for label, rho in (("constant rho", constant), ("sine rho", sine)):
-            results["lockstep"].append(lockstep_row(base_env, workdir, a, executor="events", label=label, rho=rho, composed=True))
-        for executor in a.executors.split(","):
+            if a.only != "free":
+                results["lockstep"].append(lockstep_row(base_env, workdir, a, executor="events", label=label, rho=rho,
+                                                        composed=True))
+        for executor in a.executors.split(",") if a.only != "free" else ():
             for label, rho in (("constant rho", constant), ("sine rho", sine)):
                 results["lockstep"].append(lockstep_row(base_env, workdir, a, executor=executor, label=label, rho=rho,
                                                         composed=False))
@@ -322,11 +329,14 @@ def main(argv=None) -> int:
             return next(r["steps_per_second"] for r in results["lockstep"]
                         if r["form"] == form and r["executor"] == "events" and r["rho"] == label)
 
-        results["ratios"] = {"composed / separate (constant rho)": rate("composed", "constant rho") / rate("separate", "constant rho"),
-                             "composed / separate (sine rho)": rate("composed", "sine rho") / rate("separate", "sine rho"),
-                             "separate / ping-pong (constant rho)": rate("separate", "constant rho") / base}
+        results["ratios"] = {}
+        if a.only != "free":
+            results["ratios"] = {
+                "composed / separate (constant rho)": rate("composed", "constant rho") / rate("separate", "constant rho"),
+                "composed / separate (sine rho)": rate("composed", "sine rho") / rate("separate", "sine rho"),
+                "separate / ping-pong (constant rho)": rate("separate", "constant rho") / base}
         print("ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), flush=True)
-        if a.only == "all":
+        if a.only in ("all", "free"):
             for hz in (float(r) for r in a.rates.split(",")):
                 for composed in (True, False):
                     results["free_running"].append(free_running_row(base_env, workdir, a, rate=hz, composed=composed,

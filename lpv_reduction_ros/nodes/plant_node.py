@@ -355,6 +355,10 @@ class PlantNode(Node):
         if self.next_deadline is None:
             self.next_deadline = now
         late = now - self.next_deadline
+        if late < 0.0:
+            # earlier than the grid anchored at the first tick (which was itself late): the grid is
+            # the earliest phase seen, so that lateness and missed deadlines are not undercounted
+            self.next_deadline, late = now, 0.0
         self.stats.tick(now, self.last_tick, late)
         self.last_tick = now
         if late > self.period:
