@@ -391,10 +391,8 @@ def run_nodes(process_name: str, build: Callable[..., None], args: Sequence[str]
     SIGINT arriving while the EventsExecutor converts a message raised ``RuntimeError: Unable to
     convert call argument`` out of ``spin_once`` (exit 1) in 2 of 8 stops; with the flag, no
     callback is ever interrupted half-way. ``spin_once(timeout)`` in a loop rather than ``spin()``:
-    ``EventsExecutor.spin()`` ran no timers and did not return on SIGINT.
-
-    The events executor is used for its speed (docs/ros2-notes.md: about twice the lockstep rate of
-    the single-threaded executor).
+    ``EventsExecutor.spin()`` ran no timers and did not return on SIGINT. The events executor: about
+    twice the lockstep rate of the single-threaded one (docs/ros2-notes.md).
     """
     from rclpy.signals import SignalHandlerOptions
     from threadpoolctl import threadpool_limits
