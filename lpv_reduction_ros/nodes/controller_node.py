@@ -49,10 +49,13 @@ from ..core.integrity import read_key_file
 from ..core.scheduling import sample_time_ns
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
                      TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError,
-                     declare, declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+                     declare, declare_plant_source, declare_string_array, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
                                restore_document, validate_controller_text)
 from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
+from .controller_switch import SWITCH_QOS, TOPIC_SWITCH, ControllerLibrary, SwitchingMixin, controller_key
+from .diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
+from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "controller_node"
 
@@ -72,39 +75,64 @@ class ControllerConfig:
     safe_output: float
     persist_file: str
     contract: ControllerContract
+    controller_files: tuple[str, ...] = ()
 
 
-class ControllerNode(Node):
+class ControllerNode(SwitchingMixin, Node):
     """The controller node (module docstring)."""
 
-    def __init__(self, *, context=None) -> None:
-        super().__init__(NODE_NAME, context=context)
+    @staticmethod
+    def read_parameters(node) -> dict:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); their values by name."""
         from rcl_interfaces.msg import ParameterDescriptor
 
-        names = self.declare_parameter(
+        names = node.declare_parameter(
             "parameter_names", ["rho_1"],
             ParameterDescriptor(description="scheduling parameter names (as on /lpv/scheduling)", read_only=True)).value
-        source = declare_plant_source(self)  # the scheduling ranges are the plant's parameter ranges
-        saturate = declare(self, "saturate", False, "saturate the force to [u_min, u_max]")
-        u_min = declare(self, "u_min", -1.0, "lower force limit (used when saturate is true)")
-        u_max = declare(self, "u_max", 1.0, "upper force limit (used when saturate is true)")
-        sample_time = declare(self, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
+        source = declare_plant_source(node)  # the scheduling ranges are the plant's parameter ranges
+        saturate = declare(node, "saturate", False, "saturate the force to [u_min, u_max]")
+        u_min = declare(node, "u_min", -1.0, "lower force limit (used when saturate is true)")
+        u_max = declare(node, "u_max", 1.0, "upper force limit (used when saturate is true)")
+        sample_time = declare(node, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
                               min_value=1e-9, max_value=3600.0)
-        mode = declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}")
-        allow_unstable = declare(self, "allow_unstable", False,
+        mode = declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}")
+        allow_unstable = declare(node, "allow_unstable", False,
                                  "accept controllers whose discretisation is not stable on the scheduling grid")
-        output_limit = declare(self, "output_limit", 1e6, "watchdog: largest |u| of a healthy loop",
+        output_limit = declare(node, "output_limit", 1e6, "watchdog: largest |u| of a healthy loop",
                                min_value=1e-300)
-        state_limit = declare(self, "state_limit", 1e6, "watchdog: largest controller state norm of a healthy loop",
+        state_limit = declare(node, "state_limit", 1e6, "watchdog: largest controller state norm of a healthy loop",
                               min_value=1e-300)
-        safe_output = declare(self, "safe_output", 0.0, "force published once the watchdog has tripped")
-        persist_file = declare(self, "persist_file", "",
+        safe_output = declare(node, "safe_output", 0.0, "force published once the watchdog has tripped")
+        persist_file = declare(node, "persist_file", "",
                                "keep the last accepted controller document in this file and restore it at start; "
                                "empty: none")
-        key_file = declare(self, "key_file", "", "HMAC key file; set: documents must be signed with this key")
-        max_states = declare(self, "max_controller_states", 200, "largest controller order accepted", min_value=0,
+        key_file = declare(node, "key_file", "", "HMAC key file; set: documents must be signed with this key")
+        max_states = declare(node, "max_controller_states", 200, "largest controller order accepted", min_value=0,
                              max_value=1000)
-        warn_unknown_parameters(self)
+        active_controller = declare(node, "active_controller", "", "key (design_model: full, reduced, modal) of the "
+                                    "accepted document that controls; empty: the latest accepted. Settable while "
+                                    "running: the switch is bumpless, at the next sample (nodes/controller_switch.py)",
+                                    read_only=False)
+        controller_files = declare_string_array(
+            node, "controller_files", "controller documents loaded at start and checked as those of the topic (the "
+            "last one controls); unset: wait for the topic")
+        return {"names": names, "source": source, "saturate": saturate, "u_min": u_min, "u_max": u_max,
+                "sample_time": sample_time, "mode": mode, "allow_unstable": allow_unstable,
+                "output_limit": output_limit, "state_limit": state_limit, "safe_output": safe_output,
+                "persist_file": persist_file, "key_file": key_file, "max_states": max_states,
+                "controller_files": controller_files, "active_controller": active_controller}
+
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
+        super().__init__(NODE_NAME, context=context)
+        p = self.read_parameters(self)
+        names, source, saturate, u_min, u_max = p["names"], p["source"], p["saturate"], p["u_min"], p["u_max"]
+        sample_time, mode, allow_unstable = p["sample_time"], p["mode"], p["allow_unstable"]
+        output_limit, state_limit, safe_output = p["output_limit"], p["state_limit"], p["safe_output"]
+        persist_file, key_file, max_states = p["persist_file"], p["key_file"], p["max_states"]
+        controller_files = p["controller_files"]
+        self.library = ControllerLibrary(p["active_controller"])
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         if mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {mode!r}")
         if not names or len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
@@ -130,8 +158,9 @@ class ControllerNode(Node):
             raise NodeConfigError(f"parameter {exc}") from None
         cfg = ControllerConfig(sample_time=sample_time, mode=mode, parameter_names=tuple(names), u_limits=u_limits,
                                output_limit=output_limit, state_limit=state_limit, safe_output=safe_output,
-                               persist_file=persist_file, contract=contract)
+                               persist_file=persist_file, contract=contract, controller_files=controller_files)
         self.ts_ns = sample_time_ns(cfg.sample_time)
+        self.realtime = cfg.mode == "free_running"  # dedicated executor thread, gc frozen (realtime.py)
         self.cfg = cfg
         self.names = cfg.parameter_names
         self.guard = guard
@@ -154,15 +183,20 @@ class ControllerNode(Node):
         self.counts = {"samples": 0, "saturated": 0, "malformed": 0, "stale": 0, "rejected_documents": 0,
                        "accepted_documents": 0, "repeats": 0, "safe_outputs": 0, "new_runs": 0}
         self.write_u = JointStateWriter(["F_u"])
-        self.pub_u = self.create_publisher(JointState, TOPIC_CONTROL, LOOP_QOS)
+        self.pub_u = loop_publisher(self, JointState, TOPIC_CONTROL, LOOP_QOS, bus)
+        self.pub_switch = self.create_publisher(String, TOPIC_SWITCH, SWITCH_QOS)
         if cfg.persist_file:
             self._restore()
+        for path in cfg.controller_files:
+            self._load_file(path)
         self.create_subscription(String, TOPIC_CONTROLLER, self._on_document, LATCHED_QOS)
-        self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
-        self.create_subscription(JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS)
-        self.create_subscription(JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS)
+        self.add_on_set_parameters_callback(self._on_parameters)  # active_controller (controller_switch.py)
+        loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
+        loop_subscription(self, JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS, bus)
+        loop_subscription(self, JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS, bus)
         self.doc_watch = PublisherWatch(self, TOPIC_CONTROLLER, what="the last document to arrive replaces the "
                                         "controller; run one producer")
+        self.diagnostics = NodeDiagnostics(self, self.health)
         limits = "none" if cfg.u_limits is None else f"[{cfg.u_limits[0]}, {cfg.u_limits[1]}]"
         self.get_logger().info(
             f"controller node {self.instance}: scheduling {list(self.names)} over {list(contract.scheduling_ranges)}, "
@@ -181,6 +215,17 @@ class ControllerNode(Node):
             self.get_logger().error(f"persist_file {self.cfg.persist_file}: not restored ({printable(str(exc), 300)})")
             return
         self._activate(accepted, text, how="restored from persist_file")
+
+    def _load_file(self, path: str) -> None:
+        """A document of ``controller_files``: one the node would not accept is a configuration error."""
+        try:
+            text = restore_document(path)
+            if text is None:
+                raise NodeConfigError(f"parameter controller_files: {path} does not exist")
+            accepted = validate_controller_text(text, self.cfg.contract, u_limits=self.cfg.u_limits)
+        except (DocumentError, OSError, UnicodeDecodeError) as exc:
+            raise NodeConfigError(f"parameter controller_files: {path}: {printable(str(exc), 300)}") from None
+        self._activate(accepted, text, how=f"loaded from {path}")
 
     def _on_document(self, msg: String) -> None:
         # The last line of defence: nothing a document contains may stop the node (issue 13).
@@ -212,12 +257,20 @@ class ControllerNode(Node):
         self.get_logger().error(f"rejected controller document ({keep}): {printable(reason, 400)}")
 
     def _activate(self, accepted: AcceptedController, text: str, *, how: str) -> None:
-        self.active = accepted
         self.doc_text = text
+        self.counts["accepted_documents"] += 1
+        key, controls = self.library.add(accepted)
+        if not controls:
+            self.get_logger().info(f"controller {how}: {printable(accepted.label)} kept as {key!r} (active_controller is "
+                                   f"{self.library.selected!r})")
+            return
+        self._control_with(accepted, how=how)
+
+    def _control_with(self, accepted: AcceptedController, *, how: str) -> None:
+        self.active = accepted
         self.xk = np.zeros(accepted.document.system.nx)
         self.guard.reset()
         self.last_u = None
-        self.counts["accepted_documents"] += 1
         system = accepted.document.system
         self.get_logger().info(f"controller {how}: {printable(accepted.label)}, nx={system.nx}, nw={system.nw}; "
                                "controller state reset to zero")
@@ -324,8 +377,10 @@ class ControllerNode(Node):
     def _compute(self, k: int, rho: np.ndarray, r: np.ndarray, y: np.ndarray) -> bool:
         if self.active is None:
             return False
-        stepper = self.active.stepper
         e = r - y
+        if self.library.pending:
+            self._switch(k, e, rho)
+        stepper = self.active.stepper
         x_next = self.xk
         fault = self.guard.reason
         saturated = False
@@ -351,6 +406,39 @@ class ControllerNode(Node):
         self.counts["samples"] += 1
         self.counts["saturated"] += int(saturated)
         return True
+
+    # ------------------------------------------------------------------ health
+    def waiting_for(self) -> str:
+        """What the controller waits for now (diagnostics)."""
+        if self.active is None:
+            return f"a valid controller document on {TOPIC_CONTROLLER}"
+        if self.cfg.mode == "free_running":
+            return "nothing (free running)"
+        k = min(self.meas) if self.meas else self.last_k + 1
+        missing = [what for what, buf in (("measurement y_k", self.meas), ("scheduling rho_k", self.rho),
+                                          ("reference r_k", self.ref)) if k not in buf]
+        return f"{', '.join(missing)} (k={k})" if missing else f"nothing (k={k})"
+
+    def health(self) -> Health:
+        c = self.counts
+        active = self.active
+        if self.guard.tripped:
+            level, message = ERROR, f"watchdog tripped: {printable(self.guard.reason, 120)}; publishing the safe output"
+        elif active is None:
+            level, message = WARN, "no controller yet"
+        else:
+            level, message = OK, f"controlling with {printable(active.label, 80)}"
+        dropped = c["stale"] + sum(b.dropped for b in (self.rho, self.ref, self.meas))
+        return Health(level=level, message=message, waiting_for=self.waiting_for(), samples=c["samples"],
+                      values={"controller sha256": active.sha256 if active is not None else "none",
+                              "controller": printable(active.label, 80) if active is not None else "none",
+                              "deadline misses": 0, "dropped": dropped, "rejected": c["rejected_documents"] + c["malformed"],
+                              "rejected documents": c["rejected_documents"], "malformed": c["malformed"],
+                              "repeats": c["repeats"], "safe outputs": c["safe_outputs"], "saturated": c["saturated"],
+                              "plant run": self.run or "none", "instance": self.instance,
+                              "active controller": controller_key(active) if active is not None else "none",
+                              "switches": len(self.library.switches),
+                              "last switch": self.library.switches[-1].to_json() if self.library.switches else "none"})
 
     def on_exit(self) -> None:
         text = ", ".join(f"{k}={v}" for k, v in self.counts.items())

@@ -41,12 +41,16 @@ from sensor_msgs.msg import JointState
 
 from ..core.document import atomic_write_text
 from ..core.errors import ConfigError, LPVError
+from ..core.sources import ModelSource
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
                      TOPIC_STATE, JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array,
                      declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
+from .diagnostics import OK, WARN, Health, NodeDiagnostics
+from .realtime import FreeRunStats, steady_timer
+from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "plant_node"
 
@@ -69,28 +73,35 @@ class PlantConfig:
 class PlantNode(Node):
     """The plant node (module docstring)."""
 
-    def __init__(self, *, context=None) -> None:
-        super().__init__(NODE_NAME, context=context)
-        source = declare_plant_source(self)
+    @staticmethod
+    def read_parameters(node) -> tuple[ModelSource, PlantConfig]:
+        """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); the plant source and config."""
+        source = declare_plant_source(node)
         cfg = PlantConfig(
-            sample_time=declare(self, "sample_time", 0.01, "sample time Ts [s] (a whole number of nanoseconds)",
+            sample_time=declare(node, "sample_time", 0.01, "sample time Ts [s] (a whole number of nanoseconds)",
                                 min_value=1e-9, max_value=3600.0),
-            mode=declare(self, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
-            rate=declare(self, "rate", 0.0, "free-running wall-clock rate [Hz]; 0: 1/sample_time", min_value=0.0,
+            mode=declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
+            rate=declare(node, "rate", 0.0, "free-running wall-clock rate [Hz]; 0: 1/sample_time", min_value=0.0,
                          max_value=1e6),
-            n_steps=declare(self, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
-            publish_clock=declare(self, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
-            retransmit_period=declare(self, "retransmit_period", 0.5,
+            n_steps=declare(node, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
+            publish_clock=declare(node, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
+            retransmit_period=declare(node, "retransmit_period", 0.5,
                                       "lockstep: re-send the pending request after this many seconds [s]",
                                       min_value=0.01, max_value=60.0),
-            initial_state=declare_float_array(self, "initial_state", "initial plant state x(0) (nx values); unset: zero"),
-            stats_file=declare(self, "stats_file", "", "write a JSON run summary to this file at exit; empty: none"),
+            initial_state=declare_float_array(node, "initial_state", "initial plant state x(0) (nx values); unset: zero"),
+            stats_file=declare(node, "stats_file", "", "write a JSON run summary to this file at exit; empty: none"),
             wait_for_subscribers=declare(
-                self, "wait_for_subscribers", 0,
+                node, "wait_for_subscribers", 0,
                 f"start sample 0 only when {TOPIC_MEASUREMENT} has this many subscribers (e.g. controller + "
                 "recorder, so a recorder misses nothing); 0: start at once", min_value=0, max_value=1000),
         )
-        warn_unknown_parameters(self)
+        return source, cfg
+
+    def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
+        super().__init__(NODE_NAME, context=context)
+        source, cfg = self.read_parameters(self)
+        if bus is None:  # composed in loop_node (a bus): the loop checks them against all its nodes
+            warn_unknown_parameters(self)
         if cfg.mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
         if cfg.mode == "lockstep" and not cfg.publish_clock:
@@ -119,9 +130,10 @@ class PlantNode(Node):
                        "stale_control": 0, "foreign_control": 0, "unrequested_control": 0}
         self.run = new_instance_id()
         # A restarted controller is taken over after the old one was silent this long (loop_identity.py).
+        # free running: the process runs its executor in a dedicated thread with the gc frozen (realtime.py)
+        self.realtime = cfg.mode == "free_running"
         self.control_lock = ControlSourceLock(takeover_after=max(1.0, 2.0 * cfg.retransmit_period))
         self.throttle = Throttle(2.0)
-        self.periods: list[float] = []
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
         if source.kind == "file" or plant.nx % 2:
@@ -133,12 +145,12 @@ class PlantNode(Node):
 
         self.write_y = JointStateWriter(["y"], frame_id=self.run)
         self.write_x = JointStateWriter(self.state_names, frame_id=self.run)
-        self.pub_y = self.create_publisher(JointState, TOPIC_MEASUREMENT, LOOP_QOS)
-        self.pub_x = self.create_publisher(JointState, TOPIC_STATE, LOOP_QOS)
-        self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS) if cfg.publish_clock else None
+        self.pub_y = loop_publisher(self, JointState, TOPIC_MEASUREMENT, LOOP_QOS, bus)
+        self.pub_x = loop_publisher(self, JointState, TOPIC_STATE, LOOP_QOS, bus)
+        self.pub_clock = loop_publisher(self, Clock, TOPIC_CLOCK, CLOCK_QOS, bus) if cfg.publish_clock else None
         self.clock_msg = Clock()  # reused: only the stamp changes (publish serialises before returning)
-        self.create_subscription(JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS)
-        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS)
+        loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
+        loop_subscription(self, JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS, bus)
         self.t_start = time.monotonic()
         self.last_progress = time.monotonic()
         self.started = False
@@ -155,7 +167,9 @@ class PlantNode(Node):
             self.period = 1.0 / rate
             self.next_deadline: float | None = None
             self.last_tick: float | None = None
-            self.create_timer(self.period, self._tick)
+            self.stats = FreeRunStats(self.period)
+            steady_timer(self, self.period, self._tick)
+        self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(
             f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
             f"n_steps={cfg.n_steps or 'unlimited'}, run {self.run}"
@@ -202,6 +216,8 @@ class PlantNode(Node):
             self.pub_x.publish(self.write_x(t_ns, position=self.x))
 
     def _on_scheduling(self, msg: JointState) -> None:
+        if self.done.done():
+            return  # finished: in a composed loop the executor may still spin (a recorder drains)
         got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)
         if got is None:
             return
@@ -252,6 +268,8 @@ class PlantNode(Node):
         self._publish_measurement(then_clock=then_clock)
 
     def _on_control(self, msg: JointState) -> None:
+        if self.done.done():
+            return
         got = read_loop_sample(self, msg, "effort", ["F_u"], "control", self.ts_ns)
         if got is None:
             return
@@ -265,6 +283,7 @@ class PlantNode(Node):
         if self.cfg.mode == "free_running":
             if not self._from_locked(instance, now, k):
                 return
+            self.stats.control(k, now)
             if k + 1 < self.k:
                 self.counts["stale_control"] += 1
             self.u_latest = u
@@ -331,14 +350,17 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ free running
     def _tick(self) -> None:
         now = time.monotonic()
-        if self.rho is None or not self.started:
+        if self.rho is None or not self.started or self.done.done():
             return  # no scheduling value (or not all subscribers) yet: the loop has not started
         if self.next_deadline is None:
             self.next_deadline = now
-        if self.last_tick is not None:
-            self.periods.append(now - self.last_tick)
-        self.last_tick = now
         late = now - self.next_deadline
+        if late < 0.0:
+            # earlier than the grid anchored at the first tick (which was itself late): the grid is
+            # the earliest phase seen, so that lateness and missed deadlines are not undercounted
+            self.next_deadline, late = now, 0.0
+        self.stats.tick(now, self.last_tick, late)
+        self.last_tick = now
         if late > self.period:
             missed = int(late // self.period)
             self.counts["missed_deadlines"] += missed
@@ -354,6 +376,7 @@ class PlantNode(Node):
             if self.throttle("tick"):
                 self.get_logger().error(f"cannot use scheduling value {rho.tolist()} at k={self.k}: {exc}")
             return
+        self.stats.published(self.k, time.monotonic())
         self._publish_clock()
         self._publish_measurement()
         self.x = self.stepper.advance(self.x, self.u_latest, rho)
@@ -369,6 +392,33 @@ class PlantNode(Node):
             self.t_first_sample = now
         self.t_last_sample = now
 
+    # ------------------------------------------------------------------ health
+    def waiting_for(self) -> str:
+        """What the plant waits for now (diagnostics)."""
+        if self.done.done():
+            return "nothing (finished)"
+        if not self.started:
+            return (f"{self.cfg.wait_for_subscribers} subscribers of {TOPIC_MEASUREMENT} "
+                    f"(have {self.pub_y.get_subscription_count()})")
+        if self.cfg.mode == "free_running":
+            return "a first scheduling value" if self.rho is None else "nothing (free running)"
+        what = f"control u_k on {TOPIC_CONTROL}" if self.rho is not None else f"scheduling rho_k on {TOPIC_SCHEDULING}"
+        return f"{what} (k={self.k}, {time.monotonic() - self.last_progress:.3f} s)"
+
+    def health(self) -> Health:
+        c = self.counts
+        rejected = c["foreign_control"] + c["unrequested_control"]
+        stalled = (self.started and not self.done.done() and self.cfg.mode == "lockstep"
+                   and time.monotonic() - self.last_progress > self.cfg.retransmit_period)
+        level = WARN if stalled else OK
+        message = ("finished" if self.done.done() else "stalled: re-sending the pending request" if stalled
+                   else "running" if self.started else "waiting to start")
+        return Health(level=level, message=message, waiting_for=self.waiting_for(), samples=c["samples"],
+                      values={"step k": self.k, "mode": self.cfg.mode, "deadline misses": c["missed_deadlines"],
+                              "dropped": c["stale"] + c["stale_control"] + self.early_rho.dropped,
+                              "rejected": rejected, "malformed": c["malformed"], "retransmits": c["retransmits"],
+                              "run": self.run, "controller instance": self.control_lock.instance or "none"})
+
     # ------------------------------------------------------------------ end
     def _finish(self) -> None:
         if not self.done.done():
@@ -382,10 +432,8 @@ class PlantNode(Node):
             # Rate of the running loop (first to last completed sample), without start-up/discovery.
             loop = self.t_last_sample - self.t_first_sample
             out.update(loop_seconds=loop, steps_per_second=(self.counts["samples"] - 1) / loop if loop > 0 else 0.0)
-        if self.periods:
-            p = np.array(self.periods)
-            out.update(period_p50=float(np.percentile(p, 50)), period_p99=float(np.percentile(p, 99)),
-                       period_max=float(p.max()), nominal_period=self.period)
+        if self.cfg.mode == "free_running":
+            out.update(self.stats.summary())
         return out
 
     def on_exit(self) -> None:
