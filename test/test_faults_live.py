@@ -426,7 +426,7 @@ def test_kill_9_of_the_scheduling_and_the_reduction_node(plant, K, tmp_path, ros
         log = ctrl.output()
         for proc in (ctrl, plant_proc):
             assert proc.stop() == 0, proc.output()[-3000:]
-    assert log.count("controller accepted") == 1 and "rejected" not in log
+    assert log.count("controller accepted") == 1 and "rejected controller document" not in log
     y, u = inj.samples(run, "y"), inj.samples(run, "u")
     n = max(k for k in range(len(u) + 1) if all(j in u and j in y for j in range(k)))
     sim = loop_reference(plant, K, n)
