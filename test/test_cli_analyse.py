@@ -44,6 +44,9 @@ def check_report(report: dict, gamma: float, frozen) -> None:
     assert fl["n_points"] == 21 and np.isfinite(fl["peak_frequency"])
     assert cb["gamma"] >= fl["max"]
     assert report["gap_ratio"] == pytest.approx(cb["gamma"] / fl["max"])
+    tv = report["time_varying_lower_bound"]
+    assert fl["max"] <= tv["lower_bound"] <= cb["gamma"] and 0.97 * fl["max"] <= tv["simulated_gain"] <= cb["gamma"]
+    assert report["tightness_ratio"] == pytest.approx(cb["gamma"] / tv["lower_bound"])
     for key in ("build_model", "certified_bound", "solver", "frozen_grid", "total"):
         assert report["timings"][key] >= 0.0
     assert report["model"]["nx"] == 6 and report["model"]["blocks"] == [{"parameter": "rho_1", "size": 3}]

@@ -1,9 +1,11 @@
-"""``lpv-analyse``: certified induced-L2 bound and frozen-grid lower bound of an LFT system.
+"""``lpv-analyse``: certified induced-L2 bound and frozen-grid and time-varying lower bounds of an LFT system.
 
 The system is either the paper's mass-spring-damper benchmark given by options, or a model
 document (``--model FILE``, docs/document-format.md). Prints the certified bound (with its
 verification margin and the solver's status), the largest frozen-parameter H-infinity norm on a
-grid (a lower bound of the induced L2 norm) and timings, as text or as JSON (``--json``: the JSON
+grid (a lower bound of the induced L2 norm), the worst-case time-varying lower bound (the gain of
+a simulated input and switching rho(t) found by search, core/tightness.py; ``--no-time-varying``
+skips it) and timings, as text or as JSON (``--json``: the JSON
 document is the only thing written to stdout). ``--out FILE`` also writes the JSON atomically.
 
 Examples
@@ -28,6 +30,7 @@ from .. import __version__
 from ..core.analysis import VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid, parameter_grid
 from ..core.document import load_system
 from ..core.sources import model_source
+from ..core.tightness import TightnessSettings, time_varying_lower_bound
 from ..core.errors import ConfigError
 from ..core.lft import LFTSystem
 from .cli_common import (ArgumentParser, add_benchmark_options, benchmark_options_given, benchmark_spec_from_args,
@@ -60,6 +63,12 @@ def build_parser() -> ArgumentParser:
                    help="frozen grid: at most M points; a larger product grid is replaced by the diagonal (all "
                         "parameters at the same relative position), the vertices if few enough, and seeded random "
                         "points (default 500)")
+    a.add_argument("--no-time-varying", dest="time_varying", action="store_false",
+                   help="skip the worst-case time-varying lower bound (a search over switching rho(t) and inputs, "
+                        "evaluated by exact simulation; core/tightness.py)")
+    a.add_argument("--tv-max-steps", type=int, default=TightnessSettings().max_steps, metavar="N",
+                   help="time-varying lower bound: at most N held-input steps on its horizon "
+                        f"(default {TightnessSettings().max_steps})")
     o = parser.add_argument_group("output")
     o.add_argument("--json", action="store_true", help="print the result as JSON (and nothing else) on stdout")
     o.add_argument("--out", metavar="FILE", default=None, help="also write the JSON result to FILE (atomically)")
@@ -99,12 +108,16 @@ def frozen_grid(system: LFTSystem, *, grid_points: int, max_grid_points: int) ->
 
 
 def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float = VERIFY_MARGIN,
-                   grid_points: int = 21, max_grid_points: int = 500) -> dict:
-    """Certified bound and frozen-grid lower bound of ``system`` as a JSON-ready dict.
+                   grid_points: int = 21, max_grid_points: int = 500,
+                   tightness: TightnessSettings | None = TightnessSettings()) -> dict:
+    """Certified bound, frozen-grid and time-varying lower bounds of ``system`` as a JSON-ready dict.
 
     Keys: ``certified_bound`` (:meth:`L2Bound.to_dict` plus the SDP size), ``frozen_lower_bound``
-    (maximum, where, peak frequency, grid size), ``gap_ratio`` (bound / frozen maximum) and
-    ``timings`` (seconds). Errors of the core (unstable system, solver failure, ...) propagate.
+    (maximum, where, peak frequency, grid size), ``time_varying_lower_bound``
+    (:meth:`~lpv_reduction_ros.core.tightness.TimeVaryingLowerBound.to_dict`, or ``{"skipped": true}``
+    with ``tightness=None``), ``gap_ratio`` (bound / frozen maximum), ``tightness_ratio`` (bound /
+    time-varying lower bound) and ``timings`` (seconds). Errors of the core (unstable system,
+    solver failure, ...) propagate.
     """
     if grid_points < 2:
         raise ConfigError(f"--grid-points must be at least 2, got {grid_points}")
@@ -118,6 +131,13 @@ def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float
     t_frozen = time.perf_counter() - t0
     bound = certified_l2_bound(system, solver=solver, margin=margin)
     k = int(frozen.values.argmax())
+    t0 = time.perf_counter()
+    if tightness is not None:
+        tv = time_varying_lower_bound(system, settings=tightness, frozen=frozen)
+        tv_dict, tv_ratio = tv.to_dict(), bound.gamma / tv.lower_bound if tv.lower_bound > 0 else None
+    else:
+        tv_dict, tv_ratio = {"skipped": True}, None
+    t_tv = time.perf_counter() - t0
     return {
         "certified_bound": {**bound.to_dict(), **lmi_dimensions(system)},
         "frozen_lower_bound": {
@@ -128,8 +148,11 @@ def analyse_system(system: LFTSystem, *, solver: str = "clarabel", margin: float
             "grid": grid_kind,
             "points_per_parameter": int(grid_points),
         },
+        "time_varying_lower_bound": tv_dict,
         "gap_ratio": bound.gamma / frozen.max if frozen.max > 0 else None,
-        "timings": {"certified_bound": bound.wall_time, "solver": bound.solver.solve_time, "frozen_grid": t_frozen},
+        "tightness_ratio": tv_ratio,
+        "timings": {"certified_bound": bound.wall_time, "solver": bound.solver.solve_time, "frozen_grid": t_frozen,
+                    "time_varying": t_tv},
     }
 
 
@@ -164,11 +187,19 @@ def format_report(report: dict) -> str:
         f"frozen-grid lower bound: {fl['max']:.6f} at {where}, omega={fl['peak_frequency']:.4g} rad/s "
         f"({fl['n_points']} points, {fl['grid']})",
     ]
+    tv = report["time_varying_lower_bound"]
+    if not tv.get("skipped"):
+        lines.append(f"time-varying lower bound: {tv['lower_bound']:.6f} (simulated gain {tv['simulated_gain']:.6f}, "
+                     f"{tv['n_switches']} switches on {tv['n_segments']} segments, horizon {tv['horizon']:.4g} s, "
+                     f"step {tv['step']:.3g} s)")
     if report["gap_ratio"] is not None:
         lines.append(f"bound / frozen maximum:  {report['gap_ratio']:.4f}")
+    if report["tightness_ratio"] is not None:
+        lines.append(f"bound / time-varying lower bound: {report['tightness_ratio']:.4f}")
     lines.append(
         f"timings:                 model {tm['build_model']:.3f} s, bound {tm['certified_bound']:.3f} s "
-        f"(solver {tm['solver']:.3f} s), frozen grid {tm['frozen_grid']:.3f} s, total {tm['total']:.3f} s"
+        f"(solver {tm['solver']:.3f} s), frozen grid {tm['frozen_grid']:.3f} s, time-varying {tm['time_varying']:.3f} s, "
+        f"total {tm['total']:.3f} s"
     )
     return "\n".join(lines)
 
@@ -190,8 +221,11 @@ def _main(argv: Sequence[str] | None) -> int:
                  "benchmark": spec.to_dict()}
     t_model = time.perf_counter() - t0
     with stdout_to_stderr() if args.json else contextlib.nullcontext():
+        if not 8 <= args.tv_max_steps <= 200_000:
+            raise ConfigError(f"--tv-max-steps must be in 8..200000, got {args.tv_max_steps}")
+        tightness = TightnessSettings(max_steps=args.tv_max_steps) if args.time_varying else None
         result = analyse_system(system, solver=args.solver, margin=args.margin, grid_points=args.grid_points,
-                                max_grid_points=args.max_grid_points)
+                                max_grid_points=args.max_grid_points, tightness=tightness)
     result["timings"] = {"build_model": t_model, **result["timings"], "total": time.perf_counter() - t0}
     report = {"tool": PROG, "version": __version__, "model": {**model, **_describe_model(system)}, **result}
     text = dumps_json(report)
