@@ -140,7 +140,8 @@ def test_lpv_controller_copies_blocks_and_is_certified(design3):
     assert [(b.parameter, b.size) for b in K.blocks] == [(b.parameter, b.size) for b in G.merged().blocks]
     assert K.nx == P.nx
     assert res.bound.gamma <= res.gamma_design * (1 + 1e-6)
-    assert res.gamma_design == pytest.approx(1.05 * res.gamma_opt)
+    # designed at the back-off 1.05, or nearer to the optimum by the polish (SynthesisOptions.target)
+    assert res.gamma_opt < res.gamma_design <= 1.05 * res.gamma_opt * (1 + 1e-9)
     # every solve whose result is used is 'optimal'; the first, rough solve only sets the balancing
     # coordinates (lpv_synthesis module docstring)
     assert all(st.status == "optimal" for k, st in res.stats.items() if k != "step1_raw")

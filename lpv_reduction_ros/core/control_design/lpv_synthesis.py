@@ -42,20 +42,21 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..analysis import L2Bound, certified_l2_bound
+from ..analysis import L2Bound
 from ..settings import settings_data
 from ..solvers import SYNTHESIS_SOLVERS, SolverSettings
-from ..errors import (InfeasibleError, ModelValidationError, SolverError, UnstabilisableError, UnstableSystemError,
-                      VerificationError)
-from ..lft import Block, LFTSystem, lower_lft
-from .synthesis_steps import balanced_plant, completion, _Parts, _step_one, _step_two, _step_two_riccati
+from ..errors import (ModelValidationError, SolverError, UnstabilisableError)
+from ..lft import LFTSystem
+from .synthesis_design import (_POLISH_TRIES, SynthesisWarning, _balanced_minimum, _Designer, design_level_exceeded,
+                               remove_feedthrough)
+from .synthesis_steps import _Parts, _step_one
 
-__all__ = ["SYNTHESIS_REVISION", "SynthesisOptions", "LPVSynthesisResult", "synthesise_lpv", "remove_feedthrough"]
+__all__ = ["SYNTHESIS_REVISION", "SynthesisOptions", "LPVSynthesisResult", "SynthesisWarning", "synthesise_lpv", "remove_feedthrough"]
 
 
 #: Bumped whenever a change of the synthesis (or of what it is given) changes its results. It is part
 #: of the cache key of every designed controller (core.cache), so no stale controller is reused.
-SYNTHESIS_REVISION = 1
+SYNTHESIS_REVISION = 2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,7 +85,14 @@ class SynthesisOptions:
     max_coupling : float
         Upper limit of the coupling factor ``c`` maximised at the backed-off gamma.
     lyapunov_bound : float
-        Upper bound on the Lyapunov matrices and scalings of the minimum-gamma solve (keeps it bounded).
+        Upper bound on the Lyapunov matrices and scalings of the minimum-gamma solve (keeps it
+        bounded), in the balanced coordinates; where the minimum presses against it, the
+        coordinates are balanced again by that solution and the minimum solved again, so the bound
+        follows the problem's scaling.
+    target : float
+        After a certified design at ``backoff``, designs nearer to the optimum (back-off
+        ``1 + (b - 1) / 4``, twice at most) are tried while the certified bound is above
+        ``target * gamma_opt``; the lowest certified bound is kept. ``inf``: no such polish.
     gamma_max : float
         Required bound; if no controller reaches it the LMIs are infeasible (``InfeasibleError``).
     solvers : SolverSettings
@@ -99,6 +107,7 @@ class SynthesisOptions:
     backoff: float = 1.05
     max_coupling: float = 1.5
     lyapunov_bound: float = 1e4
+    target: float = 1.01
     gamma_max: float = math.inf
     solvers: SolverSettings = SYNTHESIS_SOLVERS
 
@@ -116,6 +125,8 @@ class SynthesisOptions:
             raise ModelValidationError(f"synthesis: max_coupling must be > 1, got {self.max_coupling!r}")
         if not (self.lyapunov_bound > 1.0 and math.isfinite(self.lyapunov_bound)):
             raise ModelValidationError(f"synthesis: lyapunov_bound must be a finite number > 1, got {self.lyapunov_bound!r}")
+        if isinstance(self.target, bool) or not isinstance(self.target, (int, float)) or not self.target >= 1.0:
+            raise ModelValidationError(f"synthesis: target must be a number >= 1 (inf: no polish), got {self.target!r}")
         if not self.gamma_max > 0.0:
             raise ModelValidationError(f"synthesis: gamma_max must be positive, got {self.gamma_max!r}")
         for name in ("eps", "eps_controller"):
@@ -151,6 +162,9 @@ class LPVSynthesisResult:
         ``backoff * gamma_opt``, the level at which the controller was constructed.
     coupling : float
         The coupling factor ``c`` reached at ``gamma_design`` (``R S >= c^2 I``).
+    bound_above_design : bool
+        The certified bound is above ``gamma_design`` (possible only numerically: the D/G
+        certificate includes the design's D-scaling); a :class:`SynthesisWarning` is issued too.
     stats : dict
         Per solve (``"step1_raw"``: first solve in the given coordinates, ``"step1_min_gamma"``: the same
         in balanced coordinates, ``"step1_backoff"``, ``"step2_controller"``) a
@@ -165,6 +179,7 @@ class LPVSynthesisResult:
     gamma_opt: float
     gamma_design: float
     coupling: float
+    bound_above_design: bool
     stats: dict
     timings: dict
     options: SynthesisOptions
@@ -177,34 +192,13 @@ class LPVSynthesisResult:
             "gamma_design": self.gamma_design,
             "certified_bound": self.bound.to_dict(),
             "coupling": self.coupling,
+            "bound_above_design": self.bound_above_design,
             "controller_order": self.controller.nx,
             "controller_blocks": [{"parameter": b.parameter, "size": b.size} for b in self.controller.blocks],
             "stats": {k: dict(v.__dict__) for k, v in self.stats.items()},
             "timings": dict(self.timings),
             "options": self.options.to_dict(),
         }
-
-
-def remove_feedthrough(K0: LFTSystem, D22: np.ndarray) -> LFTSystem:
-    """Controller for a plant whose measurement has feedthrough ``y = y0 + D22 u``.
-
-    ``K0`` was designed for ``y0`` (``D22 = 0``); ``u = K0 (y - D22 u)`` gives
-    ``u = (I + DK D22)^{-1} (...)``. Parameters and blocks are kept.
-    """
-    D22 = np.atleast_2d(np.asarray(D22, float))
-    if not np.any(D22):
-        return K0
-    M = np.eye(K0.ny) + K0.Dyu @ D22
-    if np.linalg.cond(M) > 1e12:
-        raise SolverError("controller: I + D_K D_22 is singular; the loop with the plant's feedthrough is ill posed")
-    Mi = np.linalg.inv(M)
-    # u = Mi (Cu x + Duw w + Due y)
-    Cu, Duw, Due = Mi @ K0.Cy, Mi @ K0.Dyw, Mi @ K0.Dyu
-    # y0 = y - D22 u
-    Cy0, Dy0w, Dy0y = -D22 @ Cu, -D22 @ Duw, np.eye(K0.nu) - D22 @ Due
-    return LFTSystem(A=K0.A + K0.Bu @ Cy0, Bw=K0.Bw + K0.Bu @ Dy0w, Bu=K0.Bu @ Dy0y,
-                     Cv=K0.Cv + K0.Dvu @ Cy0, Dvw=K0.Dvw + K0.Dvu @ Dy0w, Dvu=K0.Dvu @ Dy0y,
-                     Cy=Cu, Dyw=Duw, Dyu=Due, parameters=K0.parameters, blocks=K0.blocks)
 
 
 def _check_stabilisable(P: LFTSystem, n_meas: int, n_ctrl: int) -> None:
@@ -288,76 +282,39 @@ def synthesise_lpv(P: LFTSystem, *, n_meas: int, n_ctrl: int, options: Synthesis
     rough = replace(opts, fallback=False) if opts.balance else opts
     R1, S1, L1, J1, gamma_raw, _, st0 = _step_one(_Parts(P0, n_meas, n_ctrl), rough, gamma_fixed=None, tau=None)
     timings["step1_raw"] = time.perf_counter() - t0
+    Pb, parts, gamma_opt, st1 = P0, _Parts(P0, n_meas, n_ctrl), gamma_raw, st0
     if opts.balance:
-        # Everything after the first solve runs on the equivalent plant in coordinates balanced by
-        # it (module docstring); the controller designed there is a controller of P0 as well.
-        Pb = balanced_plant(P0, R1, S1, L1, J1)
-        parts = _Parts(Pb, n_meas, n_ctrl)
         t0 = time.perf_counter()
-        try:
-            R1, S1, L1, J1, gamma_opt, _, st1 = _step_one(parts, opts, gamma_fixed=None, tau=None)
-        except (SolverError, InfeasibleError):
-            # the rough solve found a level; the balanced one only sharpens it
-            gamma_opt, st1 = gamma_raw, st0
+        Pb, parts, (R1, S1, L1, J1), gamma_opt, st1 = _balanced_minimum(P0, (R1, S1, L1, J1), gamma_raw, st0,
+                                                                        n_meas, n_ctrl, opts, rough)
         timings["step1_min_gamma"] = time.perf_counter() - t0
-    else:
-        Pb, parts, gamma_opt, st1 = P0, _Parts(P0, n_meas, n_ctrl), gamma_raw, st0
     scale = max([np.linalg.eigvalsh(M)[-1] for M in (R1, S1, L1, J1) if M.size] + [1.0])
+    design = _Designer(P, Pb, parts, D22, n_meas, n_ctrl, opts, scale, timings)
     # Build the controller at backoff * gamma_opt; if the construction fails there (too close to
     # the optimum for the numerics), back off further. Every accepted SDP solve is 'optimal'.
     backoffs = [opts.backoff] + [b for b in (1.1, 1.25) if b > opts.backoff]
-    methods = [opts.method] + ([m for m in ("riccati", "lmi") if m != opts.method] if opts.fallback else [])
-    n, q = parts.n, parts.q
-
-    def assemble(Om: np.ndarray) -> LFTSystem:
-        AK, BKw, BKy = Om[:n, :n], Om[:n, n:n + q], Om[:n, n + q:]
-        CKv, DKvw, DKvy = Om[n:n + q, :n], Om[n:n + q, n:n + q], Om[n:n + q, n + q:]
-        CKu, DKuw, DKuy = Om[n + q:, :n], Om[n + q:, n:n + q], Om[n + q:, n + q:]
-        K0 = LFTSystem(A=AK, Bw=BKw, Bu=BKy, Cv=CKv, Dvw=DKvw, Dvu=DKvy, Cy=CKu, Dyw=DKuw, Dyu=DKuy,
-                       parameters=Pb.parameters, blocks=tuple(Block(b.parameter, b.size) for b in Pb.blocks))
-        return remove_feedthrough(K0, D22)
-
-    failures = []
     result = None
     for backoff in backoffs:
-        gamma_b = backoff * gamma_opt
-        try:
-            t0 = time.perf_counter()
-            R, S, L, J, _, coupling, st2 = _step_one(parts, opts, gamma_fixed=gamma_b, tau=100.0 * scale)
-            timings["step1_backoff"] = time.perf_counter() - t0
-        except (SolverError, InfeasibleError) as exc:
-            failures.append(f"backoff {backoff:g}: {exc}")
-            continue
-        Lcl = completion(J, L) if parts.q else np.zeros((0, 0))
-        for method in methods:
-            t0 = time.perf_counter()
-            try:
-                if method == "riccati":
-                    Om, st3, _ = _step_two_riccati(parts, Lcl, gamma_b)
-                else:
-                    Om, st3, _ = _step_two(parts, completion(R, S), Lcl, gamma_b, opts)
-                timings["step2_controller"] = time.perf_counter() - t0
-                K = assemble(Om)
-                CL = lower_lft(P, K, n_meas=n_meas, n_ctrl=n_ctrl)
-                t0 = time.perf_counter()
-                try:
-                    bound = certified_l2_bound(CL, solver=opts.solvers.first_solver, fallback=opts.fallback)
-                except (InfeasibleError, SolverError, VerificationError, UnstableSystemError) as exc:
-                    raise VerificationError(f"the closed loop of the constructed controller could not be certified: {exc}") from exc
-                timings["verification"] = time.perf_counter() - t0
-            except (SolverError, VerificationError) as exc:
-                failures.append(f"backoff {backoff:g}, {method}: {exc}")
-                continue
-            result = (K, CL, bound, gamma_b, coupling, st2, st3)
-            break
+        result = design.at(backoff, gamma_opt)
         if result is not None:
             break
     if result is None:
-        raise SolverError("synthesis: no controller could be constructed and certified: " + "; ".join(failures))
+        raise SolverError("synthesis: no controller could be constructed and certified: " + "; ".join(design.failures))
+    # Polish: nearer to the optimum of step one while the certified bound is above target * gamma_opt
+    # (the bound often ends below the design level; each try must certify, the lowest bound is kept).
+    level = result[3] / gamma_opt
+    for _ in range(_POLISH_TRIES):
+        if result[2].gamma <= opts.target * gamma_opt:
+            break
+        level = 1.0 + (level - 1.0) / 4.0
+        better = design.at(level, gamma_opt)
+        if better is not None and better[2].gamma < result[2].gamma:
+            result = better
     K, CL, bound, gamma_b, coupling, st2, st3 = result
-    timings["backoff"] = backoff
+    timings["backoff"] = gamma_b / gamma_opt
     timings["total"] = time.perf_counter() - t_start
+    above = design_level_exceeded(bound.gamma, gamma_b)
     return LPVSynthesisResult(controller=K, closed_loop=CL, bound=bound, gamma_opt=gamma_opt, gamma_design=gamma_b,
-                           coupling=coupling,
+                           coupling=coupling, bound_above_design=above,
                                 stats={"step1_raw": st0, "step1_min_gamma": st1, "step1_backoff": st2, "step2_controller": st3},
                            timings=timings, options=opts)
