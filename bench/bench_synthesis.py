@@ -71,7 +71,7 @@ def main() -> int:
         key = name if balance else f"{name} (balance=False)"
         t0 = time.perf_counter()
         try:
-            res = synthesise_lpv(mixed_sensitivity_plant(m, W), n_meas=1, n_ctrl=1,
+            res = synthesise_lpv(mixed_sensitivity_plant(m, W), n_meas=m.ny, n_ctrl=m.nu,
                                  options=SynthesisOptions(balance=balance))
         except LPVError as exc:
             wall = time.perf_counter() - t0

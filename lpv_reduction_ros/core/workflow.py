@@ -50,7 +50,7 @@ import numpy as np
 from .analysis import BoundCertificate, certificate_arrays, certificate_from_arrays
 from .cache import CacheKey, ResultCache, cache_key
 from .control_design import (EVALUATION_REVISION, SYNTHESIS_REVISION, ControllerEvaluation, EvaluationSettings,
-                             SynthesisSettings, design_controller, evaluate_controller)
+                             GeneralizedPlantSettings, SynthesisSettings, evaluate_controller)
 from .document import SystemDocument, atomic_write_text, dumps_system, load_system, loads_system
 from .errors import ConfigError, LPVError, SolverError
 from .lft import LFTSystem
@@ -171,10 +171,11 @@ def reduction_key(plant_sha256: str, order: int, settings: ReductionSettings) ->
                      settings={"order": int(order), "reduction": settings_data(settings)})
 
 
-def controller_key(design_model_sha256: str, settings: SynthesisSettings) -> CacheKey:
+def controller_key(design_model_sha256: str, settings: SynthesisSettings | GeneralizedPlantSettings) -> CacheKey:
     """The cache key of a controller designed on the model with document hash ``design_model_sha256``."""
+    section = "generalized_plant" if isinstance(settings, GeneralizedPlantSettings) else "synthesis"
     return cache_key("controller", revision={"synthesis": SYNTHESIS_REVISION, "blas_threads": BLAS_THREADS},
-                     inputs={"design_model_sha256": design_model_sha256}, settings={"synthesis": settings_data(settings)})
+                     inputs={"design_model_sha256": design_model_sha256}, settings={section: settings_data(settings)})
 
 
 def evaluation_key(plant_sha256: str, controller_sha256: str, settings: SynthesisSettings,
@@ -295,8 +296,13 @@ class DesignWorkflow:
             folder = self.cache.store(key, lambda tmp: _write_reduction(tmp, key, order, settings, plant, result))
         return _read_reduction(folder, key, cached=False)
 
-    def synthesise(self, design_model_text: str, settings: SynthesisSettings, *, label: str = "") -> DesignedController:
-        """The controller designed on the model of ``design_model_text`` (cache on an exact key match)."""
+    def synthesise(self, design_model_text: str, settings: SynthesisSettings | GeneralizedPlantSettings, *,
+                   label: str = "") -> DesignedController:
+        """The controller designed on the model of ``design_model_text`` (cache on an exact key match).
+
+        With :class:`SynthesisSettings` the model is a plant (mixed-sensitivity design), with
+        :class:`GeneralizedPlantSettings` it is a user's generalized plant.
+        """
         model = loads_system(design_model_text).system
         text = model_document_text(model)
         key = controller_key(model_sha256(model), settings)
@@ -319,7 +325,7 @@ class DesignWorkflow:
         t0 = time.perf_counter()
         try:
             with _pinned_blas():
-                res = design_controller(loads_system(text).system, settings)
+                res = settings.design(loads_system(text).system)
         except LPVError as exc:
             if self.cache is not None:
                 self.cache.store_failure(key, f"{type(exc).__name__}: {exc}")
@@ -330,8 +336,9 @@ class DesignWorkflow:
         prov = {"producer": "lpv_reduction_ros workflow (LPV synthesis)", "design_model_sha256": model_sha256(model),
                 "cache_key": key.sha256, "synthesis": summary, "settings": settings_data(settings),
                 "bounds": {"certified_bound_design_model": res.bound.gamma}}
-        ctext = dumps_system(res.controller, kind="controller", name="LPV controller", provenance=prov, input_names=("e",),
-                             output_names=("F_u",), **_JSON) + "\n"
+        inputs, outputs = settings.signal_names(model)
+        ctext = dumps_system(res.controller, kind="controller", name="LPV controller", provenance=prov, input_names=inputs,
+                             output_names=outputs, **_JSON) + "\n"
         if self.cache is not None:
             def write(tmp: Path) -> None:
                 atomic_write_text(tmp / "controller.json", ctext)

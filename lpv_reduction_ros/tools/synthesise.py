@@ -11,6 +11,9 @@ controller, its design model:
 - ``{file: PATH}``: a model document (e.g. written by ``lpv-reduce``), relative to the config file;
 - ``{balanced_truncation: {order: 4}}``: an LPV balanced-truncation model computed here.
 
+Or, instead of ``plant``/``weights``/``controllers``, a user's own generalized plant
+(``generalized_plant: {file: PATH, n_meas: N, n_ctrl: M}``; :mod:`.synthesise_general`).
+
 Controllers come from the workflow as well (:mod:`lpv_reduction_ros.core.workflow`): the same
 design model and settings give the same controller here, in ``lpv-demo`` and in the reduction node.
 DIR receives controller and design-model documents, ``metrics.json``/``metrics.csv``, PNG figures
@@ -43,7 +46,7 @@ from .figures import closed_loop_figures, paper_figures
 
 __all__ = ["main", "load_config", "run", "compare_controllers", "markdown_page", "resolve_config_file"]
 
-_TOP_KEYS = {"plant", "weights", "synthesis", "evaluation", "controllers"}
+_TOP_KEYS = {"plant", "weights", "synthesis", "evaluation", "controllers", "generalized_plant"}
 
 
 def _progress(msg: str) -> None:
@@ -200,6 +203,10 @@ def run(config_path: str | Path, out: str | Path, *, overwrite: bool = False, ca
     from ..core.document import loads_system
 
     cfg = load_config(config_path)
+    if "generalized_plant" in cfg:
+        from .synthesise_general import run_generalized
+
+        return run_generalized(cfg, config_path, out, overwrite=overwrite, progress=_progress, cache=cache)
     if not isinstance(cfg.get("controllers"), dict) or not cfg["controllers"]:
         raise ConfigError(f"config {config_path}: 'controllers' must be a non-empty mapping name -> {{design_model: ...}}")
     out = Path(out)

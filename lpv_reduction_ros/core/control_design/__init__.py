@@ -8,17 +8,17 @@
 - :mod:`.evaluation`: closed-loop evaluation of any controller with the full plant.
 """
 
-from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant, tracking_plant
+from .generalized_plant import N_CTRL, N_MEAS, loop_channels, mixed_sensitivity_plant, tracking_plant
 from .evaluation import EVALUATION_REVISION, ControllerEvaluation, EvaluationSettings, evaluate_controller
 from .lpv_synthesis import (SYNTHESIS_REVISION, LPVSynthesisResult, SynthesisOptions, SynthesisWarning, remove_feedthrough,
                             synthesise_lpv)
-from .design import SynthesisSettings, design_controller, load_synthesis_settings
+from .design import GeneralizedPlantSettings, SynthesisSettings, design_controller, load_synthesis_settings
 from .weights import PAPER_WEIGHTS, MixedSensitivityWeights, WeightSpec, paper_weights, weight_from_spec, weights_from_config
 
 __all__ = [
     "WeightSpec", "MixedSensitivityWeights", "weight_from_spec", "weights_from_config", "PAPER_WEIGHTS", "paper_weights",
-    "mixed_sensitivity_plant", "tracking_plant", "N_MEAS", "N_CTRL",
+    "mixed_sensitivity_plant", "tracking_plant", "loop_channels", "N_MEAS", "N_CTRL",
     "SYNTHESIS_REVISION", "SynthesisOptions", "LPVSynthesisResult", "SynthesisWarning", "synthesise_lpv", "remove_feedthrough",
-    "SynthesisSettings", "design_controller", "load_synthesis_settings",
+    "SynthesisSettings", "GeneralizedPlantSettings", "design_controller", "load_synthesis_settings",
     "EVALUATION_REVISION", "EvaluationSettings", "ControllerEvaluation", "evaluate_controller",
 ]

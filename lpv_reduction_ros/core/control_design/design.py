@@ -14,11 +14,11 @@ from functools import cached_property
 from ..errors import ConfigError
 from ..lft import LFTSystem
 from ..settings import settings_data, settings_from_mapping
-from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant
+from .generalized_plant import loop_channels, mixed_sensitivity_plant
 from .lpv_synthesis import LPVSynthesisResult, SynthesisOptions, synthesise_lpv
 from .weights import PAPER_WEIGHTS, MixedSensitivityWeights, WeightSpec, _parse_spec, weight_from_spec
 
-__all__ = ["SynthesisSettings", "design_controller", "load_synthesis_settings"]
+__all__ = ["SynthesisSettings", "GeneralizedPlantSettings", "design_controller", "load_synthesis_settings"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -75,9 +75,74 @@ class SynthesisSettings:
         return cls(W_S=_parse_spec(weights["W_S"], "W_S"), W_KS=_parse_spec(weights["W_KS"], "W_KS"), options=options)
 
 
+    def design(self, model: LFTSystem) -> LPVSynthesisResult:
+        """The controller of ``model`` (a plant) on its mixed-sensitivity generalized plant (:func:`design_controller`)."""
+        return design_controller(model, self)
+
+    def signal_names(self, model: LFTSystem) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Controller input and output names: ``e`` / ``F_u`` for the paper's SISO loop, else ``e_i`` / ``u_j``."""
+        if (model.ny, model.nu) == (1, 1):
+            return ("e",), ("F_u",)
+        return tuple(f"e_{i + 1}" for i in range(model.ny)), tuple(f"u_{j + 1}" for j in range(model.nu))
+
+
+@dataclass(frozen=True, kw_only=True)
+class GeneralizedPlantSettings:
+    """A controller designed on a user's own generalized plant (every field is part of the cache key).
+
+    The model is the generalized plant itself, inputs ``[w, d, u]`` and outputs ``[v, z, y]``
+    (docs/synthesis.md): its last ``n_ctrl`` inputs are the controls, its last ``n_meas`` outputs
+    the measurements, the others the performance channels (``d -> z``), as in python-control's
+    ``hinfsyn(P, nmeas, ncon)``.
+    """
+
+    n_meas: int
+    n_ctrl: int
+    options: SynthesisOptions = SynthesisOptions()
+
+    def __post_init__(self) -> None:
+        for name in ("n_meas", "n_ctrl"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"generalized plant: {name} must be a positive integer, got {v!r}")
+        if not isinstance(self.options, SynthesisOptions):
+            raise ConfigError(f"generalized plant: options must be SynthesisOptions, got {self.options!r}")
+
+    def check(self, model: LFTSystem) -> None:
+        """Raise :class:`ConfigError` unless ``model`` has performance channels besides the counts."""
+        if self.n_meas >= model.ny or self.n_ctrl >= model.nu:
+            raise ConfigError(f"generalized plant: n_meas={self.n_meas} and n_ctrl={self.n_ctrl} must leave performance "
+                              f"channels (the plant has {model.ny} outputs and {model.nu} inputs)")
+
+    def design(self, model: LFTSystem) -> LPVSynthesisResult:
+        self.check(model)
+        return synthesise_lpv(model, n_meas=self.n_meas, n_ctrl=self.n_ctrl, options=self.options)
+
+    def signal_names(self, model: LFTSystem) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        return tuple(f"y_{i + 1}" for i in range(self.n_meas)), tuple(f"u_{j + 1}" for j in range(self.n_ctrl))
+
+    def to_dict(self) -> dict:
+        return settings_data(self)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping, *, where: str = "config generalized_plant") -> GeneralizedPlantSettings:
+        """From ``{n_meas: N, n_ctrl: M}`` and the ``synthesis:`` options."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: expected a mapping")
+        sec = dict(data.get("synthesis") or {})
+        if "gamma_max" in sec and sec["gamma_max"] is None:
+            sec.pop("gamma_max")
+        options = settings_from_mapping(SynthesisOptions, sec, where=f"{where}.synthesis")
+        return cls(n_meas=data.get("n_meas"), n_ctrl=data.get("n_ctrl"), options=options)
+
+
 def design_controller(model: LFTSystem, settings: SynthesisSettings) -> LPVSynthesisResult:
-    """The LPV controller of ``model`` with the mixed-sensitivity weights of ``settings`` (paper IV-B)."""
-    return synthesise_lpv(mixed_sensitivity_plant(model, settings.weights), n_meas=N_MEAS, n_ctrl=N_CTRL,
+    """The LPV controller of ``model`` with the mixed-sensitivity weights of ``settings`` (paper IV-B).
+
+    ``model`` may be MIMO: the loop has ``model.ny`` measurements and ``model.nu`` controls.
+    """
+    n_meas, n_ctrl = loop_channels(model)
+    return synthesise_lpv(mixed_sensitivity_plant(model, settings.weights), n_meas=n_meas, n_ctrl=n_ctrl,
                           options=settings.options)
 
 

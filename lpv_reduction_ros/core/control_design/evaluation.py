@@ -29,7 +29,7 @@ from ..lft import LFTSystem, lower_lft
 from ..metrics import StepMetrics, step_metrics
 from ..scheduling import ProfileSpec, StepProfile, scheduling_from_spec
 from ..simulation import LoopTrace, simulate_sampled_loop
-from .generalized_plant import N_CTRL, N_MEAS, mixed_sensitivity_plant, tracking_plant
+from .generalized_plant import loop_channels, mixed_sensitivity_plant, tracking_plant
 from .weights import MixedSensitivityWeights
 
 __all__ = ["EVALUATION_REVISION", "EvaluationSettings", "ControllerEvaluation", "TimeVaryingRun", "evaluate_controller",
@@ -243,12 +243,16 @@ class ControllerEvaluation:
 def closed_loop_tracking(G: LFTSystem, K: LFTSystem) -> LFTSystem:
     """``F_l(P_track(G), K)``: r -> [y, u, e] with G's and K's delta channels."""
     _check_controller(G, K)
-    return lower_lft(tracking_plant(G), K, n_meas=N_MEAS, n_ctrl=N_CTRL)
+    n_meas, n_ctrl = loop_channels(G)
+    return lower_lft(tracking_plant(G), K, n_meas=n_meas, n_ctrl=n_ctrl)
 
 
 def _check_controller(G: LFTSystem, K: LFTSystem) -> None:
     if not isinstance(K, LFTSystem):
         raise ModelValidationError(f"controller: expected an LFTSystem, got {type(K).__name__}")
+    if G.nu != 1 or G.ny != 1:
+        raise ModelValidationError(f"evaluation: the step-response evaluation is for SISO loops, the plant is {G.ny}x{G.nu} "
+                                   "(a MIMO loop: evaluate_generalized on its mixed-sensitivity plant)")
     if K.nu != 1 or K.ny != 1:
         raise ModelValidationError(f"controller: must be SISO (input e, output u), got {K.ny}x{K.nu}")
     unknown = [n for n in K.parameter_names if n not in G.parameter_names]
@@ -319,7 +323,8 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     bound = None
     if opts.certify:
         t0 = time.perf_counter()
-        CLw = lower_lft(mixed_sensitivity_plant(G, weights), K, n_meas=N_MEAS, n_ctrl=N_CTRL)
+        n_meas, n_ctrl = loop_channels(G)
+        CLw = lower_lft(mixed_sensitivity_plant(G, weights), K, n_meas=n_meas, n_ctrl=n_ctrl)
         if certificate is not None:
             try:
                 bound = bound_from_certificate(CLw, certificate)
