@@ -20,9 +20,9 @@ def _version():
     return root.findtext('version').strip()
 
 
-def _config_files(sub=''):
+def _config_files(sub='', patterns=('*.yaml',)):
     # Relative paths (setuptools requires them); an empty config/ gives an empty list.
-    return sorted(os.path.relpath(p, HERE) for p in glob.glob(os.path.join(HERE, 'config', sub, '*.yaml')))
+    return sorted(os.path.relpath(p, HERE) for pat in patterns for p in glob.glob(os.path.join(HERE, 'config', sub, pat)))
 
 
 setup(
@@ -34,6 +34,7 @@ setup(
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', _config_files()),
         ('share/' + PACKAGE_NAME + '/config/quick', _config_files('quick')),
+        ('share/' + PACKAGE_NAME + '/config/quarter_car', _config_files('quarter_car', ('*.yaml', '*.json'))),
     ],
     python_requires='>=3.10',
     install_requires=[

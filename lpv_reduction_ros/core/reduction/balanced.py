@@ -123,10 +123,64 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
     VerificationError
         The returned Gramians do not satisfy their inequalities in numpy.
     """
+    t0 = time.perf_counter()
+    try:
+        return _structured_gramians(sys.merged(), iterations=iterations, eps=eps, solvers=solvers, t0=t0)
+    except VerificationError as first:
+        # A badly scaled model (e.g. an input gain of 100) can give Gramians that miss the numpy
+        # check by rounding. The inequalities are congruent in other state coordinates: solve and
+        # check them where the frozen model at the centre of the box is balanced, then map back
+        # (P = T P~ T', Q = T^-T Q~ T^-1; the channel parts are unchanged).
+        try:
+            T = _frozen_balancing(sys.merged())
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+            raise first from None
+        work = sys.merged().change_coordinates(T, np.eye(sys.nw))
+        # the solver meets "<= -eps I" only to its tolerance, relative to the data: ask for a
+        # strictness above it if the same eps fails again (the Gramians grow by O(eps) only)
+        strict = max(eps, 1e-7 * max(1.0, float(np.linalg.norm(work.system_matrix(), 2))))
+        errors = [str(first)]
+        for eps_try in dict.fromkeys((eps, strict)):
+            try:
+                g = _structured_gramians(work, iterations=iterations, eps=eps_try, solvers=solvers, t0=t0)
+                break
+            except VerificationError as exc:
+                errors.append(f"in balanced coordinates (eps {eps_try:.1e}): {exc}")
+        else:
+            raise VerificationError("; ".join(errors))
+        Ti = np.linalg.inv(T)
+        P, Q = T @ g.P @ T.T, Ti.T @ g.Q @ Ti
+        return GeneralizedGramians(P=0.5 * (P + P.T), Q=0.5 * (Q + Q.T), Pd=g.Pd, Qd=g.Qd, blocks=g.blocks,
+                                   solve_time=time.perf_counter() - t0, n_sdp=g.n_sdp,
+                                   solver_status=tuple(f"{st} (balanced coordinates)" for st in g.solver_status))
+
+
+def _frozen_balancing(m: LFTSystem) -> np.ndarray:
+    """``T`` (``x = T x~``) balancing the Gramians of the frozen model at delta = 0 with all inputs and outputs."""
+    B = np.hstack([m.Bw, m.Bu])
+    C = np.vstack([m.Cv, m.Cy])
+    Wc = sla.solve_continuous_lyapunov(m.A, -B @ B.T)
+    Wo = sla.solve_continuous_lyapunov(m.A.T, -C.T @ C)
+    _, Ti = _balancing_transform(Wc, Wo)
+    if not np.all(np.isfinite(Ti)) or np.linalg.cond(Ti) > 1e14:
+        raise ValueError("no usable balancing transformation")
+    return Ti
+
+
+def _balancing_transform(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, T^-1)`` with ``T P T' = T^-T Q T^-1`` diagonal (eigenvalues floored at 1e-12 of the largest)."""
+    def factor(W):
+        w, V = np.linalg.eigh(0.5 * (W + W.T))
+        return V * np.sqrt(np.maximum(w, 1e-12 * max(float(w[-1]), 1e-300)))
+
+    Lp, Lq = factor(P), factor(Q)
+    U, sv, Vt = np.linalg.svd(Lq.T @ Lp)
+    return (U * sv ** -0.5).T @ Lq.T, Lp @ Vt.T * sv ** -0.5
+
+
+def _structured_gramians(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float) -> GeneralizedGramians:
     import cvxpy as cp
 
-    t0 = time.perf_counter()
-    m = sys.merged()
     nx = m.nx
     sizes = [b.size for b in m.blocks]
     WP, WQ = np.eye(nx), np.eye(nx)
