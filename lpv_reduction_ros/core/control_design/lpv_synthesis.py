@@ -90,9 +90,11 @@ class SynthesisOptions:
         coordinates are balanced again by that solution and the minimum solved again, so the bound
         follows the problem's scaling.
     target : float
-        After a certified design at ``backoff``, designs nearer to the optimum (back-off
-        ``1 + (b - 1) / 4``, twice at most) are tried while the certified bound is above
-        ``target * gamma_opt``; the lowest certified bound is kept. ``inf``: no such polish.
+        With ``target < backoff`` the first design is at ``1 + (backoff - 1) / 4`` (then
+        ``backoff``, 1.1, 1.25 where it fails); after a certified design, designs nearer to the
+        optimum (back-off ``1 + (b - 1) / 4``, twice at most) are tried while the certified bound
+        is above ``target * gamma_opt``; the lowest certified bound is kept. ``inf``: the plain
+        back-off schedule.
     gamma_max : float
         Required bound; if no controller reaches it the LMIs are infeasible (``InfeasibleError``).
     solvers : SolverSettings
@@ -292,10 +294,15 @@ def synthesise_lpv(P: LFTSystem, *, n_meas: int, n_ctrl: int, options: Synthesis
     design = _Designer(P, Pb, parts, D22, n_meas, n_ctrl, opts, scale, timings)
     # Build the controller at backoff * gamma_opt; if the construction fails there (too close to
     # the optimum for the numerics), back off further. Every accepted SDP solve is 'optimal'.
-    backoffs = [opts.backoff] + [b for b in (1.1, 1.25) if b > opts.backoff]
+    # Where target < backoff, the first try is nearer to the optimum (1 + (backoff - 1) / 4): it
+    # usually certifies below target * gamma_opt and saves the design at backoff (measured on the
+    # N = 10 benchmark's full-order K: 119 s at 1.05 -> bound 1.036 gamma_opt, 236 s for 1.05
+    # then 1.0125 -> 1.0076 gamma_opt; 1.0125 first: one design).
+    levels = ([1.0 + (opts.backoff - 1.0) / 4.0] if opts.target < opts.backoff else [])
+    levels += [opts.backoff] + [b for b in (1.1, 1.25) if b > opts.backoff]
     result = None
-    for backoff in backoffs:
-        result = design.at(backoff, gamma_opt)
+    for level in levels:
+        result = design.at(level, gamma_opt)
         if result is not None:
             break
     if result is None:
