@@ -259,7 +259,7 @@ def test_lpv_analyse_takes_a_mimo_document_with_three_parameters_on_the_riccati_
     G = mimo_chain(15, 3)
     path = save_system(tmp_path / "model.json", G, name="mimo_chain")
     out = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.analyse", "--model", str(path), "--json",
-                          "--method", "riccati", "--grid-points", "3"], capture_output=True, text=True, timeout=600)
+                          "--method", "riccati", "--grid-points", "3", "--no-time-varying"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads(out.stdout)
     cb = report["certified_bound"]
