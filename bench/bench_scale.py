@@ -99,7 +99,7 @@ def _fmt(r: dict | None, what: str) -> str:
     if r["status"] == "timeout":
         return f"> {r['time_limit']:.0f} s" if what == "time" else "(limit)"
     if r["status"] == "error":
-        return "error" if what == "time" else r["error"][:60]
+        return f"failed after {r['time']:.0f} s" if what == "time" else r["error"][:80]
     if what == "time":
         return f"{r['time']:.1f} s"
     if what == "gamma":
@@ -107,7 +107,7 @@ def _fmt(r: dict | None, what: str) -> str:
     if what == "peak":
         return f"{r['peak_mb']:.0f} MB"
     if what == "check":
-        return f"{r['max_eigenvalue']:.1e} < -{r['margin']:.0e}" if r["verified"] else "NOT VERIFIED"
+        return f"{r['max_eigenvalue']:.1e}" if r["verified"] else "NOT VERIFIED"
     raise ValueError(what)
 
 
@@ -116,7 +116,8 @@ def _table(results: dict) -> str:
              "Benchmark chain with N masses (2N states), n_rho parameters. New route: Riccati (X eliminated by KYP); "
              "SDP route: cvxpy/Clarabel SDP for the bound, the joint barrier (Newton over all of X) for reductions. "
              "Each case ran in a child process with a time limit; peak = the child's peak resident memory; "
-             "check = largest eigenvalue of the bound LMI in numpy (must be below -margin); load = 1-min load average "
+             "check = largest eigenvalue of the bound LMI at the reported bound in numpy (negative beyond a margin of 1e-9 "
+             "relative to the LMI's norm: verified); load = 1-min load average "
              "at start/end of the new-route case (2 cores, shared machine).", "",
              "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
              "bound rel. diff | time ratio SDP/new | load |",
@@ -137,7 +138,8 @@ def _table(results: dict) -> str:
         load = f"{new_r['load'][0]:.1f}/{new_r['load'][1]:.1f}" if new_r else "-"
         ok = bool(new_r and new_r["status"] == "ok")
         peak, gamma, check = (_fmt(new_r, "peak"), _fmt(new_r, "gamma"), _fmt(new_r, "check")) if ok else ("-", "-", "-")
-        old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else "-"
+        old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else (
+            _fmt(old_r, "gamma") if old_r and old_r["status"] == "error" else "-")
         lines.append(f"| {N} | {2 * N} | {n_rho} | {task} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
                      f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} |")
     return "\n".join(lines) + "\n"
