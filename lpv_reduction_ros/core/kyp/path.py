@@ -146,6 +146,23 @@ def _shifted_newton_step(g: np.ndarray, H: np.ndarray, lam: float, *, convex: bo
     return dy, float(-g @ dy)
 
 
+def _armijo(barrier, y: np.ndarray, d: np.ndarray, f: float, decrement: float, mu: float, counter: list):
+    """Backtracking (halving, at most 40 times) to a point of the domain with Armijo decrease.
+
+    ``(trial, value, step, accepted)``; every value evaluated is counted in ``counter[0]``.
+    """
+    step = 1.0
+    trial, ft = y, f
+    for _ in range(40):
+        trial = y + step * d
+        ft = barrier.value(trial, mu)
+        counter[0] += 1
+        if ft <= f - 1e-4 * step * decrement:
+            return trial, ft, step, True
+        step *= 0.5
+    return trial, ft, step, False
+
+
 def _stage(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, settings: PathSettings, convex: bool,
            counter: list) -> tuple[np.ndarray, int, float]:
     lam = 1e-6
@@ -159,15 +176,7 @@ def _stage(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, setting
         dy, decrement = _shifted_newton_step(g, H, lam, convex=convex)
         if decrement < settings.decrement_tol:
             break
-        step, accepted = 1.0, False
-        for _ in range(40):
-            trial = y + step * dy
-            ft = barrier.value(trial, mu)
-            counter[0] += 1
-            if ft <= f - 1e-4 * step * decrement:
-                accepted = True
-                break
-            step *= 0.5
+        trial, ft, step, accepted = _armijo(barrier, y, dy, f, decrement, mu, counter)
         if not accepted:
             lam *= 100.0
             if lam > 1e6:
@@ -365,15 +374,7 @@ def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: in
             decrement = -float(g @ d)
         if decrement < settings.decrement_tol:
             break
-        step, accepted = 1.0, False
-        for _ in range(40):
-            trial = y + step * d
-            ft = barrier.value(trial, mu)
-            counter[0] += 1
-            if ft <= f - 1e-4 * step * decrement:
-                accepted = True
-                break
-            step *= 0.5
+        trial, ft, step, accepted = _armijo(barrier, y, d, f, decrement, mu, counter)
         if not accepted:
             lam = max(lam * 100.0, 1e-6)
             if lam > 1e6:
