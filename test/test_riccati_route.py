@@ -292,3 +292,16 @@ def test_auto_falls_back_to_the_sdp_where_the_riccati_route_cannot_start(monkeyp
     assert b.solver.solver != "riccati" and b.max_eigenvalue < 0
     with pytest.raises(InfeasibleError):
         certified_l2_bound(G, method="riccati")   # asked for explicitly: no fallback
+
+
+def test_auto_method_takes_the_joint_barrier_for_small_closed_loops_and_riccati_for_large():
+    from lpv_reduction_ros.core.reduction import choose_method
+    for n_masses, expected in ((10, "barrier"), (25, "riccati")):
+        G = mass_spring_damper(n_masses=n_masses, n_rho=1).merged()
+        struct = to_structure(G, 4, "affine")
+        engine = FixedStructureSynthesis(reduction_generalized_plant(G), struct)
+        assert choose_method(engine.map, struct) == expected
+    with pytest.raises(ModelValidationError, match="method: must be 'auto' or one of"):
+        ReductionSettings(method="newton")
+    r = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1)).reduce(2, settings=ReductionSettings(maxit=5))
+    assert r.synthesis.method == "barrier"   # the resolved method is recorded

@@ -74,8 +74,9 @@ class ReductionSettings:
         Delta channels of the reduced model per parameter (default: the structure's).
     fixed_feedthrough : bool
         Fix the reduced model's feedthrough to the model's at the centre of the parameter box.
-    method : {"riccati", "barrier", "hybrid"}
-        Engine method (``FixedStructureSynthesis.optimise``; :mod:`.optimisers`).
+    method : {"auto", "riccati", "barrier", "hybrid"}
+        Engine method (``FixedStructureSynthesis.optimise``; :mod:`.optimisers`); ``"auto"``: the
+        joint barrier for small closed loops, the Riccati method for large ones (``choose_method``).
     tol, maxit : engine stopping rules (relative decrease of gamma; iterations per barrier stage).
     steps : {"auto", "newton", "newton-cg", "lbfgs"}
         Inner steps of the barrier methods.
@@ -128,8 +129,8 @@ class ReductionSettings:
             _positive_int("channels", self.channels)
         if not isinstance(self.fixed_feedthrough, bool):
             raise ModelValidationError(f"fixed_feedthrough: must be true or false, got {self.fixed_feedthrough!r}")
-        if self.method not in METHODS:
-            raise ModelValidationError(f"method: must be one of {METHODS}, got {self.method!r}")
+        if self.method != "auto" and self.method not in METHODS:
+            raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {self.method!r}")
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not 0 < self.tol < 1:
             raise ModelValidationError(f"tol: must be a number in (0, 1) (a relative decrease of gamma), got {self.tol!r}")
         _positive_int("maxit", self.maxit)

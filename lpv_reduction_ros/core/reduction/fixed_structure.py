@@ -27,11 +27,21 @@ from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
 from .optimisers.joint_barrier import FIRST_STAGE_FACTOR, MULTIPLIER_CAP
 from .structure import Structure
 
-__all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "METHODS", "DEFAULT_METHOD",
+__all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "METHODS", "DEFAULT_METHOD", "choose_method",
+           "AUTO_JOINT_UNKNOWNS",
            "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY"]
 
-#: The optimiser used when none is named.
-DEFAULT_METHOD = "riccati"
+#: The optimiser used when none is named: ``"auto"`` (:func:`choose_method`).
+DEFAULT_METHOD = "auto"
+#: ``method="auto"`` takes the joint barrier while its Newton system (X, multipliers, controller
+#: entries) has at most this many unknowns, the Riccati method above. Measured by
+#: bench/bench_scale.py on the N = 10 chain (about 600-900 joint unknowns): the bounds of the two
+#: are within 0.3 % at order 4 (Riccati lower), but at order 8, where the error is 1e-5 of the
+#: system's gain, the joint barrier ends at 2.44e-5 and the Riccati method at 4.16e-5 (its path
+#: stalls on such small gains, docs/analysis.md "Limits"); the times are within a factor of two
+#: either way. Above, the joint Hessian (dense, the square of its unknowns: N = 25 about 2500)
+#: is out of reach and the Riccati method's steps cost O(nx^3).
+AUTO_JOINT_UNKNOWNS = 1000
 #: Weight of the multiplier terms of the Riccati method's barrier (EngineOptions.penalty).
 PENALTY = 1.0
 
@@ -40,6 +50,13 @@ PENALTY = 1.0
 # 2: trace caps on the multipliers and the longer first barrier stage. 3: the Riccati method, the
 # default.
 ENGINE_REVISION = 3
+
+
+def choose_method(cl_map, structure: Structure) -> str:
+    """The optimiser ``method="auto"`` takes for a closed-loop map and a structure."""
+    nx = cl_map.nx
+    joint = nx * (nx + 1) // 2 + sum(b.size ** 2 for b in cl_map.blocks) + int(np.count_nonzero(structure.free))
+    return "barrier" if joint <= AUTO_JOINT_UNKNOWNS else "riccati"
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,8 +142,8 @@ class FixedStructureSynthesis:
         ----------
         initial : LFTSystem
             A controller that respects the structure and for which the closed-loop bound exists.
-        method : {"riccati", "barrier", "hybrid"}
-            The optimiser (:mod:`.optimisers`).
+        method : {"auto", "riccati", "barrier", "hybrid"}
+            The optimiser (:mod:`.optimisers`); ``"auto"``: :func:`choose_method`.
         tol : float
             Relative decrease of gamma below which the optimiser stops.
         maxit : int
@@ -157,8 +174,10 @@ class FixedStructureSynthesis:
         UnstableSystemError
             If the initial closed loop has no certified bound.
         """
-        if method not in OPTIMISERS:
-            raise ModelValidationError(f"method: must be one of {METHODS}, got {method!r}")
+        if method == "auto":
+            method = choose_method(self.map, self.structure)
+        elif method not in OPTIMISERS:
+            raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {method!r}")
         options = EngineOptions(tol=tol, maxit=maxit, steps=steps, multiplier_cap=multiplier_cap,
                                 first_stage_factor=first_stage_factor, penalty=penalty)
         t0 = time.perf_counter()
