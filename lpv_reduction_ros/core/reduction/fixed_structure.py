@@ -35,13 +35,14 @@ __all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "MET
 DEFAULT_METHOD = "auto"
 #: ``method="auto"`` takes the joint barrier while its Newton system (X, multipliers, controller
 #: entries) has at most this many unknowns, the Riccati method above. Measured by
-#: bench/bench_scale.py on the N = 10 chain (about 600-900 joint unknowns): the bounds of the two
-#: are within 0.3 % at order 4 (Riccati lower), but at order 8, where the error is 1e-5 of the
-#: system's gain, the joint barrier ends at 2.44e-5 and the Riccati method at 4.16e-5 (its path
-#: stalls on such small gains, docs/analysis.md "Limits"); the times are within a factor of two
-#: either way. Above, the joint Hessian (dense, the square of its unknowns: N = 25 about 2500)
-#: is out of reach and the Riccati method's steps cost O(nx^3).
-AUTO_JOINT_UNKNOWNS = 1000
+#: bench/bench_scale.py on the N = 10 chain (529-1010 joint unknowns; bench/results/scale.md):
+#: order 4 affine / modal 0.0033641 / 0.0044732 (joint) against 0.0033618 / 0.0044634 (Riccati),
+#: order 8 affine 2.44e-5 against 4.16e-5 (the Riccati path stalls on such small gains,
+#: docs/analysis.md "Limits"), order 8 modal 7.45e-4 against 1.76e-4; times within a factor of
+#: 1.4. No method wins everywhere; the joint barrier, the established one, is kept where it is
+#: affordable (every N = 10, n_rho = 1 case; N = 15 order 4 has 1070), the Riccati method above,
+#: where the dense joint Hessian (the square of its unknowns: N = 25 about 2500) is out of reach.
+AUTO_JOINT_UNKNOWNS = 1050
 #: Weight of the multiplier terms of the Riccati method's barrier (EngineOptions.penalty).
 PENALTY = 1.0
 
