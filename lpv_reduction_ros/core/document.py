@@ -76,6 +76,8 @@ class SystemDocument:
     provenance: dict = field(default_factory=dict)
     input_names: tuple[str, ...] = ()
     output_names: tuple[str, ...] = ()
+    #: names of the states (``signals.states``, ``nx`` names), optional
+    state_names: tuple[str, ...] = ()
     #: sha256 (hex) of the document's content as read (core/integrity.py); empty if not read from text.
     content_sha256: str = ""
 
@@ -84,13 +86,14 @@ class SystemDocument:
             raise DocumentError(f"kind: must be one of {KINDS}, got {self.kind!r}")
         if not isinstance(self.provenance, dict):
             raise DocumentError("provenance: must be a JSON object")
-        for label, names, n in (("inputs", self.input_names, self.system.nu), ("outputs", self.output_names, self.system.ny)):
+        for label, names, n in (("inputs", self.input_names, self.system.nu), ("outputs", self.output_names, self.system.ny),
+                                ("states", self.state_names, self.system.nx)):
             if names and len(names) != n:
                 raise DocumentError(f"signals.{label}: expected {n} names, got {len(names)}")
 
     def to_dict(self) -> dict:
         return system_to_dict(self.system, kind=self.kind, name=self.name, provenance=self.provenance,
-                              input_names=self.input_names, output_names=self.output_names)
+                              input_names=self.input_names, output_names=self.output_names, state_names=self.state_names)
 
     def dumps(self, *, indent: int | None = None) -> str:
         return _dumps(self.to_dict(), indent=indent)
@@ -120,10 +123,10 @@ def _jsonable(value: Any, where: str) -> Any:
 
 
 def system_to_dict(system: LFTSystem, *, kind: str = "plant", name: str = "", provenance: dict | None = None,
-                   input_names=(), output_names=()) -> dict:
+                   input_names=(), output_names=(), state_names=()) -> dict:
     """The document (a JSON-ready dict) of ``system``."""
     doc = SystemDocument(system, kind=kind, name=name, provenance=dict(provenance or {}),
-                         input_names=tuple(input_names), output_names=tuple(output_names))
+                         input_names=tuple(input_names), output_names=tuple(output_names), state_names=tuple(state_names))
     out = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
@@ -135,8 +138,10 @@ def system_to_dict(system: LFTSystem, *, kind: str = "plant", name: str = "", pr
         "matrices": {n: getattr(system, n).tolist() for n in MATRIX_NAMES},
         "provenance": _jsonable(doc.provenance, "provenance"),
     }
-    if doc.input_names or doc.output_names:
+    if doc.input_names or doc.output_names or doc.state_names:
         out["signals"] = {"inputs": list(doc.input_names), "outputs": list(doc.output_names)}
+        if doc.state_names:
+            out["signals"]["states"] = list(doc.state_names)
     return with_integrity(out)
 
 
@@ -303,11 +308,13 @@ def system_from_dict(data: Any, *, limits: DocumentLimits = DEFAULT_LIMITS) -> S
         raise DocumentError("signals: expected a JSON object")
     in_names = signals.get("inputs", [])
     out_names = signals.get("outputs", [])
-    for label, names in (("inputs", in_names), ("outputs", out_names)):
+    state_names = signals.get("states", [])
+    for label, names, most in (("inputs", in_names, limits.max_signals), ("outputs", out_names, limits.max_signals),
+                               ("states", state_names, limits.max_states)):
         if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
             raise DocumentError(f"signals.{label}: expected a list of strings")
-        if len(names) > limits.max_signals:
-            raise DocumentError(f"signals.{label}: {len(names)} names exceed the limit of {limits.max_signals}")
+        if len(names) > most:
+            raise DocumentError(f"signals.{label}: {len(names)} names exceed the limit of {most}")
         for i, s in enumerate(names):
             check_text(s, f"signals.{label}[{i}]", max_length=limits.max_name_length)
     try:
@@ -317,7 +324,7 @@ def system_from_dict(data: Any, *, limits: DocumentLimits = DEFAULT_LIMITS) -> S
     except (ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:  # numpy on extreme data
         raise DocumentError(f"document does not describe a usable LFT system: {type(exc).__name__}: {exc}") from exc
     doc = SystemDocument(system, kind=kind, name=name, provenance=prov,
-                         input_names=tuple(in_names), output_names=tuple(out_names))
+                         input_names=tuple(in_names), output_names=tuple(out_names), state_names=tuple(state_names))
     return dataclasses.replace(doc, content_sha256=check_integrity(data))
 
 
@@ -327,10 +334,10 @@ def _dumps(obj: dict, *, indent: int | None) -> str:
 
 
 def dumps_system(system: LFTSystem, *, kind: str = "plant", name: str = "", provenance: dict | None = None,
-                 input_names=(), output_names=(), indent: int | None = None) -> str:
+                 input_names=(), output_names=(), state_names=(), indent: int | None = None) -> str:
     """The document of ``system`` as JSON text."""
-    return _dumps(system_to_dict(system, kind=kind, name=name, provenance=provenance,
-                                 input_names=input_names, output_names=output_names), indent=indent)
+    return _dumps(system_to_dict(system, kind=kind, name=name, provenance=provenance, input_names=input_names,
+                                 output_names=output_names, state_names=state_names), indent=indent)
 
 
 def loads_system(text: str | bytes, *, limits: DocumentLimits = DEFAULT_LIMITS) -> SystemDocument:
@@ -367,10 +374,10 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def save_system(path: str | os.PathLike, system: LFTSystem, *, kind: str = "plant", name: str = "",
-                provenance: dict | None = None, input_names=(), output_names=()) -> Path:
+                provenance: dict | None = None, input_names=(), output_names=(), state_names=()) -> Path:
     """Save ``system`` as a document (atomic write). Returns the path."""
     text = dumps_system(system, kind=kind, name=name, provenance=provenance,
-                        input_names=input_names, output_names=output_names, indent=1)
+                        input_names=input_names, output_names=output_names, state_names=state_names, indent=1)
     return atomic_write_text(path, text + "\n")
 
 

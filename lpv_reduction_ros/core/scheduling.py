@@ -30,7 +30,7 @@ profile outside a parameter's range is rejected at construction of :class:`Sched
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -46,10 +46,12 @@ __all__ = [
     "RampProfile",
     "RandomRateLimitedProfile",
     "SchedulingProfile",
+    "StackedProfile",
     "ProfileSpec",
     "PROFILE_KINDS",
     "profile_from_spec",
     "scheduling_from_spec",
+    "reference_from_spec",
     "sample_times",
     "sample_time_ns",
     "profile_spec_from_mapping",
@@ -318,6 +320,16 @@ class SchedulingProfile:
         return np.column_stack([c(tt) for c in self.components])
 
 
+@dataclass(frozen=True, eq=False)
+class StackedProfile:
+    """Scalar profiles side by side (e.g. one reference per measured output): ``(n, len(components))``."""
+
+    components: tuple[ScalarProfile, ...]
+
+    def __call__(self, t) -> np.ndarray:
+        return np.column_stack([c(_times_array(t)) for c in self.components])
+
+
 @dataclass(frozen=True)
 class ProfileSpec:
     """Frozen configuration of a scalar profile (the nodes' ``<prefix>.*`` parameters).
@@ -389,11 +401,33 @@ def profile_from_spec(spec: ProfileSpec, *, parameter: Parameter | None = None, 
                                     seed=spec.seed + index, initial=initial)
 
 
-def scheduling_from_spec(parameters: Sequence[Parameter], spec: ProfileSpec) -> SchedulingProfile:
-    """The same kind of profile for every parameter (component ``j`` of ``random`` uses seed+j)."""
+def _check_overrides(overrides, names: Sequence[str], what: str) -> dict:
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise ConfigError(f"{what}: profiles for {unknown}, which are not among {list(names)}")
+    return overrides
+
+
+def scheduling_from_spec(parameters: Sequence[Parameter], spec: ProfileSpec,
+                         overrides: Mapping[str, ProfileSpec] | None = None) -> SchedulingProfile:
+    """One profile per parameter: ``overrides[name]`` where given, else ``spec`` (component ``j`` of
+    ``random`` uses seed+j)."""
     params = tuple(parameters)
-    comps = tuple(profile_from_spec(spec, parameter=p, index=j) for j, p in enumerate(params))
+    own = _check_overrides(overrides, [p.name for p in params], "rho_profiles")
+    comps = tuple(profile_from_spec(own.get(p.name, spec), parameter=p, index=j) for j, p in enumerate(params))
     return SchedulingProfile(params, comps)
+
+
+def reference_from_spec(names: Sequence[str], spec: ProfileSpec,
+                        overrides: Mapping[str, ProfileSpec] | None = None) -> ScalarProfile | StackedProfile:
+    """The reference of the loop's channels ``names`` (core/loop_signals.py): a scalar profile for one
+    channel, else one per channel side by side (``overrides[name]`` where given, else ``spec``)."""
+    names = tuple(names)
+    own = _check_overrides(overrides, names, "reference_profiles")
+    if len(names) == 1:
+        return profile_from_spec(own.get(names[0], spec))
+    return StackedProfile(tuple(profile_from_spec(own.get(n, spec), index=j) for j, n in enumerate(names)))
 
 
 def sample_time_ns(sample_time: float) -> int:

@@ -13,7 +13,11 @@ in whole nanoseconds, see :func:`~lpv_reduction_ros.core.scheduling.sample_times
    the loop would be algebraic. A plant with a non-zero frozen ``D`` raises
    :class:`~lpv_reduction_ros.core.errors.ModelValidationError` (entries up to
    ``1e-12 * max(1, |C|_max)`` count as zero: they are rounding residue of the LFT evaluation).
-3. Error ``e_k = r_k - y_k``.
+3. Error ``e_k = r_k - y_k`` (``controller_input="error"``; ``"measurement"``: ``e_k = y_k - r_k``, the
+   measurement about the setpoint, for controllers ``u = K y`` of the generalized-plant route;
+   core/loop_signals.py). A loop may measure some outputs and drive some inputs of the plant
+   (``outputs``/``inputs``: indices; the other inputs are zero); only the measured outputs need to
+   be strictly proper with respect to the driven inputs.
 4. Controller (continuous LFT ``K``, input ``e``, output ``u``), exact zero-order-hold
    discretisation at frozen ``rho_k`` with ``e_k`` held: ``u_k = C_K(rho_k) xk_k + D_K(rho_k) e_k``,
    ``xk_{k+1} = Ad xk_k + Bd e_k`` with ``[[Ad, Bd], [0, I]] = expm([[A_K, B_K], [0, 0]] Ts)``.
@@ -37,6 +41,7 @@ from threadpoolctl import threadpool_limits
 
 from .errors import ConfigError, ModelValidationError
 from .lft import LFTSystem
+from .loop_signals import CONTROLLER_INPUTS
 from .scheduling import SchedulingProfile, ScalarProfile, sample_time_ns, sample_times
 
 __all__ = [
@@ -129,17 +134,27 @@ class PlantStepper(_FrozenZOH):
     scheduling_names : sequence of str, optional
         Names of the entries of the rho vectors passed to :meth:`output` and :meth:`advance`
         (default: the plant's own parameter order).
+    inputs, outputs : sequence of int, optional
+        Indices of the inputs the loop drives (``u`` of :meth:`advance`; the others are zero) and of
+        the outputs it measures (``y`` of :meth:`output`); default all.
     """
 
     _what = "plant"
 
-    def __init__(self, plant: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None = None) -> None:
+    def __init__(self, plant: LFTSystem, *, sample_time: float, scheduling_names: Sequence[str] | None = None,
+                 inputs: Sequence[int] | None = None, outputs: Sequence[int] | None = None) -> None:
         super().__init__(plant, sample_time=sample_time, scheduling_names=scheduling_names)
         self.plant = plant
+        self._inputs = _channel_index("inputs", inputs, plant.nu)
+        self._outputs = _channel_index("outputs", outputs, plant.ny)
 
     def _discretise(self, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Phi, Gamma, C)``, what :meth:`matrices` returns for the plant."""
         A, B, C, D = self.plant.frozen_matrices(own)
+        if self._inputs is not None:
+            B, D = B[:, self._inputs], D[:, self._inputs]
+        if self._outputs is not None:
+            C, D = C[self._outputs], D[self._outputs]
         if D.size and np.max(np.abs(D)) > _STRICTLY_PROPER_TOL * max(1.0, float(np.max(np.abs(C))) if C.size else 1.0):
             raise ModelValidationError(
                 f"the plant has direct feedthrough D = {D.tolist()} at rho = {own.tolist()}; the sampled-data loop "
@@ -208,6 +223,16 @@ class ControllerStepper(_FrozenZOH):
         """``(u_k, xk_{k+1}, saturated)`` from ``xk_k``, ``e_k`` and ``rho_k``."""
         u, saturated = self.output(xk, e, rho)
         return u, self.update(xk, e, rho), saturated
+
+
+def _channel_index(name: str, index, n: int) -> np.ndarray | None:
+    """``index`` as an int array (None: all ``n`` channels, no selection)."""
+    if index is None:
+        return None
+    arr = np.asarray(index, dtype=int).ravel()
+    if arr.size == 0 or np.any(arr < 0) or np.any(arr >= n) or np.unique(arr).size != arr.size:
+        raise ConfigError(f"{name}: expected distinct channel indices in 0..{n - 1}, got {arr.tolist()}")
+    return None if arr.size == n and np.all(arr == np.arange(n)) else arr
 
 
 def _check_limits(u_limits) -> tuple[float, float] | None:
@@ -320,7 +345,9 @@ class OpenLoopTrace:
 
 def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_time: float, n_steps: int,
                           scheduling: SchedulingProfile | ScalarProfile, reference, x0=None, xk0=None,
-                          u_limits: tuple[float, float] | None = None, start_step: int = 0) -> LoopTrace:
+                          u_limits: tuple[float, float] | None = None, start_step: int = 0,
+                          inputs: Sequence[int] | None = None, outputs: Sequence[int] | None = None,
+                          controller_input: str = "error") -> LoopTrace:
     """Simulate the sampled-data closed loop of the module docstring.
 
     Parameters
@@ -346,6 +373,11 @@ def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_tim
     start_step : int
         Index of the first sample (times ``t_k`` with ``k >= start_step``); with ``x0``/``xk0`` it
         continues a loop from the middle, e.g. after a controller restart with zero state.
+    inputs, outputs : sequence of int, optional
+        The plant inputs the controller drives and the outputs it measures (default all; the
+        other inputs are zero).
+    controller_input : str
+        ``"error"`` (``e = r - y``) or ``"measurement"`` (``e = y - r``), core/loop_signals.py.
 
     Returns
     -------
@@ -360,24 +392,29 @@ def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_tim
         feedthrough, or rho outside a system's range.
     """
     n = _check_steps(n_steps)
-    if controller.nu != plant.ny or controller.ny != plant.nu:
+    if controller_input not in CONTROLLER_INPUTS:
+        raise ConfigError(f"controller_input: must be one of {list(CONTROLLER_INPUTS)}, got {controller_input!r}")
+    feedback = CONTROLLER_INPUTS[controller_input]
+    ny = plant.ny if outputs is None else len(outputs)
+    nu = plant.nu if inputs is None else len(inputs)
+    if controller.nu != ny or controller.ny != nu:
         raise ModelValidationError(
             f"the controller maps {controller.nu} input(s) to {controller.ny} output(s), but the loop needs "
-            f"{plant.ny} (plant outputs) to {plant.nu} (plant inputs)"
+            f"{ny} (measured plant outputs) to {nu} (driven plant inputs)"
         )
     names = _scheduling_names(scheduling, plant)
-    plant_step = PlantStepper(plant, sample_time=sample_time, scheduling_names=names)
+    plant_step = PlantStepper(plant, sample_time=sample_time, scheduling_names=names, inputs=inputs, outputs=outputs)
     ctrl_step = ControllerStepper(controller, sample_time=sample_time, scheduling_names=names, u_limits=u_limits)
     t = sample_times(sample_time, n, start_step=int(start_step))
     rho = _profile_matrix("scheduling", scheduling, t, len(names))
-    r = _profile_matrix("reference", reference, t, plant.ny)
+    r = _profile_matrix("reference", reference, t, ny)
     x = _initial("x0", x0, plant.nx)
     xk = _initial("xk0", xk0, controller.nx)
     X = np.empty((n, plant.nx))
     XK = np.empty((n, controller.nx))
-    Y = np.empty((n, plant.ny))
-    U = np.empty((n, plant.nu))
-    E = np.empty((n, plant.ny))
+    Y = np.empty((n, ny))
+    U = np.empty((n, nu))
+    E = np.empty((n, ny))
     n_sat = 0
     # One BLAS thread: the matrices are small, and measured here (2 cores under load) a 21 x 21
     # expm took 13 ms with OpenBLAS's 2 threads against 0.2 ms with one.
@@ -387,7 +424,7 @@ def simulate_sampled_loop(plant: LFTSystem, controller: LFTSystem, *, sample_tim
             XK[k] = xk
             rk = rho[k]
             y = plant_step.output(x, rk)
-            e = r[k] - y
+            e = feedback(r[k], y)
             u, xk, sat = ctrl_step.step(xk, e, rk)
             n_sat += sat
             x = plant_step.advance(x, u, rk)

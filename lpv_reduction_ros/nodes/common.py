@@ -40,7 +40,8 @@ __all__ = [
     "read_joint_field", "read_loop_sample", "JointStateWriter", "declare", "declare_float_array",
     "declare_string_array", "warn_unknown_parameters", "run_node",
     "run_nodes",
-    "NodeConfigError", "declare_plant_source", "load_plant", "LockstepBuffer", "LOCKSTEP_BUFFER", "check_parameter_files",
+    "NodeConfigError", "declare_plant_source", "declare_loop_channels", "loop_channels", "load_plant",
+    "LockstepBuffer", "LOCKSTEP_BUFFER", "check_parameter_files",
 ]
 
 TOPIC_CONTROLLER = "/lpv/controller"
@@ -528,6 +529,28 @@ def declare_plant_source(node: Node) -> ModelSource:
         coupling=declare(node, "benchmark.coupling", d.coupling, f"benchmark: coupling variant, one of {list(COUPLINGS)}"),
     )
     return model_source(model_file=model_file, benchmark=spec)
+
+
+def declare_loop_channels(node: Node) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Declare ``control_inputs`` and ``measured_outputs`` (names; unset: all); their values."""
+    controls = declare_string_array(node, "control_inputs", "names of the plant inputs the controller drives (on "
+                                    "/lpv/control, plant order); the others are zero; unset: all (the same on every node)")
+    measured = declare_string_array(node, "measured_outputs", "names of the plant outputs the loop measures (on "
+                                    "/lpv/measurement, plant order); unset: all (the same on every node)")
+    return controls, measured
+
+
+def loop_channels(source: ModelSource, controls: Sequence[str], measured: Sequence[str], *,
+                  controller_input: str = "error"):
+    """The loop's :class:`~lpv_reduction_ros.core.loop_signals.LoopChannels` over the names of the plant source."""
+    from ..core.errors import ConfigError
+    from ..core.loop_signals import LoopChannels, source_signal_names
+
+    try:
+        return LoopChannels.select(source_signal_names(source), control_inputs=controls, measured_outputs=measured,
+                                   controller_input=controller_input)
+    except ConfigError as exc:
+        raise NodeConfigError(f"parameter {exc}") from None
 
 
 def load_plant(source: ModelSource) -> LFTSystem:

@@ -63,6 +63,13 @@ class ControllerContract:
         Largest matrix entry magnitude.
     key : bytes, optional
         HMAC key; when set, documents must be signed with it.
+    input_names, output_names : tuple of str
+        The loop's measurements and controls (the controller's input and output counts). A
+        document that names its outputs must name them so; one that names its inputs must name
+        the measurements when ``controller_input`` is ``measurement`` (with ``error`` its inputs
+        are errors, whatever their names).
+    controller_input : str
+        ``error`` or ``measurement`` (core/loop_signals.py).
     """
 
     parameter_names: tuple[str, ...]
@@ -73,6 +80,9 @@ class ControllerContract:
     max_states: int = 200
     max_abs_entry: float = 1e12
     key: bytes | None = None
+    input_names: tuple[str, ...] = ("y",)
+    output_names: tuple[str, ...] = ("F_u",)
+    controller_input: str = "error"
 
     def __post_init__(self) -> None:
         if len(self.scheduling_ranges) != len(self.parameter_names):
@@ -129,9 +139,19 @@ def validate_controller_text(text, contract: ControllerContract, *, u_limits=Non
     system = doc.system
     if doc.kind != "controller":
         raise DocumentError(f"kind: expected 'controller', got {doc.kind!r}")
-    if system.nu != 1 or system.ny != 1:
-        raise DocumentError(f"dimensions: the loop needs a controller with 1 input (e = r - y) and 1 output (force), "
+    n_in, n_out = len(contract.input_names), len(contract.output_names)
+    if system.nu != n_in or system.ny != n_out:
+        what = "e = r - y" if contract.controller_input == "error" else "the measurements"
+        raise DocumentError(f"dimensions: the loop needs a controller with {n_in} input(s) ({what} of "
+                            f"{list(contract.input_names)}) and {n_out} output(s) ({list(contract.output_names)}), "
                             f"got nu={system.nu}, ny={system.ny}")
+    if doc.output_names and tuple(doc.output_names) != tuple(contract.output_names):
+        raise DocumentError(f"signals.outputs: the controller outputs {list(doc.output_names)}, the loop's controls are "
+                            f"{list(contract.output_names)}")
+    if (contract.controller_input == "measurement" and doc.input_names
+            and tuple(doc.input_names) != tuple(contract.input_names)):
+        raise DocumentError(f"signals.inputs: the controller reads {list(doc.input_names)}, the loop measures "
+                            f"{list(contract.input_names)}")
     names = tuple(contract.parameter_names)
     if sorted(system.parameter_names) != sorted(names):
         raise DocumentError(f"parameters: the controller is scheduled by {list(system.parameter_names)}, "
@@ -177,7 +197,7 @@ class OutputGuard:
         What is published while tripped.
     """
 
-    def __init__(self, *, output_limit: float, state_limit: float, safe_output: float) -> None:
+    def __init__(self, *, output_limit: float, state_limit: float, safe_output: float, n_outputs: int = 1) -> None:
         for name, value in (("output_limit", output_limit), ("state_limit", state_limit)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a positive finite number, got {value}")
@@ -185,7 +205,7 @@ class OutputGuard:
             raise ValueError(f"safe_output: must be finite and within the output limit, got {safe_output}")
         self.output_limit = float(output_limit)
         self.state_limit = float(state_limit)
-        self.safe = np.array([float(safe_output)])
+        self.safe = np.full(int(n_outputs), float(safe_output))
         self.reason = ""
         self._u2 = self.output_limit ** 2
         self._x2 = self.state_limit ** 2

@@ -49,7 +49,9 @@ from ..core.integrity import read_key_file
 from ..core.scheduling import sample_time_ns
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
                      TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError,
-                     declare, declare_plant_source, declare_string_array, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+                     declare, declare_loop_channels, declare_plant_source, declare_string_array, load_plant, loop_channels,
+                     read_loop_sample, run_node, warn_unknown_parameters)
+from ..core.loop_signals import CONTROLLER_INPUTS
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
                                restore_document, validate_controller_text)
 from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
@@ -90,6 +92,10 @@ class ControllerNode(SwitchingMixin, Node):
             "parameter_names", ["rho_1"],
             ParameterDescriptor(description="scheduling parameter names (as on /lpv/scheduling)", read_only=True)).value
         source = declare_plant_source(node)  # the scheduling ranges are the plant's parameter ranges
+        controls, measured = declare_loop_channels(node)  # the loop's names: the plant document's (loop_signals.py)
+        controller_input = declare(node, "controller_input", "error", "the controller's input, one of "
+                                   f"{list(CONTROLLER_INPUTS)}: error e = r - y (tracking loop), measurement e = y - r "
+                                   "(generalized-plant controllers u = K y, r = setpoint)")
         saturate = declare(node, "saturate", False, "saturate the force to [u_min, u_max]")
         u_min = declare(node, "u_min", -1.0, "lower force limit (used when saturate is true)")
         u_max = declare(node, "u_max", 1.0, "upper force limit (used when saturate is true)")
@@ -120,7 +126,8 @@ class ControllerNode(SwitchingMixin, Node):
                 "sample_time": sample_time, "mode": mode, "allow_unstable": allow_unstable,
                 "output_limit": output_limit, "state_limit": state_limit, "safe_output": safe_output,
                 "persist_file": persist_file, "key_file": key_file, "max_states": max_states,
-                "controller_files": controller_files, "active_controller": active_controller}
+                "controller_files": controller_files, "active_controller": active_controller, "controls": controls,
+                "measured": measured, "controller_input": controller_input}
 
     def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
@@ -149,11 +156,15 @@ class ControllerNode(SwitchingMixin, Node):
             raise NodeConfigError(f"parameter parameter_names: {missing} are not parameters of the plant source "
                                   f"(model_file / benchmark.*), which has {list(ranges)}")
         key = read_key_file(key_file) if key_file else None
+        self.channels = ch = loop_channels(source, p["controls"], p["measured"], controller_input=p["controller_input"])
+        self.feedback = CONTROLLER_INPUTS[ch.controller_input]
         contract = ControllerContract(parameter_names=tuple(names), scheduling_ranges=tuple(ranges[n] for n in names),
                                       sample_time=sample_time, allow_unstable=allow_unstable, max_states=max_states,
-                                      key=key)
+                                      key=key, input_names=ch.measurements, output_names=ch.controls,
+                                      controller_input=ch.controller_input)
         try:
-            guard = OutputGuard(output_limit=output_limit, state_limit=state_limit, safe_output=safe_output)
+            guard = OutputGuard(output_limit=output_limit, state_limit=state_limit, safe_output=safe_output,
+                                n_outputs=len(ch.controls))
         except ValueError as exc:
             raise NodeConfigError(f"parameter {exc}") from None
         cfg = ControllerConfig(sample_time=sample_time, mode=mode, parameter_names=tuple(names), u_limits=u_limits,
@@ -182,7 +193,9 @@ class ControllerNode(SwitchingMixin, Node):
         self.run: str | None = None
         self.counts = {"samples": 0, "saturated": 0, "malformed": 0, "stale": 0, "rejected_documents": 0,
                        "accepted_documents": 0, "repeats": 0, "safe_outputs": 0, "new_runs": 0}
-        self.write_u = JointStateWriter(["F_u"])
+        self.measurement_names = list(ch.measurements)
+        self.reference_names = list(ch.references)
+        self.write_u = JointStateWriter(ch.controls)
         self.pub_u = loop_publisher(self, JointState, TOPIC_CONTROL, LOOP_QOS, bus)
         self.pub_switch = self.create_publisher(String, TOPIC_SWITCH, SWITCH_QOS)
         if cfg.persist_file:
@@ -200,6 +213,7 @@ class ControllerNode(SwitchingMixin, Node):
         limits = "none" if cfg.u_limits is None else f"[{cfg.u_limits[0]}, {cfg.u_limits[1]}]"
         self.get_logger().info(
             f"controller node {self.instance}: scheduling {list(self.names)} over {list(contract.scheduling_ranges)}, "
+            f"measurements {list(ch.measurements)} ({ch.controller_input}), controls {list(ch.controls)}, "
             f"Ts={cfg.sample_time} s, mode={cfg.mode}, output limits {limits}, watchdog |u|<={output_limit:g} "
             f"||xk||<={state_limit:g} (safe output {safe_output:g}), signed documents "
             f"{'required' if key else 'not required'}; waiting for {TOPIC_CONTROLLER}")
@@ -313,7 +327,7 @@ class ControllerNode(SwitchingMixin, Node):
                 pass
 
     def _on_reference(self, msg: JointState) -> None:
-        got = read_loop_sample(self, msg, "position", ["r"], "reference", self.ts_ns)
+        got = read_loop_sample(self, msg, "position", self.reference_names, "reference", self.ts_ns)
         if got is None:
             return
         if self.cfg.mode == "free_running":
@@ -347,7 +361,7 @@ class ControllerNode(SwitchingMixin, Node):
         self.guard.reset()
 
     def _on_measurement(self, msg: JointState) -> None:
-        got = read_loop_sample(self, msg, "position", ["y"], "measurement", self.ts_ns)
+        got = read_loop_sample(self, msg, "position", self.measurement_names, "measurement", self.ts_ns)
         if got is None:
             return
         run = msg.header.frame_id
@@ -377,7 +391,7 @@ class ControllerNode(SwitchingMixin, Node):
     def _compute(self, k: int, rho: np.ndarray, r: np.ndarray, y: np.ndarray) -> bool:
         if self.active is None:
             return False
-        e = r - y
+        e = self.feedback(r, y)
         if self.library.pending:
             self._switch(k, e, rho)
         stepper = self.active.stepper

@@ -40,13 +40,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.document import atomic_write_text
-from ..core.errors import ConfigError, LPVError
+from ..core.errors import LPVError
 from ..core.sources import ModelSource
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
                      TOPIC_STATE, JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array,
-                     declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
+                     declare_loop_channels, declare_plant_source, load_plant, loop_channels, read_loop_sample, run_node,
+                     warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 from .diagnostics import OK, WARN, Health, NodeDiagnostics
 from .realtime import FreeRunStats, steady_timer
@@ -68,6 +69,8 @@ class PlantConfig:
     initial_state: tuple[float, ...] | None
     stats_file: str
     wait_for_subscribers: int
+    control_inputs: tuple[str, ...] = ()
+    measured_outputs: tuple[str, ...] = ()
 
 
 class PlantNode(Node):
@@ -77,7 +80,9 @@ class PlantNode(Node):
     def read_parameters(node) -> tuple[ModelSource, PlantConfig]:
         """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); the plant source and config."""
         source = declare_plant_source(node)
+        controls, measured = declare_loop_channels(node)
         cfg = PlantConfig(
+            control_inputs=controls, measured_outputs=measured,
             sample_time=declare(node, "sample_time", 0.01, "sample time Ts [s] (a whole number of nanoseconds)",
                                 min_value=1e-9, max_value=3600.0),
             mode=declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
@@ -108,10 +113,10 @@ class PlantNode(Node):
             raise NodeConfigError("parameter publish_clock: must be true in lockstep mode (the clock drives the loop)")
         self.ts_ns = sample_time_ns(cfg.sample_time)
         plant = load_plant(source)
-        if plant.nu != 1 or plant.ny != 1:
-            raise ConfigError(f"plant: the loop has one force and one measurement, the model has nu={plant.nu}, ny={plant.ny}")
+        # names from the model document (core/loop_signals.py); the loop's channels by name
+        self.channels = ch = loop_channels(source, cfg.control_inputs, cfg.measured_outputs)
         self.plant = plant
-        self.stepper = PlantStepper(plant, sample_time=cfg.sample_time)
+        self.stepper = PlantStepper(plant, sample_time=cfg.sample_time, inputs=ch.control_index, outputs=ch.measurement_index)
         # Early check of feedthrough at the centre of the box (raises ModelValidationError).
         self.stepper.matrices(np.array([p.center for p in plant.parameters]))
         x0 = np.zeros(plant.nx) if cfg.initial_state is None else np.array(cfg.initial_state)
@@ -136,14 +141,11 @@ class PlantNode(Node):
         self.throttle = Throttle(2.0)
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
-        if source.kind == "file" or plant.nx % 2:
-            self.state_names = [f"x_{i + 1}" for i in range(plant.nx)]
-            self.split_state = False
-        else:
-            self.state_names = [f"m_{i + 1}" for i in range(plant.nx // 2)]
-            self.split_state = True
+        self.state_names = list(ch.names.states)
+        self.split_state = ch.names.split_state
+        self.control_names = list(ch.controls)
 
-        self.write_y = JointStateWriter(["y"], frame_id=self.run)
+        self.write_y = JointStateWriter(ch.measurements, frame_id=self.run)
         self.write_x = JointStateWriter(self.state_names, frame_id=self.run)
         self.pub_y = loop_publisher(self, JointState, TOPIC_MEASUREMENT, LOOP_QOS, bus)
         self.pub_x = loop_publisher(self, JointState, TOPIC_STATE, LOOP_QOS, bus)
@@ -162,7 +164,7 @@ class PlantNode(Node):
             self.u_latest = None
             self.create_timer(cfg.retransmit_period, self._retransmit)
         else:
-            self.u_latest = np.zeros(plant.nu)
+            self.u_latest = np.zeros(len(ch.control_index))
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
             self.period = 1.0 / rate
             self.next_deadline: float | None = None
@@ -171,7 +173,8 @@ class PlantNode(Node):
             steady_timer(self, self.period, self._tick)
         self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(
-            f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
+            f"plant nx={plant.nx}, parameters {list(self.names)}, controls {list(ch.controls)}, measurements "
+            f"{list(ch.measurements)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "
             f"n_steps={cfg.n_steps or 'unlimited'}, run {self.run}"
         )
 
@@ -270,7 +273,7 @@ class PlantNode(Node):
     def _on_control(self, msg: JointState) -> None:
         if self.done.done():
             return
-        got = read_loop_sample(self, msg, "effort", ["F_u"], "control", self.ts_ns)
+        got = read_loop_sample(self, msg, "effort", self.control_names, "control", self.ts_ns)
         if got is None:
             return
         k, u = got

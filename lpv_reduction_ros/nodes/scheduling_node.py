@@ -26,11 +26,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.sources import ModelSource
-from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, profile_from_spec, sample_time_ns,
+from ..core.errors import ConfigError
+from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, reference_from_spec, sample_time_ns,
                                scheduling_from_spec)
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter,
-                     NodeConfigError, declare, declare_float_array, declare_plant_source, load_plant, ns_from_stamp,
-                     run_node, warn_unknown_parameters)
+                     NodeConfigError, declare, declare_float_array, declare_loop_channels, declare_plant_source, load_plant,
+                     loop_channels, ns_from_stamp, run_node, warn_unknown_parameters)
 from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
 from .realtime import steady_timer
@@ -81,6 +82,17 @@ class SchedulingConfig:
     lookahead: int
     rho: ProfileSpec
     reference: ProfileSpec
+    rho_profiles: tuple[tuple[str, ProfileSpec], ...] = ()
+    reference_profiles: tuple[tuple[str, ProfileSpec], ...] = ()
+    control_inputs: tuple[str, ...] = ()
+    measured_outputs: tuple[str, ...] = ()
+
+
+def declare_named_profiles(node, prefix: str, default: ProfileSpec, what: str) -> tuple[tuple[str, ProfileSpec], ...]:
+    """The ``<prefix>.<name>.*`` profiles the parameter files give (each field defaults to ``default``'s)."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    names = sorted({k.split(".")[1] for k in overrides if k.startswith(prefix + ".") and k.count(".") >= 2})
+    return tuple((n, declare_profile(node, f"{prefix}.{n}", default, f"{what} of {n}")) for n in names)
 
 
 class SchedulingNode(Node):
@@ -90,7 +102,15 @@ class SchedulingNode(Node):
     def read_parameters(node) -> tuple[ModelSource, SchedulingConfig]:
         """Declare the parameters on ``node`` (or a ParameterRecorder, for --help); the plant source and config."""
         source = declare_plant_source(node)
+        controls, measured = declare_loop_channels(node)  # the reference names: one per measured output
+        rho = declare_profile(node, "rho", DEFAULT_RHO, "scheduling profile")
+        reference = declare_profile(node, "reference", DEFAULT_REFERENCE, "reference profile")
         cfg = SchedulingConfig(
+            control_inputs=controls, measured_outputs=measured, rho=rho, reference=reference,
+            rho_profiles=declare_named_profiles(node, "rho_profiles", rho, "scheduling profile (rho_profiles.<parameter>.*; "
+                                                "unset: rho.*)"),
+            reference_profiles=declare_named_profiles(node, "reference_profiles", reference, "reference profile "
+                                                      "(reference_profiles.<r name>.*; unset: reference.*)"),
             sample_time=declare(node, "sample_time", 0.01, "sample time Ts [s]; equal to the plant's",
                                 min_value=1e-9, max_value=3600.0),
             mode=declare(node, "mode", "lockstep", f"loop mode, one of {list(MODES)}"),
@@ -98,8 +118,6 @@ class SchedulingNode(Node):
                          max_value=1e6),
             lookahead=declare(node, "lookahead", 1, "lockstep: also answer this many future samples per tick",
                               min_value=0, max_value=1000),
-            rho=declare_profile(node, "rho", DEFAULT_RHO, "scheduling profile"),
-            reference=declare_profile(node, "reference", DEFAULT_REFERENCE, "reference profile"),
         )
         return source, cfg
 
@@ -114,12 +132,16 @@ class SchedulingNode(Node):
         plant = load_plant(source)
         self.cfg = cfg
         self.names = plant.parameter_names
-        self.rho_profile: SchedulingProfile = scheduling_from_spec(plant.parameters, cfg.rho)
-        self.ref_profile = profile_from_spec(cfg.reference)
+        channels = loop_channels(source, cfg.control_inputs, cfg.measured_outputs)
+        try:
+            self.rho_profile: SchedulingProfile = scheduling_from_spec(plant.parameters, cfg.rho, dict(cfg.rho_profiles))
+            self.ref_profile = reference_from_spec(channels.references, cfg.reference, dict(cfg.reference_profiles))
+        except ConfigError as exc:
+            raise NodeConfigError(f"parameter {exc}") from None
         # rho and r depend on t_k alone: they carry this source's identity, not a plant run (loop_identity.py).
         self.instance = new_instance_id()
         self.write_rho = JointStateWriter(self.names, frame_id=f"scheduling/{self.instance}")
-        self.write_r = JointStateWriter(["r"], frame_id=f"scheduling/{self.instance}")
+        self.write_r = JointStateWriter(channels.references, frame_id=f"scheduling/{self.instance}")
         self.pub_rho = loop_publisher(self, JointState, TOPIC_SCHEDULING, LOOP_QOS, bus)
         self.pub_r = loop_publisher(self, JointState, TOPIC_REFERENCE, LOOP_QOS, bus)
         self.sent_up_to = -1
@@ -135,7 +157,10 @@ class SchedulingNode(Node):
             steady_timer(self, 1.0 / rate, self._tick)
         self.t_last_tick: float | None = None
         self.diagnostics = NodeDiagnostics(self, self.health)
-        self.get_logger().info(f"scheduling {list(self.names)}: rho {cfg.rho.kind}, reference {cfg.reference.kind}, "
+        own = {n: spec.kind for n, spec in cfg.rho_profiles}
+        kinds = ", ".join(f"{n} {own.get(n, cfg.rho.kind)}" for n in self.names)
+        self.get_logger().info(f"scheduling {list(self.names)}: rho {kinds}, reference {cfg.reference.kind} on "
+                               f"{list(channels.references)}, "
                                f"mode={cfg.mode}")
 
     def publish_sample(self, k: int) -> None:
@@ -143,7 +168,7 @@ class SchedulingNode(Node):
         t_ns = k * self.ts_ns
         t = np.array([t_ns / 1e9])
         rho = self.rho_profile(t)[0]
-        r = self.ref_profile(t)
+        r = self.ref_profile(t).ravel()
         self.pub_rho.publish(self.write_rho(t_ns, position=rho))
         self.pub_r.publish(self.write_r(t_ns, position=r))
         self.n_published += 1

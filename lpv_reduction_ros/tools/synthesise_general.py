@@ -25,7 +25,7 @@ import numpy as np
 
 from ..core.control_design import GeneralizedPlantSettings
 from ..core.control_design.general_evaluation import GeneralEvaluationSettings, GeneralizedEvaluation, evaluate_generalized
-from ..core.document import atomic_write_text, dumps_system
+from ..core.document import atomic_write_text, dumps_system, load_system
 from ..core.errors import ConfigError
 from ..core.results import atomic_result_folder, check_output_folder
 from ..core.sources import model_source_from_mapping
@@ -114,7 +114,8 @@ def run_generalized(cfg: dict, config_path: str | Path, out: str | Path, *, over
         (tmp / "figures").mkdir()
         prov = {**K.document.provenance, "tool": "lpv-synthesise", "config": str(config_path), "generalized_plant": info,
                 "evaluation": ev.to_dict()}
-        inputs, outputs = settings.signal_names(plant.system)
+        gp_doc = load_system(source.path)  # the controller's names: the plant's measurements and controls
+        inputs, outputs = settings.signal_names(plant.system, input_names=gp_doc.input_names, output_names=gp_doc.output_names)
         atomic_write_text(tmp / "controllers" / "K.json", dumps_system(K.system, kind="controller", name="K", provenance=prov,
                                                                      input_names=inputs, output_names=outputs, indent=1) + "\n")
         metrics = {"generalized_plant": info, "settings": settings.to_dict(), "evaluation_settings": evaluation.to_dict(),

@@ -118,8 +118,12 @@ class GeneralizedPlantSettings:
         self.check(model)
         return synthesise_lpv(model, n_meas=self.n_meas, n_ctrl=self.n_ctrl, options=self.options)
 
-    def signal_names(self, model: LFTSystem) -> tuple[tuple[str, ...], tuple[str, ...]]:
-        return tuple(f"y_{i + 1}" for i in range(self.n_meas)), tuple(f"u_{j + 1}" for j in range(self.n_ctrl))
+    def signal_names(self, model: LFTSystem, *, input_names=(), output_names=()) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Controller input and output names: the generalized plant's measurement and control names
+        (its last ``n_meas`` outputs, last ``n_ctrl`` inputs) when given, else ``y_i`` / ``u_j``."""
+        ins = tuple(output_names[-self.n_meas:]) if output_names else tuple(f"y_{i + 1}" for i in range(self.n_meas))
+        outs = tuple(input_names[-self.n_ctrl:]) if input_names else tuple(f"u_{j + 1}" for j in range(self.n_ctrl))
+        return ins, outs
 
     def to_dict(self) -> dict:
         return settings_data(self)

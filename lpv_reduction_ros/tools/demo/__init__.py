@@ -29,6 +29,10 @@ when one of them fails, 2 for a bad option or config (one line ``error: ...`` on
 
 ``--quick`` runs the smaller variant of ``config/demo.yaml`` (N = 4, order 2, few iterations; its
 parameter files are in ``config/quick/``) for CI and tests; its numbers are not the paper's.
+
+A config whose variant says ``kind: generalized_plant`` is the demo of a model document through the
+generalized-plant route (:mod:`.model_demo`, :mod:`.model_run`): the second example, the quarter car,
+``lpv-demo --config config/quarter_car/demo.yaml``. Registry: :data:`DEMO_KINDS` (default ``benchmark``).
 """
 
 from __future__ import annotations
@@ -38,9 +42,11 @@ import time
 from pathlib import Path
 
 from ...core.document import atomic_write_text
+from ...core.errors import ConfigError
 from ...core.results import atomic_result_folder, check_output_folder
 from ...core.workflow import DesignWorkflow
 from ..cli_common import EXIT_OK, ArgumentParser, add_cache_options, cache_from_args, run_cli, write_json
+from .model_demo import MODEL_DEMO_KIND, load_model_demo_settings, read_demo_config
 from .report import bound_table, report_md
 from .ros_loops import ros_stage
 from .settings import DEFAULT_CONFIG, PAPER_TABLE_I, load_demo_settings
@@ -81,9 +87,34 @@ def _summary(cfg, stages, table, figures, total, failed, bench, reductions, synt
         "exit_code": EXIT_STAGE_FAILED if failed else EXIT_OK}
 
 
+def _model_demo(args, variant: str, data: dict) -> int:
+    """The ``kind: generalized_plant`` demo (:mod:`.model_run`)."""
+    from .model_run import run_model_demo
+
+    cfg = load_model_demo_settings(args.config, data, variant=variant)
+    out = check_output_folder(Path(args.out), overwrite=args.overwrite)
+    cache = cache_from_args(args)
+    t0 = time.perf_counter()
+    with atomic_result_folder(out, overwrite=args.overwrite) as tmp:
+        ok, _, _ = run_model_demo(cfg, tmp, cache=cache)
+    say(f"report written to {out} ({time.perf_counter() - t0:.1f} s; cache {'off' if cache is None else cache.root})")
+    print(f"lpv-demo ({cfg.model_file.name}, {variant}): report {out / 'report.md'}" + ("" if ok else "; a stage FAILED"))
+    return EXIT_OK if ok else EXIT_STAGE_FAILED
+
+
 def _main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    cfg = load_demo_settings(args.config, variant="quick" if args.quick else "default")
+    variant = "quick" if args.quick else "default"
+    data = read_demo_config(args.config)
+    kind = data[variant].get("kind", "benchmark") if isinstance(data.get(variant), dict) else "benchmark"
+    if kind not in DEMO_KINDS:
+        raise ConfigError(f"{variant}.kind: must be one of {list(DEMO_KINDS)}, got {kind!r}")
+    return DEMO_KINDS[kind](args, variant, data)
+
+
+def _benchmark_demo(args, variant: str, data: dict) -> int:
+    """The paper's experiment (the stages of the module docstring)."""
+    cfg = load_demo_settings(args.config, variant=variant)
     # the config, the report folder and the cache folder are checked before any computation
     out = check_output_folder(Path(args.out), overwrite=args.overwrite)
     cache = cache_from_args(args)
@@ -136,6 +167,10 @@ def _main(argv=None) -> int:
         f"{'off' if cache is None else cache.root})")
     print(f"lpv-demo ({cfg.variant}): report {out / 'report.md'}" + ("; a required stage FAILED" if failed else ""))
     return EXIT_STAGE_FAILED if failed else EXIT_OK
+
+
+#: Registry: a demo config variant's ``kind`` -> its run.
+DEMO_KINDS = {"benchmark": _benchmark_demo, MODEL_DEMO_KIND: _model_demo}
 
 
 def main(argv=None) -> int:

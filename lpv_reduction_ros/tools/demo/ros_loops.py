@@ -25,10 +25,10 @@ from ...core.errors import BagError, ConfigError, LPVError
 from ...core.metrics import run_difference
 from ...ros_processes import NodeGroup, RosProcessError, acquire_domain_id, make_ros_env, module_command, wait_for_output
 from ..compare_bags import compare_runs, write_results
-from .settings import DemoSettings, node_parameters
+from .settings import DemoSettings, RosLoopSettings, node_parameters
 from .stages import BenchmarkResult, SynthesisStageResult, say
 
-__all__ = ["RosLoopError", "RosStageResult", "ros_stage"]
+__all__ = ["RosLoopError", "RosStageResult", "ros_stage", "run_loop", "ATTEMPTS"]
 
 ATTEMPTS = 3
 
@@ -51,10 +51,9 @@ def _start(nodes: NodeGroup, module: str, args: list[str], env: dict, log_dir: P
                        log_path=log_dir / f"{module}.log")
 
 
-def _run_composed_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduction_args: list[str], model_file: Path,
+def _run_composed_loop(cname: str, *, s: RosLoopSettings, param_file: Path, reduction_args: list[str], model_file: Path,
                        bag: Path, env: dict, log_dir: Path) -> dict:
     """One lockstep loop in ONE process (loop_node: the five nodes on one executor, same files); one bag."""
-    s = cfg.ros_loops
     log_dir.mkdir(parents=True)
     # Node-specific overrides (``-p <node>:<name>:=value``): one process reads every node's section.
     own = [a if a == "-p" else f"reduction_node:{a}" for a in reduction_args]
@@ -86,15 +85,16 @@ def _run_composed_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduc
             "exit_codes": {"loop_node": code}, "reduction_node_cache_hit": "cache hit" in out, "composed": True}
 
 
-def _run_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduction_args: list[str], model_file: Path, bag: Path,
-              env: dict, log_dir: Path) -> dict:
+def run_loop(cname: str, *, s: RosLoopSettings, param_file: Path, reduction_args: list[str], model_file: Path, bag: Path,
+             env: dict, log_dir: Path) -> dict:
     """One lockstep loop: the reduction node publishes the controller, the full plant runs n_steps; one bag.
 
     Composed (one loop_node process) unless the settings say ``composed: false`` (five processes).
+    ``param_file`` holds the reduction node's and the controller node's sections; ``model_file``
+    is the plant source of every node.
     """
-    s = cfg.ros_loops
     if s.composed:
-        return _run_composed_loop(cname, cfg=cfg, param_file=param_file, reduction_args=reduction_args,
+        return _run_composed_loop(cname, s=s, param_file=param_file, reduction_args=reduction_args,
                                   model_file=model_file, bag=bag, env=env, log_dir=log_dir)
     log_dir.mkdir(parents=True)
     model = ["-p", f"model_file:={model_file}"]
@@ -107,7 +107,7 @@ def _run_loop(cname: str, *, cfg: DemoSettings, param_file: Path, reduction_args
         procs["reduction_node"] = _start(nodes, "reduction_node", ["--params-file", str(param_file), *model, *reduction_args],
                                          env, log_dir)
         procs["scheduling_node"] = _start(nodes, "scheduling_node", ["--params-file", str(s.scheduling_file), *model], env, log_dir)
-        procs["controller_node"] = _start(nodes, "controller_node", ["--params-file", str(param_file)], env, log_dir)
+        procs["controller_node"] = _start(nodes, "controller_node", ["--params-file", str(param_file), *model], env, log_dir)
         for module, needle in (("recorder_node", "recording"), ("reduction_node", "published controller"),
                                ("controller_node", "controller accepted")):
             wait_for_output(procs[module], needle, timeout=s.timeout)
@@ -196,7 +196,7 @@ def ros_stage(cfg: DemoSettings, bench: BenchmarkResult, synthesis: SynthesisSta
                 if bag.exists():
                     shutil.rmtree(bag)
                 try:
-                    loops[cname] = _run_loop(cname, cfg=cfg, param_file=spec.param_file, reduction_args=reduction_args,
+                    loops[cname] = run_loop(cname, s=s, param_file=spec.param_file, reduction_args=reduction_args,
                                              model_file=report_dir / "G.json", bag=bag, env=env,
                                              log_dir=log_root / (cname if attempt == 1 else f"{cname}-attempt{attempt}"))
                     run = load_loop_run(bag, label=cname)

@@ -33,7 +33,7 @@ CONTROLLER_NAMES = {"full": "K", "reduced": "K_red", "modal": "K_red_modal"}
 MODEL_LABELS = {"full": "G", "reduced": "G_red", "modal": "G_red_modal"}
 #: The paper's Table I (certified bounds of the error systems), typed as the published reference.
 PAPER_TABLE_I = {"reduced": 0.3056, "modal": 7.6012}
-_VARIANT_KEYS = {"benchmark", "frozen_points", "designs", "figures", "evaluation", "ros_loops"}
+_VARIANT_KEYS = {"kind", "benchmark", "frozen_points", "designs", "figures", "evaluation", "ros_loops"}
 
 
 def node_parameters(path: Path, node: str) -> dict:
