@@ -17,8 +17,9 @@ controller_node:
     control_inputs: [force_kN]
     measured_outputs: [deflection_cm]
     controller_input: measurement
+    allow_unstable: true      # K has an unstable pair of poles (121 +- 133j rad/s); the closed loop is stable (the watchdog still guards it)
     parameter_names: ["k_s", "c_s"]
-    sample_time: 0.001
+    sample_time: 0.0005
     mode: lockstep
     saturate: false
     u_min: -10.0

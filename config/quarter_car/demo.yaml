@@ -13,7 +13,7 @@ default:
   tv_max_steps: 2048         # horizon limit of the time-varying lower-bound search
   reduction: reduction.yaml  # lpv-reduce's config
   synthesis: synthesis.yaml  # lpv-synthesise's config (generalized_plant route)
-  ros_loop: {n_steps: 2000, plant: plant.yaml, scheduling: scheduling.yaml, controller: controller.yaml, timeout: 120}
+  ros_loop: {n_steps: 3000, plant: plant.yaml, scheduling: scheduling.yaml, controller: controller.yaml, timeout: 120}
 quick:
   kind: generalized_plant
   model: {file: quarter_car.json}
@@ -21,4 +21,4 @@ quick:
   tv_max_steps: 256
   reduction: reduction.yaml
   synthesis: synthesis.yaml
-  ros_loop: {n_steps: 300, plant: plant.yaml, scheduling: scheduling.yaml, controller: controller.yaml, timeout: 60}
+  ros_loop: {n_steps: 600, plant: plant.yaml, scheduling: scheduling.yaml, controller: controller.yaml, timeout: 60}

@@ -10,7 +10,7 @@ plant_node:
     control_inputs: [force_kN]          # /lpv/control; the road velocity input is zero
     measured_outputs: [deflection_cm]   # /lpv/measurement
     initial_state: [0.0, 0.0, -0.05, 0.0]
-    sample_time: 0.001        # Ts [s] (the wheel hop mode is near 11 Hz); the same value on every node
+    sample_time: 0.0005       # Ts [s]: the controller has poles near 1200 rad/s (and an unstable pair); the same on every node
     mode: lockstep
     rate: 0.0
     n_steps: 0

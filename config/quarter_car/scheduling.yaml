@@ -6,12 +6,12 @@ scheduling_node:
     model_file: config/quarter_car/quarter_car.json
     control_inputs: [force_kN]
     measured_outputs: [deflection_cm]
-    sample_time: 0.001
+    sample_time: 0.0005
     mode: lockstep
     rate: 0.0
     lookahead: 1
     rho: {kind: constant, value: 16000.0}
     rho_profiles:
       k_s: {kind: sine, offset: 16000.0, amplitude: 3500.0, period: 0.8, phase: 0.0}   # [N/m], range 12000..20000
-      c_s: {kind: steps, initial: 700.0, times: [0.3, 1.0], levels: [1300.0, 900.0]}  # [Ns/m], range 600..1400
+      c_s: {kind: steps, initial: 700.0, times: [0.15, 0.9], levels: [1300.0, 900.0]}  # [Ns/m], range 600..1400
     reference: {kind: constant, value: 0.0}
