@@ -3,7 +3,8 @@
 - :class:`ControllerContract` and :func:`validate_controller_text`: a document is accepted only if it
   is a valid document within the controller limits, carries a matching content hash (and, with a
   key, a valid HMAC signature), and is compatible with the loop: kind ``controller``, one input
-  and one output, the loop's scheduling names, parameter ranges that cover the scheduling ranges,
+  per measurement and one output per control (with the loop's names where it names them), the
+  loop's scheduling names, parameter ranges that cover the scheduling ranges,
   and a discretisation at the sample time that is finite and stable (spectral radius at most
   ``1 + stability_margin``, so integrators are allowed) on a grid of the scheduling box, unless
   the contract allows open-loop unstable controllers.

@@ -3,15 +3,15 @@
 The controller document arrives on ``/lpv/controller`` (RELIABLE, TRANSIENT_LOCAL, depth 1, so a
 node started late or restarted still receives it). The node is the loop's last line of defence
 (nodes/controller_guard.py, docs/reliability.md): a new document replaces the current controller
-only after :func:`~lpv_reduction_ros.nodes.controller_guard.validate_controller_text` accepts it
-(a valid document within the controller limits with a matching content hash, and an HMAC
-signature when ``key_file`` is set; kind ``controller``, one input and one output, the scheduling
-names, parameter ranges covering the scheduling ranges of the plant source, a stable
-discretisation on a grid of the scheduling box unless ``allow_unstable``). Anything else, whatever
-the text, is logged in one line and ignored; no exception from a document ever reaches the
-executor. The identical text received again is ignored. The accepted text is written atomically
-to ``persist_file`` (if set) and restored from it at start, so a restarted node controls at once
-even when the latched document is now invalid.
+only after :func:`~lpv_reduction_ros.nodes.controller_guard.validate_controller_text` accepts it (a
+valid document within the controller limits with a matching content hash, and an HMAC signature when
+``key_file`` is set; kind ``controller``, one input per measurement and one output per control
+(names checked, core/loop_signals.py), the scheduling names, parameter ranges covering the
+scheduling ranges of the plant source, a stable discretisation on a grid of the scheduling box
+unless ``allow_unstable``). Anything else, whatever the text, is logged in one line and ignored; no
+exception from a document ever reaches the executor. The identical text received again is ignored.
+The accepted text is written atomically to ``persist_file`` (if set) and restored from it at start,
+so a restarted node controls at once even when the latched document is now invalid.
 
 Until the first valid controller arrives, the node publishes nothing: there is no control law to
 evaluate, and inventing one (e.g. zero force) would make a run depend on arrival timing. In
@@ -24,7 +24,8 @@ resumes with zero controller state at the sample where the plant is waiting; the
 reproduces such a run with ``start_step``/``x0``/``xk0 = 0``.
 
 Per sample (lockstep): with rho_k, r_k and y_k (all stamped t_k) it computes
-``u_k = C_K xk + D_K (r_k - y_k)`` and ``xk_{k+1}`` by ZOH at frozen rho_k
+``u_k = C_K xk + D_K e_k`` (``e_k = r_k - y_k``, or ``y_k - r_k`` with ``controller_input:
+measurement``) and ``xk_{k+1}`` by ZOH at frozen rho_k
 (:class:`~lpv_reduction_ros.core.simulation.ControllerStepper`), saturates to the configured
 limits, checks ``u_k`` (finite, ``|u_k| <= output_limit``) and ``xk_{k+1}`` (finite,
 ``||xk|| <= state_limit``), and publishes u_k stamped t_k. A failed check (or a controller that

@@ -157,8 +157,11 @@ def closed_loop_figures(folder: Path, evals: dict, *, rho_normalised) -> list[tu
     return out
 
 
-def reduction_error_figure(path: Path, G, reduction) -> str:
-    """Sigma of ``G - G_r`` and ``G - G_bt`` (baseline) at five frozen rho, with the certified bound; the caption."""
+def reduction_error_figure(path: Path, G, reduction, *, omega=(1e-2, 1e1)) -> str:
+    """Sigma of ``G - G_r`` and ``G - G_bt`` (baseline) at five frozen rho, with the certified bound; the caption.
+
+    ``omega``: the frequency range [rad/s] (300 points, log spaced).
+    """
     from ..core.analysis import frozen_sigma
     from ..core.document import load_system
     from ..core.lft import difference
@@ -168,7 +171,7 @@ def reduction_error_figure(path: Path, G, reduction) -> str:
     baseline = load_system(reduction.folder / "baseline_model.json").system
     s = reduction.summary
     rho = rho_grid(G, (-1.0, -0.5, 0.0, 0.5, 1.0))
-    w = np.logspace(-2, 1, 300)
+    w = np.logspace(np.log10(omega[0]), np.log10(omega[1]), 300)
     fig, ax = plt.subplots(figsize=FIGSIZE)
     family_plot(ax, "loglog", w, {"G - G_r (optimised)": frozen_sigma(difference(G, red), rho, w)[:, :, 0],
                                   "G - G_bt (baseline)": frozen_sigma(difference(G, baseline), rho, w)[:, :, 0]}, rho)

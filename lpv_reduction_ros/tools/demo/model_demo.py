@@ -37,6 +37,7 @@ from ...core.tightness import TightnessSettings, time_varying_lower_bound
 from ...core.workflow import check_reduction_model
 from ..analyse import analyse_system, frozen_grid
 from ..cli_common import copy_result_files
+from ..figures import reduction_error_figure
 from ..reduce import REDUCTION_FILES
 from .settings import node_parameters
 
@@ -169,6 +170,7 @@ def reduction_stage(cfg: ModelDemoSettings, wf, plant, report_dir: Path) -> tupl
     check_reduction_model(plant, rc.model, where=f"{cfg.variant}.reduction ({cfg.reduction_file})")
     red = wf.reduce(plant, rc.order, rc.settings, label="G_red")
     copy_result_files(red.folder, report_dir / "reduction", REDUCTION_FILES)
+    caption = reduction_error_figure(report_dir / "reduction_error.png", plant.system, red, omega=(1e-1, 1e4))
     E = difference(plant.system, red.document.system)
     grid, _ = frozen_grid(E, grid_points=cfg.frozen_points, max_grid_points=500)
     frozen = frozen_hinf_grid(E, grid)
@@ -176,7 +178,7 @@ def reduction_stage(cfg: ModelDemoSettings, wf, plant, report_dir: Path) -> tupl
     s = red.summary
     row = {"order": s["order"], "structure": s["structure"], "certified_bound": s["certified_bound"],
            "baseline_bound": s["baseline_bound"], "frozen_lower_bound": frozen.max, "time_varying_lower_bound": tv.lower_bound,
-           "wall_time": s["wall_time"], "cached": red.cached}
+           "wall_time": s["wall_time"], "cached": red.cached, "figure": caption}
     return red, row
 
 
