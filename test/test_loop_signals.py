@@ -135,3 +135,27 @@ def test_controller_contract_checks_dimensions_and_names():
     siso = dumps_system(LFTSystem.from_lti(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.eye(1)), kind="controller")
     with pytest.raises(DocumentError, match="dimensions: the loop needs a controller with 2 input"):
         validate_controller_text(siso, contract)
+
+
+def test_quarter_car_demo_config_and_the_node_files_agree(tmp_path):
+    """lpv-demo's kind generalized_plant config reads (both variants); node files that disagree on the loop's
+    channels are a ConfigError naming them (the offline loop would not be the nodes' loop)."""
+    import shutil
+
+    from lpv_reduction_ros.tools.demo.model_demo import load_model_demo_settings, loop_channels_of_files, read_demo_config
+
+    cfg_file = QC.parent / "demo.yaml"
+    data = read_demo_config(cfg_file)
+    for variant in ("default", "quick"):
+        cfg = load_model_demo_settings(cfg_file, data, variant=variant)
+        assert cfg.model_file == QC.resolve() and cfg.n_steps >= 600
+    ch = loop_channels_of_files(QC, cfg.plant_file, cfg.scheduling_file, cfg.controller_file)
+    assert ch.to_dict() == {"controls": ["force_kN"], "measurements": ["deflection_cm"], "references": ["r"],
+                            "controller_input": "measurement"}
+    bad = tmp_path / "scheduling.yaml"
+    shutil.copy(cfg.scheduling_file, bad)
+    bad.write_text(bad.read_text().replace("measured_outputs: [deflection_cm]", "measured_outputs: [body_acceleration]"))
+    with pytest.raises(ConfigError, match="differ between the node files"):
+        loop_channels_of_files(QC, cfg.plant_file, bad, cfg.controller_file)
+    with pytest.raises(ConfigError, match="unknown keys"):
+        load_model_demo_settings(cfg_file, {"default": {**data["default"], "bogus": 1}}, variant="default")
