@@ -3,15 +3,15 @@
 The controller document arrives on ``/lpv/controller`` (RELIABLE, TRANSIENT_LOCAL, depth 1, so a
 node started late or restarted still receives it). The node is the loop's last line of defence
 (nodes/controller_guard.py, docs/reliability.md): a new document replaces the current controller
-only after :func:`~lpv_reduction_ros.nodes.controller_guard.validate_controller_text` accepts it (a
-valid document within the controller limits with a matching content hash, and an HMAC signature when
-``key_file`` is set; kind ``controller``, one input per measurement and one output per control
-(names checked, core/loop_signals.py), the scheduling names, parameter ranges covering the
-scheduling ranges of the plant source, a stable discretisation on a grid of the scheduling box
-unless ``allow_unstable``). Anything else, whatever the text, is logged in one line and ignored; no
-exception from a document ever reaches the executor. The identical text received again is ignored.
-The accepted text is written atomically to ``persist_file`` (if set) and restored from it at start,
-so a restarted node controls at once even when the latched document is now invalid.
+only after :func:`~lpv_reduction_ros.nodes.controller_guard.validate_controller_text` accepts it
+(a valid document within the controller limits with a matching content hash, and an HMAC
+signature when ``key_file`` is set; kind ``controller``, one input per measurement and one output per control, the scheduling
+names, parameter ranges covering the scheduling ranges of the plant source, a stable
+discretisation on a grid of the scheduling box unless ``allow_unstable``). Anything else, whatever
+the text, is logged in one line and ignored; no exception from a document ever reaches the
+executor. The identical text received again is ignored. The accepted text is written atomically
+to ``persist_file`` (if set) and restored from it at start, so a restarted node controls at once
+even when the latched document is now invalid.
 
 Until the first valid controller arrives, the node publishes nothing: there is no control law to
 evaluate, and inventing one (e.g. zero force) would make a run depend on arrival timing. In
