@@ -159,3 +159,18 @@ def test_quarter_car_demo_config_and_the_node_files_agree(tmp_path):
         loop_channels_of_files(QC, cfg.plant_file, bad, cfg.controller_file)
     with pytest.raises(ConfigError, match="unknown keys"):
         load_model_demo_settings(cfg_file, {"default": {**data["default"], "bogus": 1}}, variant="default")
+
+
+def test_switched_loop_takes_the_same_channels_and_controller_input():
+    """Switching to the same controller (one state, bumpless state exact) continues the unswitched loop."""
+    from lpv_reduction_ros.core.simulation import simulate_switched_loop
+
+    G = mimo_plant()
+    K = LFTSystem.from_lti(np.array([[-1.0]]), np.array([[1.0]]), np.array([[0.4]]), np.array([[-0.7]]))
+    kw = dict(sample_time=0.01, n_steps=60, scheduling=scheduling_from_spec(G.parameters, ProfileSpec(kind="constant", value=0.5)),
+              reference=reference_from_spec(("r",), ProfileSpec(kind="constant", value=1.0)), x0=[0.1, 0.0, 0.0],
+              inputs=(1,), outputs=(0,), controller_input="measurement")
+    whole = simulate_sampled_loop(G, K, **kw)
+    parts = simulate_switched_loop(G, [K, K], switch_steps=[25], **kw)
+    np.testing.assert_allclose(np.vstack([p.u for p in parts]), whole.u, rtol=1e-12, atol=1e-14)
+    assert np.max(np.abs(whole.u)) > 0.1

@@ -452,13 +452,15 @@ def bumpless_state(old: ControllerStepper, xk_old: np.ndarray, new: ControllerSt
 
 def simulate_switched_loop(plant: LFTSystem, controllers: Sequence[LFTSystem], *, switch_steps: Sequence[int],
                            sample_time: float, n_steps: int, scheduling, reference, x0=None,
-                           u_limits: tuple[float, float] | None = None) -> tuple[LoopTrace, ...]:
+                           u_limits: tuple[float, float] | None = None, inputs: Sequence[int] | None = None,
+                           outputs: Sequence[int] | None = None, controller_input: str = "error") -> tuple[LoopTrace, ...]:
     """The sampled-data loop whose controller switches at sample boundaries, bumplessly.
 
     ``controllers[0]`` runs from sample 0 with zero state, ``controllers[i]`` from sample
     ``switch_steps[i - 1]`` on, starting from :func:`bumpless_state` (the controller node's switch,
-    docs/topics.md). Returns one :class:`LoopTrace` per controller (consecutive samples; their
-    controller states differ in size).
+    docs/topics.md); ``inputs``, ``outputs``, ``controller_input`` as in :func:`simulate_sampled_loop`.
+    Returns one :class:`LoopTrace` per controller (consecutive samples; their controller states
+    differ in size).
     """
     n = _check_steps(n_steps)
     steps = [int(k) for k in switch_steps]
@@ -475,11 +477,12 @@ def simulate_switched_loop(plant: LFTSystem, controllers: Sequence[LFTSystem], *
             new = ControllerStepper(K, sample_time=sample_time, scheduling_names=names, u_limits=u_limits)
             t = sample_times(sample_time, 1, start_step=start)
             rho = _profile_matrix("scheduling", scheduling, t, len(names))[0]
-            y = PlantStepper(plant, sample_time=sample_time, scheduling_names=names).output(x, rho)
-            e = _profile_matrix("reference", reference, t, plant.ny)[0] - y
+            y = PlantStepper(plant, sample_time=sample_time, scheduling_names=names, outputs=outputs).output(x, rho)
+            e = CONTROLLER_INPUTS[controller_input](_profile_matrix("reference", reference, t, y.size)[0], y)
             xk = bumpless_state(old, xk, new, e, rho)
         trace = simulate_sampled_loop(plant, K, sample_time=sample_time, n_steps=stop - start, scheduling=scheduling,
-                                      reference=reference, x0=x, xk0=xk, u_limits=u_limits, start_step=start)
+                                      reference=reference, x0=x, xk0=xk, u_limits=u_limits, start_step=start,
+                                      inputs=inputs, outputs=outputs, controller_input=controller_input)
         traces.append(trace)
         x, xk = trace.x_final, trace.xk_final
     return tuple(traces)
