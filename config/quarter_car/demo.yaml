@@ -5,7 +5,8 @@
 #   .venv/bin/lpv-demo --config config/quarter_car/demo.yaml --out results/quarter_car --overwrite
 # (the README's quarter-car section and docs/figures/quarter_car_*.png come from this run).
 # quick: the same designs (one cache entry each) with coarser lower-bound searches and a shorter ROS
-#        loop (lpv-demo --config config/quarter_car/demo.yaml --quick); the synthesis is the slow part.
+#        loop (lpv-demo --config config/quarter_car/demo.yaml --quick); the synthesis is the slow part
+#        and is not shortened; its time-varying lower bounds are not informative (too short a search).
 default:
   kind: generalized_plant
   model: {file: quarter_car.json}
