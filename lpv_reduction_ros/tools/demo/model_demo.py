@@ -21,7 +21,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from ...core.analysis import frozen_hinf_grid
 from ...core.config_limits import read_config_file
@@ -209,6 +208,3 @@ def read_demo_config(path: str | Path) -> dict:
         raise ConfigError(f"demo config {path}: expected a mapping of variants")
     return data
 
-
-def max_abs(a) -> float:
-    return float(np.max(np.abs(a))) if np.size(a) else 0.0
