@@ -149,3 +149,82 @@ def test_shipped_parameter_files_give_the_controllers_of_lpv_synthesise(tmp_path
     with DesignWorkflow(cache=None) as wf:
         design = wf.design(red.model, reduction=red, synthesis=load_synthesis_settings(CONFIG / "synthesis.yaml"))
     assert design.controller.system.equals(published["reduced"])
+
+
+# ------------------------------------------------------------- the generalized-plant route (issue 15 item 1)
+def _small_generalized_plant(tmp_path):
+    """A one-state plant scheduled by k_s, its mixed-sensitivity generalized plant (two states) and the
+    lpv-synthesise config of the generalized-plant route: a synthesis of a few seconds."""
+    import numpy as np
+
+    from lpv_reduction_ros.core import save_system
+    from lpv_reduction_ros.core.control_design import mixed_sensitivity_plant, weights_from_config
+    from lpv_reduction_ros.core.lft import LFTSystem, Parameter
+
+    G = LFTSystem.from_affine([np.array([[-1.0]]), np.array([[-0.5]])], [np.array([[1.0]]), np.zeros((1, 1))],
+                              [np.array([[1.0]]), np.zeros((1, 1))], [np.zeros((1, 1)), np.zeros((1, 1))],
+                              [Parameter("k_s", 0.5, 1.5)])
+    P = mixed_sensitivity_plant(G, weights_from_config({"W_S": {"num": [0.5, 0.3], "den": [1.0, 1e-2]},
+                                                        "W_KS": {"gain": 0.1}}))
+    save_system(tmp_path / "G.json", G, kind="plant", name="one-state plant")
+    save_system(tmp_path / "gp.json", P, kind="generalized_plant", name="its mixed-sensitivity plant",
+                input_names=("r", "force"), output_names=("z_S", "z_KS", "deflection"))
+    cfg = {"generalized_plant": {"file": "gp.json", "n_meas": 1, "n_ctrl": 1}, "synthesis": {"backoff": 1.05},
+           "evaluation": {"grid_points": 2, "omega": [0.1, 1.0, 10.0], "t_final": 2.0, "dt": 0.1, "tv_max_steps": 64}}
+    (tmp_path / "gp.yaml").write_text(yaml.safe_dump(cfg))
+    params = {"reduction_node": {"ros__parameters": {"model_file": str(tmp_path / "G.json"), "design_model": "full",
+                                                     "synthesis_config": str(tmp_path / "gp.yaml")}}}
+    (tmp_path / "node.yaml").write_text(yaml.safe_dump(params))
+    return P
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_node_designs_on_a_generalized_plant_as_lpv_synthesise_does(tmp_path, ros_domain_id, start_node):
+    """A parameter file naming an lpv-synthesise config of the generalized-plant route: the node designs
+    (empty cache) the controller lpv-synthesise designs from the same config (another empty cache), matrix
+    for matrix, under the generalized plant's measurement and control names; it publishes the generalized
+    plant as the design model and the synthesis bounds."""
+    from lpv_reduction_ros.tools import synthesise
+
+    P = _small_generalized_plant(tmp_path)
+    node = _node(start_node, str(tmp_path / "node.yaml"), "-p", f"cache_dir:={tmp_path / 'node-cache'}")
+    out = tmp_path / "out"
+    assert synthesise.main([str(tmp_path / "gp.yaml"), "--out", str(out), "--cache-dir", str(tmp_path / "own-cache")]) == 0
+    rosproc.wait_for_output(node, "published controller", timeout=150)
+    assert "from computation" in node.output()
+    got = receive_latched(ros_domain_id, TOPICS)
+    ours, theirs = loads_system(got["/lpv/controller"]), load_system(out / "controllers" / "K.json")
+    assert ours.system.equals(theirs.system)
+    assert (ours.input_names, ours.output_names) == (theirs.input_names, theirs.output_names) == (("deflection",), ("force",))
+    assert ours.provenance["design_model"] == "full" and ours.provenance["cache_key"] == theirs.provenance["cache_key"]
+    model = loads_system(got["/lpv/design_model"])
+    assert model.kind == "generalized_plant" and model.system.equals(P) and model.output_names[-1] == "deflection"
+    bounds = json.loads(got["/lpv/bounds"])
+    assert bounds["design_model"] == "full"
+    assert bounds["synthesis"]["certified_bound_on_design_model"] == theirs.provenance["synthesis"]["certified_bound"]["gamma"]
+    assert node.stop() == 0
+
+
+def test_quarter_car_parameter_file_designs_the_shipped_controller_through_the_generalized_plant():
+    """config/quarter_car/reduction_node.yaml reads config/quarter_car/synthesis.yaml into the settings
+    whose controller is the shipped K.json (lpv-synthesise's cache key of that config: the node's design is
+    that cache entry, minutes of synthesis cold, so not computed here); inconsistent settings are refused at start."""
+    from lpv_reduction_ros.core.sources import model_sha256
+    from lpv_reduction_ros.core.workflow import controller_key
+    from lpv_reduction_ros.nodes.common import NodeConfigError
+    from lpv_reduction_ros.nodes.reduction_node import ReductionNode
+
+    qc = CONFIG / "quarter_car"
+    params = yaml.safe_load((qc / "reduction_node.yaml").read_text())["reduction_node"]["ros__parameters"]
+    cfg = _cfg(plant=model_source(model_file=str(REPO / params["model_file"])), design_model=params["design_model"],
+               reduction_config="", synthesis_config=str(REPO / params["synthesis_config"]))
+    general = ReductionNode._generalized_plant(cfg)
+    shipped = load_system(qc / "K.json")
+    key = controller_key(model_sha256(general.source.load()), general.settings)
+    assert key.sha256 == shipped.provenance["cache_key"]
+    assert general.names()[2:] == (shipped.input_names, shipped.output_names)
+    with pytest.raises(NodeConfigError, match="design_model 'full'"):
+        ReductionNode._generalized_plant(_cfg(plant=cfg.plant, synthesis_config=cfg.synthesis_config))
+    with pytest.raises(NodeConfigError, match=r"scheduled by \['k_s', 'c_s'\]"):
+        ReductionNode._generalized_plant(_cfg(synthesis_config=cfg.synthesis_config, design_model="full", reduction_config=""))

@@ -6,7 +6,7 @@ Publishes (RELIABLE, TRANSIENT_LOCAL, depth 1, docs/topics.md):
 - ``/lpv/design_model``: the document of the model the controller was designed on;
 - ``/lpv/bounds``: JSON text with the certified bounds (``{"design_model": ..., "reduction": ..., "synthesis": ...}``).
 
-Two sources, chosen by parameters:
+Three sources, chosen by parameters:
 
 1. ``controller_file`` set: publish that precomputed controller document (and
    ``design_model_file`` / ``bounds_file`` if set). If the document's provenance names a
@@ -22,6 +22,13 @@ Two sources, chosen by parameters:
    (:mod:`lpv_reduction_ros.resources`). Results come from and go to the one cache
    (``cache_dir``, empty: the default one; ``use_cache: false`` computes without it), so the same
    files give the same controller here as in ``lpv-demo`` and ``lpv-synthesise``.
+3. ``synthesis_config`` an ``lpv-synthesise`` config of the generalized-plant route
+   (``generalized_plant: {file, n_meas, n_ctrl}`` and ``synthesis``; read by
+   :func:`~lpv_reduction_ros.core.control_design.general_config.generalized_plant_from_mapping`, as
+   ``lpv-synthesise`` reads it): the controller is designed on that user's generalized plant by the
+   same workflow and cache (``design_model: full``, no ``reduction_config``); the controller's signal
+   names are the generalized plant's measurement and control names, the design model published is
+   the generalized plant's document, and its scheduling parameters must be the plant's (``model_file``).
 
 With ``key_file`` the controller document is published signed (``integrity.hmac_sha256``,
 :func:`~lpv_reduction_ros.core.integrity.sign_document`), for a controller node that requires
@@ -42,7 +49,10 @@ from rclpy.task import Future
 from std_msgs.msg import String
 
 from ..core.cache import ResultCache, default_cache_dir
+from ..core.config_limits import read_config_file
 from ..core.control_design import SynthesisSettings, load_synthesis_settings
+from ..core.control_design.general_config import (GeneralizedPlantDesign, generalized_plant_from_mapping,
+                                                  is_generalized_plant_config)
 from ..core.document import SystemDocument, load_system
 from ..core.document_limits import parse_strict_json
 from ..core.errors import ConfigError, DocumentError, LPVError
@@ -128,7 +138,8 @@ class ReductionNode(Node):
             reduction_config=declare(node, "reduction_config", "",
                                      "lpv-reduce config of the design model (reduced, modal); a path or a bundled config name"),
             synthesis_config=declare(node, "synthesis_config", "",
-                                     "lpv-synthesise config whose weights and synthesis options are used; empty: the defaults"),
+                                     "lpv-synthesise config: its weights and synthesis options, or its generalized_plant "
+                                     "(file, n_meas, n_ctrl) and synthesis options; empty: the default weights"),
             cache_dir=declare(node, "cache_dir", "", f"result cache folder; empty: the default ({default_cache_dir()})"),
             use_cache=declare(node, "use_cache", True, "read and write the result cache"),
             controller_file=declare(node, "controller_file", "", "publish this precomputed controller document"),
@@ -163,13 +174,38 @@ class ReductionNode(Node):
             self._publish(load_precomputed(cfg), "controller_file")
             return
         # every setting is read and checked at start (a bad file is a configuration error, exit 2)
-        self.reduction = self._reduction_settings(cfg)
-        self.synthesis = (load_synthesis_settings(find_config(cfg.synthesis_config, "parameter synthesis_config"))
-                          if cfg.synthesis_config else SynthesisSettings())
+        self.general = self._generalized_plant(cfg)
+        self.reduction = self._reduction_settings(cfg) if self.general is None else None
+        if self.general is not None:
+            self.synthesis = self.general.settings
+        else:
+            self.synthesis = (load_synthesis_settings(find_config(cfg.synthesis_config, "parameter synthesis_config"))
+                              if cfg.synthesis_config else SynthesisSettings())
         if cfg.use_cache:  # a cache folder on a file or in a read-only folder: exit 2 now, not a dead worker later
             check_writable_folder(Path(cfg.cache_dir).expanduser() if cfg.cache_dir else default_cache_dir(), "parameter cache_dir")
         self.worker = threading.Thread(target=self._work, name="design", daemon=True)
         self.worker.start()
+
+    @staticmethod
+    def _generalized_plant(cfg: ReductionNodeConfig) -> GeneralizedPlantDesign | None:
+        """The generalized plant of a ``synthesis_config`` of that route (checked against the plant), else None."""
+        if not cfg.synthesis_config:
+            return None
+        path = find_config(cfg.synthesis_config, "parameter synthesis_config")
+        data = read_config_file(path, what=f"parameter synthesis_config {path}")
+        if not is_generalized_plant_config(data):
+            return None
+        where = f"parameter synthesis_config {path}"
+        if cfg.design_model != "full" or cfg.reduction_config:
+            raise NodeConfigError(f"{where}: a generalized plant is designed on as it is (design_model 'full', "
+                                  f"no reduction_config; got {cfg.design_model!r}, {cfg.reduction_config!r})")
+        general = generalized_plant_from_mapping(data, base_dir=path.resolve().parent, where=where)
+        ours = [p.name for p in general.source.load().parameters]
+        plants = [p.name for p in cfg.plant.load().parameters]
+        if ours != plants:
+            raise NodeConfigError(f"{where}: the generalized plant is scheduled by {ours}, the plant "
+                                  f"{cfg.plant.to_dict()} by {plants}")
+        return general
 
     @staticmethod
     def _reduction_settings(cfg: ReductionNodeConfig) -> ReductionConfig | None:
@@ -227,20 +263,34 @@ class ReductionNode(Node):
             # tools do) into the cache, or into a scratch cache without use_cache; the node reads it back.
             with contextlib.ExitStack() as stack:
                 root = cache.root if cache is not None else stack.enter_context(tempfile.TemporaryDirectory(prefix="lpv-design-"))
-                self.job = DesignProcess(root, cfg.plant, reduction=self.reduction, synthesis=self.synthesis,
+                source = cfg.plant if self.general is None else self.general.source
+                self.job = DesignProcess(root, source, reduction=self.reduction, synthesis=self.synthesis,
                                          label=cfg.design_model)
                 design = self.job.run(progress=lambda text: log.info(text))
-            ctrl = design.controller
-            controller = SystemDocument(ctrl.system, kind="controller", name=f"K ({cfg.design_model})",
-                                        provenance={**ctrl.document.provenance, "design_model": cfg.design_model},
-                                        input_names=("e",), output_names=("F_u",))
-            self._publish(Publication(controller=controller, design_model=design.design_model, bounds=design.bounds()),
-                          "computation" if self.job.computed else "cache")
+            self._publish(self._publication(design), "computation" if self.job.computed else "cache")
         except Exception as exc:  # noqa: BLE001 - the node must not stay up publishing nothing (a dead worker did)
             log.error(f"design failed: {exc}" if isinstance(exc, LPVError) else f"design failed: {type(exc).__name__}: {exc}")
             self.failed = str(exc)
             self.exit_code = 1
             self.done.set_result(False)
+
+
+    def _publication(self, design) -> Publication:
+        """The controller document under the design's signal names, its design model and bounds."""
+        ctrl, cfg = design.controller, self.cfg
+        prov = {**ctrl.document.provenance, "design_model": cfg.design_model}
+        if self.general is None:
+            names = ctrl.document.input_names, ctrl.document.output_names
+            model = design.design_model
+        else:
+            gp_in, gp_out, *names = self.general.names()
+            prov["generalized_plant"] = {**self.general.source.to_dict(), "n_meas": self.synthesis.n_meas,
+                                         "n_ctrl": self.synthesis.n_ctrl}
+            model = SystemDocument(design.plant.system, kind="generalized_plant", name="generalized plant",
+                                   provenance={"model": self.general.source.to_dict()}, input_names=gp_in, output_names=gp_out)
+        controller = SystemDocument(ctrl.system, kind="controller", name=f"K ({cfg.design_model})", provenance=prov,
+                                    input_names=tuple(names[0]), output_names=tuple(names[1]))
+        return Publication(controller=controller, design_model=model, bounds=design.bounds())
 
 
 def main(args=None) -> int:

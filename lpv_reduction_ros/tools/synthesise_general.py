@@ -23,18 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.control_design import GeneralizedPlantSettings
+from ..core.control_design.general_config import GENERAL_KEYS, generalized_plant_from_mapping
 from ..core.control_design.general_evaluation import GeneralEvaluationSettings, GeneralizedEvaluation, evaluate_generalized
-from ..core.document import atomic_write_text, dumps_system, load_system
-from ..core.errors import ConfigError
+from ..core.document import atomic_write_text, dumps_system
 from ..core.results import atomic_result_folder, check_output_folder
-from ..core.sources import model_source_from_mapping
 from ..core.workflow import DesignWorkflow
 
 __all__ = ["GENERAL_KEYS", "run_generalized"]
-
-#: The top-level sections of a generalized-plant synthesis config.
-GENERAL_KEYS = {"generalized_plant", "synthesis", "evaluation"}
 
 
 def _figures(folder: Path, ev: GeneralizedEvaluation) -> list[tuple[str, str]]:
@@ -84,20 +79,9 @@ def _markdown(config_name: str, info: dict, summary: dict, figs) -> str:
 def run_generalized(cfg: dict, config_path: str | Path, out: str | Path, *, overwrite: bool = False, progress=None,
                     cache=None) -> dict:
     """Design and evaluate the controller of a generalized-plant config; returns the metrics."""
-    unknown = set(k for k in cfg if not k.startswith("_")) - GENERAL_KEYS
-    if unknown:
-        raise ConfigError(f"config {config_path}: with generalized_plant, sections {sorted(unknown)} do not apply "
-                          f"(known: {sorted(GENERAL_KEYS)})")
-    gp = cfg["generalized_plant"]
-    if not isinstance(gp, dict) or set(gp) != {"file", "n_meas", "n_ctrl"}:
-        raise ConfigError("config generalized_plant: expected exactly the keys file, n_meas, n_ctrl")
-    for key in ("synthesis", "evaluation"):
-        if cfg.get(key) is not None and not isinstance(cfg[key], dict):
-            raise ConfigError(f"config: section {key!r} must be a mapping")
-    settings = GeneralizedPlantSettings.from_mapping({"n_meas": gp["n_meas"], "n_ctrl": gp["n_ctrl"],
-                                                      "synthesis": cfg.get("synthesis")})
+    design = generalized_plant_from_mapping(cfg, base_dir=cfg["_base_dir"], where=f"config {config_path}")
+    settings, source = design.settings, design.source
     evaluation = GeneralEvaluationSettings.from_mapping(cfg.get("evaluation") or {})
-    source = model_source_from_mapping({"file": gp["file"]}, base_dir=cfg["_base_dir"], where="config generalized_plant")
     out = check_output_folder(Path(out), overwrite=overwrite)   # before any computation (docs/configuration.md)
     with DesignWorkflow(cache=cache, progress=progress) as wf:
         plant = wf.plant(source)
@@ -114,8 +98,7 @@ def run_generalized(cfg: dict, config_path: str | Path, out: str | Path, *, over
         (tmp / "figures").mkdir()
         prov = {**K.document.provenance, "tool": "lpv-synthesise", "config": str(config_path), "generalized_plant": info,
                 "evaluation": ev.to_dict()}
-        gp_doc = load_system(source.path)  # the controller's names: the plant's measurements and controls
-        inputs, outputs = settings.signal_names(plant.system, input_names=gp_doc.input_names, output_names=gp_doc.output_names)
+        _, _, inputs, outputs = design.names()  # the controller's names: the plant's measurements and controls
         atomic_write_text(tmp / "controllers" / "K.json", dumps_system(K.system, kind="controller", name="K", provenance=prov,
                                                                      input_names=inputs, output_names=outputs, indent=1) + "\n")
         metrics = {"generalized_plant": info, "settings": settings.to_dict(), "evaluation_settings": evaluation.to_dict(),
