@@ -31,11 +31,12 @@ def synthetic_loop(*, n=300, tau=0.08, gain=1.0, t_step=0.5, offset=0.0):
 
 
 def write_loop_bag(path, run, *, storage="mcap", topics=None, skip=(), extra_strings=None, stamp_ns=None,
-                   rho_names=("rho_1", "rho_2")):
+                   rho_names=("rho_1", "rho_2"), y_names=("y",), u_names=("F_u",), r_names=("r",)):
     """Write ``run`` (dict of arrays as from synthetic_loop) as a rosbag2 bag of the loop topics.
 
     Returns the bag path. ``skip`` names roles to leave out; the control is written at the same
-    stamps as the measurement, interleaved as the nodes would publish them.
+    stamps as the measurement, interleaved as the nodes would publish them. ``y``, ``u``, ``r`` may be
+    (N,) or (N, channels) arrays, with the joint names ``y_names``, ``u_names``, ``r_names``.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -67,10 +68,10 @@ def write_loop_bag(path, run, *, storage="mcap", topics=None, skip=(), extra_str
             writer.write(doc_conns[topic], log, ts.serialize_cdr(String(data=text), "std_msgs/msg/String"))
             log += 1
         for k in range(run["t"].shape[0]):
-            for role, data in (("reference", js(k, ["r"], position=[run["r"][k]])),
+            for role, data in (("reference", js(k, r_names, position=np.atleast_1d(run["r"][k]))),
                                ("scheduling", js(k, rho_names, position=run["rho"][k])),
-                               ("measurement", js(k, ["y"], position=[run["y"][k]])),
-                               ("control", js(k, ["F_u"], effort=[run["u"][k]]))):
+                               ("measurement", js(k, y_names, position=np.atleast_1d(run["y"][k]))),
+                               ("control", js(k, u_names, effort=np.atleast_1d(run["u"][k])))):
                 if role in conns:
                     writer.write(conns[role], log, data)
                     log += 1000

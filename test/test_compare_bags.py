@@ -208,3 +208,73 @@ def test_partial_bag_is_compared_with_one_warning_line(tmp_path):
     assert len(warning_lines) == 1 and str(killed) in warning_lines[0] and "partial bag" in warning_lines[0]
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["differences"][0]["n_common"] == 300 and doc["differences"][0]["max_y"] == 0.0
+
+
+# ------------------------------------------------------------- MIMO loops (issue 15): channels under their names
+MIMO_NAMES = {"y_names": ("deflection_cm", "accel"), "u_names": ("force_kN", "torque"), "r_names": ("deflection_cm", "accel")}
+
+
+def _mimo_loop(n=120):
+    """A 2 x 2 record: two outputs, two controls, two references (the channels of a model document's loop)."""
+    base = synthetic_loop(n=n)
+    y = np.stack([base["y"], 0.5 * base["y"] - 0.1 * base["u"]], axis=1)
+    u = np.stack([base["u"], -0.3 * base["u"] + base["r"]], axis=1)
+    return {**base, "y": y, "u": u, "r": np.stack([base["r"], 0.5 * base["r"]], axis=1)}
+
+
+def test_mimo_bags_compare_channel_by_channel_under_their_names(tmp_path):
+    """Two bags of a 2 x 2 loop (the second's torque and accel perturbed) and the first's offline trace:
+    every channel's difference is the direct computation's; SISO bags stay on the step-metric route."""
+    a = _mimo_loop()
+    b = {**a, "u": a["u"].copy(), "y": a["y"].copy()}
+    b["u"][40:, 1] += 0.25
+    b["y"][70, 1] -= 1e-3
+    bag_a = write_loop_bag(tmp_path / "a", a, **MIMO_NAMES)
+    bag_b = write_loop_bag(tmp_path / "b", b, **MIMO_NAMES)
+    sim = tmp_path / "sim.json"
+    sim.write_text(json.dumps({k: np.asarray(a[k]).tolist() for k in ("t", "y", "u", "r", "rho")} | {"names": ["rho_1", "rho_2"]}))
+    out = tmp_path / "cmp"
+    assert main([str(bag_a), str(bag_b), "--labels", "A", "B", "--reference-sim", str(sim), "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {"metrics.json", "differences.csv", "metrics.md", "y.png", "u.png"}
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["mode"] == "channels" and doc["names"] == {"measurement": list(MIMO_NAMES["y_names"]),
+                                                          "control": list(MIMO_NAMES["u_names"]),
+                                                          "reference": list(MIMO_NAMES["r_names"])}
+    pairs = {(p["a"], p["b"]): {(c["role"], c["name"]): c for c in p["channels"]} for p in doc["differences"]}
+    assert set(pairs) == {("A", "B"), ("A", "simulation"), ("B", "simulation")}
+    ab = pairs[("A", "B")]
+    for (role, arr_a, arr_b), names in ((("y", a["y"], b["y"]), MIMO_NAMES["y_names"]), (("u", a["u"], b["u"]), MIMO_NAMES["u_names"])):
+        for j, name in enumerate(names):
+            d = arr_b[:, j] - arr_a[:, j]
+            assert ab[(role, name)]["n_common"] == 120
+            assert ab[(role, name)]["max_abs"] == pytest.approx(np.max(np.abs(d)), rel=1e-12, abs=0.0)
+            assert ab[(role, name)]["rms"] == pytest.approx(np.sqrt(np.mean(d * d)), rel=1e-12, abs=0.0)
+    assert ab[("u", "torque")]["max_abs"] == pytest.approx(0.25) and ab[("u", "force_kN")]["max_abs"] == 0.0
+    assert all(c["max_abs"] == 0.0 for c in pairs[("A", "simulation")].values())
+    rows = list(csv.DictReader((out / "differences.csv").open()))
+    assert len(rows) == 3 * 4 and {r["name"] for r in rows} == {"deflection_cm", "accel", "force_kN", "torque"}
+    assert "torque" in (out / "metrics.md").read_text()
+    # the SISO route is kept for single-channel bags; --channels compares them channel by channel too
+    siso = write_loop_bag(tmp_path / "siso", synthetic_loop())
+    assert main([str(siso), str(siso), "--labels", "s1", "s2", "--out", str(tmp_path / "s")]) == 0
+    assert json.loads((tmp_path / "s" / "metrics.json").read_text())["runs"][0]["metrics"]["rise_time"] > 0
+    assert main([str(siso), str(siso), "--labels", "s1", "s2", "--channels", "--out", str(tmp_path / "c")]) == 0
+    (pair,) = json.loads((tmp_path / "c" / "metrics.json").read_text())["differences"]
+    assert [(c["name"], c["max_abs"]) for c in pair["channels"]] == [("y", 0.0), ("F_u", 0.0)]
+
+
+def test_mimo_bags_with_different_names_are_refused_with_one_line(tmp_path):
+    a = _mimo_loop(n=30)
+    good = write_loop_bag(tmp_path / "good", a, **MIMO_NAMES)
+    other = write_loop_bag(tmp_path / "other", a, **{**MIMO_NAMES, "u_names": ("torque", "force_kN")})
+    code, _, stderr = run_cli(good, other, "--out", tmp_path / "cmp")
+    assert code == 2 and stderr.count("\n") == 1 and "Traceback" not in stderr, stderr
+    assert "control names" in stderr and "['force_kN', 'torque'] against ['torque', 'force_kN']" in stderr
+    siso = write_loop_bag(tmp_path / "siso", synthetic_loop(n=30))
+    code, _, stderr = run_cli(good, siso, "--out", tmp_path / "cmp")
+    assert code == 2 and "measurement names" in stderr and not (tmp_path / "cmp").exists(), stderr
+    from lpv_reduction_ros.core.errors import ChannelNamesError
+    from lpv_reduction_ros.core.loop_vectors import channel_differences, load_loop_vectors
+
+    with pytest.raises(ChannelNamesError, match="control names"):
+        channel_differences(load_loop_vectors(good), load_loop_vectors(other))

@@ -55,3 +55,7 @@ class MetricsError(LPVError, ValueError):
 class UnstabilisableError(LPVError, ValueError):
     """A design problem has no stabilising controller: a mode that is not stable cannot be reached
     by the control input or seen by the measurement (not stabilisable / not detectable)."""
+
+
+class ChannelNamesError(BagError):
+    """Two recorded loops carry different signal names (or numbers of channels): they cannot be compared."""

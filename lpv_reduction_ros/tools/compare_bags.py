@@ -5,8 +5,12 @@ Usage::
     lpv-compare-bags BAG [BAG ...] --out DIR [--labels L ...] [--reference-sim SIM.json]
 
 Each bag (ours, or any rosbag2 bag with sensor_msgs/JointState loop topics named as in
-docs/architecture.md) is read with :func:`lpv_reduction_ros.core.bags.load_loop_run`; y, u, r and
-rho are paired by their sample stamp. An offline simulation trace (the JSON of
+docs/architecture.md) is read with every channel (:func:`lpv_reduction_ros.core.loop_vectors.load_loop_vectors`,
+or :func:`lpv_reduction_ros.core.bags.load_loop_run` for a bag only it reads); y, u, r and rho are
+paired by their sample stamp. When any bag has several channels on a loop topic (or with
+``--channels``), the loops are compared channel by channel under their names, which must be the same
+in every bag (:mod:`.compare_channels`; ``ChannelNamesError``, exit 2, when they differ); otherwise
+(single-channel bags) as the paper's SISO loop, below. An offline simulation trace (the JSON of
 ``LoopTrace.to_dict()`` from core/simulation.py) can be added as one more run. For every run the
 step metrics of :mod:`lpv_reduction_ros.core.metrics` are computed, and for every pair of runs the
 RMS and maximum of the y and u differences on their common stamps.
@@ -33,12 +37,16 @@ import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from ..core.bags import LoopRun, PartialBagWarning, load_loop_run, loop_run_from_trace
+from ..core.loop_vectors import LoopVectors, load_loop_vectors
 from ..core.document import atomic_write_text
 from ..core.errors import BagError, ConfigError, LPVError, MetricsError
 from ..core.results import atomic_result_folder
 from ..core.metrics import RunDifference, StepMetrics, run_difference, step_metrics
 from .cli_common import ArgumentParser, one_line, run_cli
+from .compare_channels import compare_channels, vectors_from_trace, write_channel_results
 
 __all__ = ["RunResult", "PairResult", "Comparison", "compare_runs", "write_results", "load_simulation", "main"]
 
@@ -349,20 +357,73 @@ def _parser() -> ArgumentParser:
     p.add_argument("--step-amplitude", type=float, help="reference step size (with --step-time)")
     p.add_argument("--tolerance", type=float, default=1e-6, help="stamp matching tolerance [s] (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p.add_argument("--channels", action="store_true",
+                   help="compare channel by channel (names checked) even for single-channel loops; "
+                        "a loop with several channels is always compared so")
     return p
 
 
-def _load_bag(bag: str, label: str):
-    """The run of ``bag``; a partial bag (never closed, cut short) is used with one warning line."""
+def _siso_run(v: LoopVectors) -> LoopRun:
+    """A single-channel loop as the SISO :class:`LoopRun` (what :func:`load_loop_run` reads of it)."""
+    def col(arr):
+        out = np.ascontiguousarray(arr[:, 0])
+        out.setflags(write=False)
+        return out
+
+    return LoopRun(label=v.label, source=v.source, t=v.t, y=col(v.y), u=col(v.u), r=col(v.r), rho=v.rho,
+                   rho_names=tuple(v.names["rho"]))
+
+
+def _load_bag(bag: str, label: str) -> LoopVectors | LoopRun:
+    """Every channel of ``bag`` (:class:`LoopVectors`), or the SISO reader's run of a bag only it reads
+    (a topic whose joint names do not match its values); a partial bag (never closed, cut short) is
+    used with one warning line."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PartialBagWarning)
-        run = load_loop_run(bag, label=label)
+        try:
+            run = load_loop_vectors(bag, label=label)
+        except BagError as err:
+            try:
+                run = load_loop_run(bag, label=label)
+            except BagError:
+                raise err from None
+    seen = set()
     for w in caught:
         if issubclass(w.category, PartialBagWarning):
-            print(f"{PROG}: warning: {one_line(w.message)}", file=sys.stderr)
+            line = one_line(w.message)
+            if line not in seen:  # read twice on the fallback: one line each
+                seen.add(line)
+                print(f"{PROG}: warning: {line}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return run
+
+
+def _single_channel(run) -> bool:
+    return isinstance(run, LoopRun) or all(len(run.names[role]) == 1 for role in ("y", "u", "r"))
+
+
+def _compare_channels(args, loaded: list[LoopVectors]) -> int:
+    """The MIMO comparison (tools/compare_channels.py) and its summary lines."""
+    runs = [(v, "bag") for v in loaded]
+    if args.reference_sim:
+        data = json.loads(_read_trace_text(args.reference_sim))
+        runs.append((vectors_from_trace(data, like=loaded[0], label=args.sim_label, source=args.reference_sim), "simulation"))
+    comparison = compare_channels(runs, tolerance=args.tolerance)
+    out = write_channel_results(comparison, args.out, overwrite=args.overwrite)
+    names = comparison.to_dict()["names"]
+    print(f"{PROG}: {len(runs)} runs, {len(comparison.pairs)} pairs, channels {names['measurement']} / "
+          f"{names['control']} -> {out}")
+    for a, b, diffs in comparison.pairs:
+        print(f"  {b} - {a}: " + ", ".join(f"max |d {d.name}| {d.max_abs:.4g}" for d in diffs))
+    return 0
+
+
+def _read_trace_text(path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise BagError(f"{path}: cannot read the simulation trace ({err.strerror or err})") from None
 
 
 def _main(argv) -> int:
@@ -379,7 +440,14 @@ def _main(argv) -> int:
     if Path(args.out).exists() and not args.overwrite:
         # Checked before reading anything: no work is done for a folder that cannot be written.
         raise FileExistsError(f"{args.out} exists already (use --overwrite to replace it)")
-    runs = [(_load_bag(bag, label), "bag") for bag, label in zip(args.bags, labels)]
+    loaded = [_load_bag(bag, label) for bag, label in zip(args.bags, labels)]
+    if args.channels or not all(_single_channel(run) for run in loaded):
+        if any(isinstance(run, LoopRun) for run in loaded):
+            bad = next(run for run in loaded if isinstance(run, LoopRun))
+            raise BagError(f"{bad.source}: its loop topics' joint names do not match their values: it compares only "
+                           "as the SISO loop (without --channels, beside other single-channel bags)")
+        return _compare_channels(args, loaded)
+    runs = [(run if isinstance(run, LoopRun) else _siso_run(run), "bag") for run in loaded]
     if args.reference_sim:
         runs.append((load_simulation(args.reference_sim, label=args.sim_label), "simulation"))
     comparison = compare_runs(runs, step_time=args.step_time, step_amplitude=args.step_amplitude,
