@@ -21,6 +21,7 @@ from .closed_loop import system_from_theta
 from .config import ReductionSettings
 from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult
 from .registry import STRUCTURES, start_for, to_structure
+from .rational import affine_fit, check_structure_applies, is_rational, needs_rational_start, well_posedness_margin
 from .starts import frozen_projection_starts, modal_start, refactor_affine
 from .structure import Structure, structure_from_mapping
 
@@ -56,6 +57,9 @@ class ReductionResult:
     structure: Structure
     wall_time: float
     timings: dict = field(default_factory=dict)
+    #: largest eigenvalue of the certificate's (w, w) block (negative: the reduced LFT is certified
+    #: well posed on the whole parameter box, :func:`.rational.well_posedness_margin`); None without channels
+    well_posedness_margin: float | None = None
 
     @property
     def history(self) -> tuple[IterationRecord, ...]:
@@ -71,7 +75,7 @@ class ReductionResult:
             "baseline_bound": self.baseline_bound.gamma, "baseline_a_priori_bound": self.baseline.a_priori_bound,
             "method": self.synthesis.method, "n_evaluations": self.synthesis.n_evaluations, "n_sdp": self.synthesis.n_sdp,
             "wall_time": self.wall_time, "timings": dict(self.timings), "converged": self.synthesis.converged,
-            "notes": list(self.synthesis.notes),
+            "notes": list(self.synthesis.notes), "well_posedness_margin": self.well_posedness_margin,
         }
 
 
@@ -159,19 +163,25 @@ class FixedStructureReductor:
         if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order < G.nx:
             raise ModelValidationError(f"order: must be an integer in 1..{G.nx - 1} (below the model's order {G.nx}), got {order!r}")
         struct = self.structure(int(order), s)
+        check_structure_applies(struct)  # before any Gramian is solved
         timings = {}
         t = time.perf_counter()
         bt = self.baseline(int(order), gramians=s.gramians)
         timings["gramians_and_truncation"] = time.perf_counter() - t
-        # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
-        # channels per parameter) is the same system with a smaller LMI, so certify that one.
-        affine_bt = refactor_affine(bt.reduced)
+        if is_rational(G):
+            # the truncated model is rational (docs/reduction.md, "Rational models"): certify it as it is
+            certified_bt = bt.reduced
+            source = self._rational_source(bt, struct, s.gramians)
+        else:
+            # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
+            # channels per parameter) is the same system with a smaller LMI, so certify that one.
+            certified_bt = source = refactor_affine(bt.reduced)
         t = time.perf_counter()
-        bt_bound = certified_l2_bound(difference(G, affine_bt))
+        bt_bound = certified_l2_bound(difference(G, certified_bt))
         timings["baseline_certification"] = time.perf_counter() - t
-        start = start_for(affine_bt, struct)
+        start = start_for(source, struct)
         # when the start is exactly the baseline, its certificate is reused (one SDP less)
-        start_equals_bt = start.equals(affine_bt)
+        start_equals_bt = start.equals(certified_bt)
         engine = FixedStructureSynthesis(self.plant, struct)
         t = time.perf_counter()
         engine_options = s.engine_options()
@@ -203,8 +213,14 @@ class FixedStructureReductor:
         if syn.bound.gamma < frozen.max * (1 - 1e-6):
             raise VerificationError(
                 f"internal consistency: certified bound {syn.bound.gamma} is below the frozen lower bound {frozen.max}")
+        if syn.closed_loop.nw:
+            # the certificate proves the reduced LFT well posed on the whole box (rational.py)
+            wp_margin = well_posedness_margin(syn.closed_loop, syn.bound.certificate)
+        else:
+            wp_margin = None
         return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
-                               synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings)
+                               synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings,
+                               well_posedness_margin=wp_margin)
 
     def structure(self, order: int, settings: ReductionSettings) -> Structure:
         """The :class:`Structure` of ``settings.structure`` (a registry name, a mask mapping or a Structure)."""
@@ -218,6 +234,26 @@ class FixedStructureReductor:
         if struct.shape.order != order:
             raise ModelValidationError(f"structure: has order {struct.shape.order}, but order {order} was asked")
         return struct
+
+    def _rational_source(self, bt: BalancedTruncation, struct: Structure, gramians: str) -> LFTSystem:
+        """What the start of ``struct`` is made from when G is rational (module :mod:`.rational`).
+
+        A structure that can be rational starts from the balanced truncation with its number of
+        channels per parameter (channels balanced within each block, at most G's); an affine one
+        (``Dvw_K = 0``) from the affine fit of the balanced-truncation model.
+        """
+        if not needs_rational_start(struct):
+            return affine_fit(bt.reduced)
+        have = bt.reduced.block_sizes_by_parameter()
+        want = {p.name: 0 for p in self.G.parameters}
+        for b in struct.shape.blocks:
+            want[b.parameter] = want.get(b.parameter, 0) + b.size
+        keep = {name: min(want.get(name, 0), k) for name, k in have.items() if k}
+        if all(keep[name] == have[name] for name in keep):
+            return bt.reduced
+        if any(k == 0 for k in keep.values()):
+            return affine_fit(bt.reduced)  # a parameter without channels in K: only an affine start fits
+        return balanced_truncation(self.G, bt.reduced.nx, channels=keep, gramians=self.gramians(gramians)).reduced
 
     def _start(self, affine: LFTSystem, struct: Structure) -> LFTSystem:
         """A structured starting model from the (minimally re-factored) balanced-truncation model."""

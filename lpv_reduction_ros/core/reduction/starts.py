@@ -106,7 +106,11 @@ def modal_start(K: LFTSystem, structure: Structure, *, basis_delta: float = 0.0)
 
 
 def padded_start(affine: LFTSystem, struct: Structure) -> LFTSystem:
-    """A structured start: the (minimally re-factored) baseline padded or truncated to the structure's channels."""
+    """A structured start: the (minimally re-factored) baseline padded or truncated to the structure's channels.
+
+    ``affine`` may also be rational (a model of :func:`.rational.rational_source`): its ``Dvw``
+    entries between the channels kept are copied (where the structure fixes them, its values win).
+    """
     # pad or truncate the minimal affine factorisation to the structure's channels
     sh = struct.shape
     pieces = {}
@@ -120,6 +124,7 @@ def padded_start(affine: LFTSystem, struct: Structure) -> LFTSystem:
     theta[n + sh.q:, :n] = affine.Cy
     theta[n + sh.q:, n + sh.q:] = affine.Dyu
     off = 0
+    src, dst = [], []  # source channels kept and their positions in the structure's channels
     for b in sh.blocks:
         idx = pieces.get(b.parameter, np.zeros(0, dtype=int))
         k = min(b.size, len(idx))
@@ -128,7 +133,12 @@ def padded_start(affine: LFTSystem, struct: Structure) -> LFTSystem:
         theta[n + sh.q:, n + off:n + off + k] = affine.Dyw[:, sel]
         theta[n + off:n + off + k, :n] = affine.Cv[sel]
         theta[n + off:n + off + k, n + sh.q:] = affine.Dvu[sel]
+        src.extend(int(i) for i in sel)
+        dst.extend(range(n + off, n + off + k))
         off += b.size
+    if src and np.any(affine.Dvw != 0.0):
+        # a rational source keeps its Delta-channel feedthrough between the channels kept
+        theta[np.ix_(dst, dst)] = affine.Dvw[np.ix_(src, src)]
     theta = struct.project(theta)
     return system_from_theta(theta, sh)
 
