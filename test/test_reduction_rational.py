@@ -12,12 +12,14 @@ import control
 import numpy as np
 import pytest
 
-from lpv_reduction_ros.core.analysis import bound_from_certificate
+from lpv_reduction_ros.core.analysis import bound_from_certificate, certified_l2_bound
 from lpv_reduction_ros.core.errors import IllPosedError
 from lpv_reduction_ros.core.lft import Block, LFTSystem, Parameter, difference
 from lpv_reduction_ros.core.reduction import FixedStructureReductor
 from lpv_reduction_ros.core.reduction.config import ReductionSettings
+from lpv_reduction_ros.core.reduction.balanced import balanced_truncation, structured_gramians
 from lpv_reduction_ros.core.reduction.rational import affine_fit, is_rational
+from lpv_reduction_ros.core.reduction.scaling import EQUILIBRATED_NOTE, ModelScaling, certified_bound_scaled, equilibrate
 from lpv_reduction_ros.core.reduction.structure import Structure
 
 
@@ -110,3 +112,62 @@ def test_affine_fit_is_exact_on_affine_models():
     for rho in (1.0, 1.7, 3.0):
         for a, b in zip(G.frozen_matrices([rho]), fit.frozen_matrices([rho])):
             assert np.allclose(a, b, atol=1e-10)
+
+
+def badly_scaled(gain: float, states=(1.0, 1.0, 1.0)) -> LFTSystem:
+    """A stable three-state one-parameter model with input gain ``gain``, in state units ``states``."""
+    p = Parameter("rho", 0.5, 1.5)
+    A0 = np.array([[-1.0, 2.0, 0.0], [-2.0, -1.0, 1.0], [0.0, 0.0, -3.0]])
+    A1 = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, -1.0]])
+    B = np.array([[0.0], [0.0], [gain]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    G = LFTSystem.from_affine([A0, A1], [B, 0 * B], [C, 0 * C], [np.zeros((1, 1))] * 2, [p])
+    return G.change_coordinates(np.diag(states), np.eye(G.nw))
+
+
+@pytest.mark.parametrize("gain, states", [(1000.0, (1.0, 1.0, 1.0)), (100.0, (1e3, 1.0, 1e-3))],
+                         ids=["input gain 1000", "gain 100, states 1e3..1e-3"])
+def test_badly_scaled_model_reduces_in_equilibrated_coordinates(gain, states):
+    """On main the first failed in the certification (SolverError), the second in the Gramian SDP."""
+    G = badly_scaled(gain, states)
+    assert not equilibrate(G).is_identity()
+    result = FixedStructureReductor(G).reduce(2, structure="affine", maxit=6, frozen_points=11)
+    K = result.reduced
+    E = difference(G, K).merged()
+    cert = result.bound.certificate
+    if EQUILIBRATED_NOTE in result.bound.solver.status:
+        sc = equilibrate(E)  # verified where rounding does not hide the margin (exact power-of-two scaling)
+        again = bound_from_certificate(sc.apply(E), sc.scale_certificate(E, cert)).gamma / sc.gain
+    else:
+        again = bound_from_certificate(E, cert).gamma
+    assert again <= result.bound.gamma * (1 + 1e-6)
+    assert result.bound.gamma >= result.frozen_error.max
+    omega = np.logspace(-2, 2, 400)
+    for rho in (0.5, 1.0, 1.5):
+        Ef = control.ss(*G.frozen_matrices([rho])) - control.ss(*K.frozen_matrices([rho]))
+        assert np.max(np.abs(Ef.frequency_response(omega).magnitude)) <= result.bound.gamma * (1 + 1e-6)
+
+
+def test_scaling_is_exact_and_leaves_the_benchmark_alone():
+    from lpv_reduction_ros.core import mass_spring_damper
+
+    assert equilibrate(mass_spring_damper(n_masses=3)).is_identity()
+    rng = np.random.default_rng(0)
+    p = Parameter("r", -1.0, 1.0)
+    G = LFTSystem(A=-3 * np.eye(3) + 0.5 * rng.standard_normal((3, 3)), Bw=0.3 * rng.standard_normal((3, 2)),
+                  Bu=rng.standard_normal((3, 1)), Cv=0.3 * rng.standard_normal((2, 3)), Dvw=np.zeros((2, 2)),
+                  Dvu=0.3 * rng.standard_normal((2, 1)), Cy=rng.standard_normal((1, 3)), Dyw=0.3 * rng.standard_normal((1, 2)),
+                  Dyu=np.zeros((1, 1)), parameters=(p,), blocks=(Block("r", 2),))
+    sc = ModelScaling(t=np.array([2.0, 0.25, 8.0]), s=np.array([4.0, 0.5]), a=4.0, b=0.125)
+    direct = certified_l2_bound(G)
+    scaled = certified_l2_bound(sc.apply(G))
+    assert abs(scaled.gamma / sc.gain - direct.gamma) <= 1e-5 * direct.gamma
+    back = bound_from_certificate(G, sc.unscale_certificate(G, scaled.certificate))
+    assert abs(back.gamma - direct.gamma) <= 1e-5 * direct.gamma
+    # the Gramians of a badly scaled model, mapped back from equilibrated coordinates, satisfy its inequalities
+    Gb = badly_scaled(100.0, (1e3, 1.0, 1e-3)).merged()
+    g = structured_gramians(Gb)
+    assert "equilibrated" in g.solver_status[0]
+    bt = balanced_truncation(Gb, 2, gramians=g)
+    # the a-priori bound of the truncation holds (a wrong map of the Gramians would break it)
+    assert certified_bound_scaled(difference(Gb, bt.reduced)).gamma <= bt.a_priori_bound * (1 + 1e-6)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import InfeasibleError, ModelValidationError, VerificationError
+from ..errors import InfeasibleError, ModelValidationError, SolverError, VerificationError
 from ..lft import Block, LFTSystem
 from ..solvers import GRAMIAN_SOLVERS, SolverSettings, solve_sdp
 
@@ -124,18 +124,39 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
         The returned Gramians do not satisfy their inequalities in numpy.
     """
     t0 = time.perf_counter()
+    m = sys.merged()
+    # A badly scaled model (e.g. an input gain of 1000, or states in units far apart) is solved in
+    # equilibrated coordinates (.scaling: states, channels, scalar input and output
+    # gains; exact congruences), and the Gramians are mapped back exactly.
+    from .scaling import equilibrate
+
+    sc = equilibrate(m)
+    if sc.is_identity():
+        return _gramians_with_retry(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0)
+    g = _gramians_with_retry(sc.apply(m), iterations=iterations, eps=eps, solvers=solvers, t0=t0)
+    tt, sa, sb = np.outer(sc.t, sc.t), sc.a ** 2, sc.b ** 2
+    offs = np.cumsum([0] + [b.size for b in m.blocks])
+    ss = [np.outer(sc.s[offs[j]:offs[j + 1]], sc.s[offs[j]:offs[j + 1]]) for j in range(len(m.blocks))]
+    return GeneralizedGramians(P=g.P * tt / sa, Q=g.Q / tt / sb, Pd=tuple(v / (s2 * sa) for v, s2 in zip(g.Pd, ss)),
+                               Qd=tuple(v * s2 / sb for v, s2 in zip(g.Qd, ss)), blocks=g.blocks,
+                               solve_time=time.perf_counter() - t0, n_sdp=g.n_sdp,
+                               solver_status=tuple(f"{st} (equilibrated)" for st in g.solver_status))
+
+
+def _gramians_with_retry(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float) -> GeneralizedGramians:
+    """The Gramians of merged ``m``, retried in frozen-balanced coordinates where the first solve fails."""
     try:
-        return _structured_gramians(sys.merged(), iterations=iterations, eps=eps, solvers=solvers, t0=t0)
-    except VerificationError as first:
+        return _structured_gramians(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0)
+    except (VerificationError, SolverError) as first:
         # A badly scaled model (e.g. an input gain of 100) can give Gramians that miss the numpy
-        # check by rounding. The inequalities are congruent in other state coordinates: solve and
-        # check them where the frozen model at the centre of the box is balanced, then map back
-        # (P = T P~ T', Q = T^-T Q~ T^-1; the channel parts are unchanged).
+        # check by rounding, or make the solver fail. The inequalities are congruent in other state
+        # coordinates: solve and check them where the frozen model at the centre of the box is
+        # balanced, then map back (P = T P~ T', Q = T^-T Q~ T^-1; the channel parts are unchanged).
         try:
-            T = _frozen_balancing(sys.merged())
+            T = _frozen_balancing(m)
         except (np.linalg.LinAlgError, ValueError, ArithmeticError):
             raise first from None
-        work = sys.merged().change_coordinates(T, np.eye(sys.nw))
+        work = m.change_coordinates(T, np.eye(m.nw))
         # the solver meets "<= -eps I" only to its tolerance, relative to the data: ask for a
         # strictness above it if the same eps fails again (the Gramians grow by O(eps) only)
         strict = max(eps, 1e-7 * max(1.0, float(np.linalg.norm(work.system_matrix(), 2))))
@@ -144,10 +165,10 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
             try:
                 g = _structured_gramians(work, iterations=iterations, eps=eps_try, solvers=solvers, t0=t0)
                 break
-            except VerificationError as exc:
+            except (VerificationError, SolverError) as exc:
                 errors.append(f"in balanced coordinates (eps {eps_try:.1e}): {exc}")
         else:
-            raise VerificationError("; ".join(errors))
+            raise type(first)("; ".join(errors))
         Ti = np.linalg.inv(T)
         P, Q = T @ g.P @ T.T, Ti.T @ g.Q @ Ti
         return GeneralizedGramians(P=0.5 * (P + P.T), Q=0.5 * (Q + Q.T), Pd=g.Pd, Qd=g.Qd, blocks=g.blocks,

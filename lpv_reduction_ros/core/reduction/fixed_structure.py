@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..analysis import L2Bound, certified_l2_bound
-from ..errors import ModelValidationError
+from .scaling import certified_bound_scaled
+from ..errors import ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
@@ -183,7 +184,7 @@ class FixedStructureSynthesis:
                                 first_stage_factor=first_stage_factor, penalty=penalty)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
-        b0 = initial_bound if initial_bound is not None else certified_l2_bound(self.map.closed_loop_system(theta0))
+        b0 = initial_bound if initial_bound is not None else certified_bound_scaled(self.map.closed_loop_system(theta0))
         out = OPTIMISERS[method].run(self, theta0, b0, options=options, progress=progress, t0=t0)
         theta, cert_gamma, history, n_eval, n_sdp = out.theta, out.certified, out.history, out.n_evaluations, out.n_sdp
         notes, converged = out.notes, out.converged
@@ -193,8 +194,15 @@ class FixedStructureSynthesis:
         if cert_gamma is not None and not optimiser.final_analysis:
             final = cert_gamma
         else:
-            final = certified_l2_bound(cl)
-            n_sdp += int(final.solver.solver != "riccati")
+            try:
+                final = certified_bound_scaled(cl)
+                n_sdp += int(final.solver.solver != "riccati")
+            except (SolverError, VerificationError) as exc:
+                if cert_gamma is None:
+                    raise
+                final = cert_gamma
+                notes = notes + (f"the final analysis failed ({type(exc).__name__}); the {method} method's own "
+                                 "verified certificate is reported",)
         best = final
         if cert_gamma is not None and cert_gamma.gamma < final.gamma:
             best = cert_gamma

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
+from ..analysis import FrozenNorms, L2Bound, frozen_hinf_grid, frozen_stability, parameter_grid
 from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem, difference
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
@@ -21,6 +21,7 @@ from .closed_loop import system_from_theta
 from .config import ReductionSettings
 from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult
 from .registry import STRUCTURES, start_for, to_structure
+from .scaling import certified_bound_scaled
 from .rational import affine_fit, check_structure_applies, is_rational, needs_rational_start, well_posedness_margin
 from .starts import frozen_projection_starts, modal_start, refactor_affine
 from .structure import Structure, structure_from_mapping
@@ -177,7 +178,7 @@ class FixedStructureReductor:
             # channels per parameter) is the same system with a smaller LMI, so certify that one.
             certified_bt = source = refactor_affine(bt.reduced)
         t = time.perf_counter()
-        bt_bound = certified_l2_bound(difference(G, certified_bt))
+        bt_bound = certified_bound_scaled(difference(G, certified_bt))
         timings["baseline_certification"] = time.perf_counter() - t
         start = start_for(source, struct)
         # when the start is exactly the baseline, its certificate is reused (one SDP less)
