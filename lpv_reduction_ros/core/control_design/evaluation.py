@@ -1,17 +1,24 @@
 """Closed-loop evaluation of an LPV controller with the full plant G (paper Section IV-B, Figs. 6-8).
 
-For any controller ``K`` (input ``e = r - y``, output ``u``; any order and parameter blocks whose
-parameters are among G's), :func:`evaluate_controller` reports:
+For any controller ``K`` (input ``e = r - y`` with ``G.ny`` channels, output ``u`` with ``G.nu``;
+any order and parameter blocks whose parameters are among G's), :func:`evaluate_controller`
+reports, for SISO and MIMO tracking loops alike:
 
 - the certified induced-L2 bound of the true weighted closed loop ``F_l(P_G, K)`` (r -> z, full G),
   verified by :func:`~lpv_reduction_ros.core.analysis.certified_l2_bound`;
 - stability of the frozen closed loop ``F_l(P_track(G), K)`` on a fine parameter grid (largest
   real part of the closed-loop poles), with K scheduled by the same rho as G;
-- the steady-state error ``|1 - T(0)|`` of a unit step at every grid point (exact DC gain);
-- frozen singular values of the closed loop T = y/r and of the controller on a rho grid;
-- step responses (y and u) at frozen rho, and under time-varying rho(t) (sine, ramps, random
-  rate-limited) from the sampled-data simulator :func:`~lpv_reduction_ros.core.simulation.simulate_sampled_loop`;
-- step metrics of each response (:func:`~lpv_reduction_ros.core.metrics.step_metrics`).
+- the steady-state error ``||I - T(0)||_2`` at every grid point (exact DC gain; ``|1 - T(0)|`` for
+  SISO);
+- the largest singular values of the frozen closed loop T = y/r, S = e/r and of the controller
+  on a rho grid (the magnitudes for SISO);
+- step responses at frozen rho from every reference channel to every output and control
+  (``y_steps``, ``u_steps``), and under time-varying rho(t) (sine, ramps, random rate-limited) from
+  the sampled-data simulator :func:`~lpv_reduction_ros.core.simulation.simulate_sampled_loop`, one
+  run per profile and reference channel;
+- step metrics of each reference channel's own output (:func:`~lpv_reduction_ros.core.metrics.step_metrics`;
+  the control is the one with the largest peak) and the largest cross-coupling peak
+  ``max |y_i|`` for a unit step on ``r_j``, ``i != j`` (0 for SISO).
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ MAX_GRID_POINTS = 2000
 MAX_TIME_STEPS = 1_000_000
 
 #: Bumped whenever a change of the evaluation changes its results (part of its cache key, core.cache).
-EVALUATION_REVISION = 1
+EVALUATION_REVISION = 2
 
 
 def default_profiles() -> tuple[tuple[str, ProfileSpec], ...]:
@@ -134,7 +141,11 @@ class EvaluationSettings:
 
 @dataclass(frozen=True, eq=False)
 class TimeVaryingRun:
-    """One sampled-data step response under a time-varying rho(t)."""
+    """One sampled-data step response under a time-varying rho(t).
+
+    ``name`` is the profile's name for a SISO loop and ``<profile>_r<j>`` (unit step on reference
+    channel ``j``, counted from 1) for a MIMO one; ``metrics`` are those of output ``j``.
+    """
 
     name: str
     trace: LoopTrace
@@ -143,7 +154,16 @@ class TimeVaryingRun:
 
 @dataclass(frozen=True, eq=False)
 class ControllerEvaluation:
-    """Everything :func:`evaluate_controller` measured (arrays over ``rho_plot`` / ``omega`` / ``t``)."""
+    """Everything :func:`evaluate_controller` measured (arrays over ``rho_plot`` / ``omega`` / ``t``).
+
+    ``sigma_T``, ``sigma_S``, ``sigma_K``: largest singular values, shape ``(n_rho, n_omega)``.
+    ``y_steps`` ``(n_rho, ny, ny, n_t)`` and ``u_steps`` ``(n_rho, nu, ny, n_t)``: output / control
+    ``i`` for a unit step on reference ``j`` (index ``[:, i, j]``); ``y_step`` and ``u_step``
+    ``(n_rho, n_t)`` are ``y_1`` and ``u_1`` for a step on ``r_1`` (the SISO responses).
+    ``frozen_metrics``: one per plot point and reference channel (point-major order), each of the
+    reference channel's own output. ``coupling_peak``: the largest ``|y_i|``, ``i != j``, for a unit
+    step on ``r_j`` over the plot points (0 for SISO).
+    """
 
     bound: L2Bound | None
     stable: bool
@@ -160,6 +180,9 @@ class ControllerEvaluation:
     t: np.ndarray
     y_step: np.ndarray
     u_step: np.ndarray
+    y_steps: np.ndarray
+    u_steps: np.ndarray
+    coupling_peak: float
     frozen_metrics: tuple[StepMetrics, ...]
     time_varying: tuple[TimeVaryingRun, ...]
     timings: dict
@@ -178,6 +201,8 @@ class ControllerEvaluation:
             "overshoot_percent_max": float(np.max([m.overshoot_percent for m in fm])),
             "iae_mean": float(np.mean([m.iae for m in fm])),
             "peak_control_max": float(np.max([m.peak_control for m in fm])),
+            "n_reference_channels": int(self.y_steps.shape[2]),
+            "coupling_peak_max": float(self.coupling_peak),
         }
         for run in self.time_varying:
             m = run.metrics
@@ -190,7 +215,8 @@ class ControllerEvaluation:
         return out
 
     # ------------------------------------------------------------------ files (the result cache)
-    _ARRAYS = ("worst_rho", "rho_plot", "steady_state_error", "omega", "sigma_T", "sigma_S", "sigma_K", "t", "y_step", "u_step")
+    _ARRAYS = ("worst_rho", "rho_plot", "steady_state_error", "omega", "sigma_T", "sigma_S", "sigma_K", "t", "y_step", "u_step",
+               "y_steps", "u_steps")
     _TRACE = ("t", "rho", "r", "y", "u", "e", "x", "xk", "x_final", "xk_final")
 
     def save(self, folder) -> None:
@@ -209,7 +235,7 @@ class ControllerEvaluation:
         bound = None if self.bound is None else {
             "gamma": self.bound.gamma, "max_eigenvalue": self.bound.max_eigenvalue, "margin": self.bound.margin,
             "solver": dict(self.bound.solver.__dict__), "wall_time": self.bound.wall_time}
-        data = {"bound": bound, "stable": self.stable, "max_real_part": self.max_real_part,
+        data = {"bound": bound, "stable": self.stable, "max_real_part": self.max_real_part, "coupling_peak": self.coupling_peak,
                 "n_stability_points": self.n_stability_points, "steady_state_error_max": self.steady_state_error_max,
                 "frozen_metrics": [m.to_dict() for m in self.frozen_metrics], "timings": dict(self.timings),
                 "time_varying": [{"name": r.name, "metrics": r.metrics.to_dict(), "sample_time": r.trace.sample_time,
@@ -241,6 +267,7 @@ class ControllerEvaluation:
             n_saturated=r["n_saturated"])) for i, r in enumerate(data["time_varying"]))
         return cls(bound=bound, stable=data["stable"], max_real_part=data["max_real_part"],
                    n_stability_points=data["n_stability_points"], steady_state_error_max=data["steady_state_error_max"],
+                   coupling_peak=data["coupling_peak"],
                    frozen_metrics=tuple(StepMetrics(**m) for m in data["frozen_metrics"]), time_varying=runs,
                    timings=data["timings"], **{name: arrays[name] for name in cls._ARRAYS})
 
@@ -265,25 +292,31 @@ def closed_loop_tracking(G: LFTSystem, K: LFTSystem) -> LFTSystem:
 
 
 def _check_controller(G: LFTSystem, K: LFTSystem) -> None:
+    if not isinstance(G, LFTSystem):
+        raise ModelValidationError(f"plant: expected an LFTSystem, got {type(G).__name__}")
     if not isinstance(K, LFTSystem):
         raise ModelValidationError(f"controller: expected an LFTSystem, got {type(K).__name__}")
-    if G.nu != 1 or G.ny != 1:
-        raise ModelValidationError(f"evaluation: the step-response evaluation is for SISO loops, the plant is {G.ny}x{G.nu} "
-                                   "(a MIMO loop: evaluate_generalized on its mixed-sensitivity plant)")
-    if K.nu != 1 or K.ny != 1:
-        raise ModelValidationError(f"controller: must be SISO (input e, output u), got {K.ny}x{K.nu}")
+    if G.nu < 1 or G.ny < 1:
+        raise ModelValidationError(f"plant: the tracking loop needs at least one input and one output, got {G.ny}x{G.nu}")
+    if K.nu != G.ny or K.ny != G.nu:
+        raise ModelValidationError(f"controller: must map the plant's {G.ny} tracking error(s) to its {G.nu} input(s), "
+                                   f"got {K.ny} output(s) x {K.nu} input(s)")
     unknown = [n for n in K.parameter_names if n not in G.parameter_names]
     if unknown:
         raise ModelValidationError(f"controller: parameters {unknown} are not parameters of the plant {list(G.parameter_names)}")
 
 
 def steady_state_errors(CL: LFTSystem, rho_grid: np.ndarray) -> np.ndarray:
-    """``|1 - T(0)|`` (T = r -> y, first output of CL) at each grid point (exact DC gain)."""
+    """``||I - T(0)||_2`` (T = r -> y, the first ``CL.nu`` outputs of CL) at each grid point (exact DC gain).
+
+    For a SISO loop this is ``|1 - T(0)|``.
+    """
+    n = CL.nu
     out = []
     for rho in np.atleast_2d(rho_grid):
         A, B, C, D = CL.frozen_matrices(rho)
-        dc = D[0, 0] - C[0] @ np.linalg.solve(A, B[:, 0])
-        out.append(abs(1.0 - dc))
+        dc = D[:n] - C[:n] @ np.linalg.solve(A, B)
+        out.append(float(np.linalg.norm(np.eye(n) - dc, 2)))
     return np.array(out)
 
 
@@ -301,9 +334,11 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     Parameters
     ----------
     G : LFTSystem
-        The full plant (SISO, strictly proper at frozen rho for the sampled-data runs).
+        The full plant (any numbers of inputs and outputs; strictly proper at frozen rho for the
+        sampled-data runs).
     K : LFTSystem
-        Controller, input e, output u; parameters among G's (matched by name).
+        Controller, input e (``G.ny`` channels), output u (``G.nu``); parameters among G's (matched
+        by name).
     weights : MixedSensitivityWeights
         The design weights; used for the certified bound of the weighted true closed loop.
     settings : EvaluationSettings, optional
@@ -320,7 +355,7 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     Raises
     ------
     ModelValidationError
-        Incompatible controller.
+        Incompatible controller (its channel counts must be the plant's ``ny`` inputs, ``nu`` outputs).
     UnstableSystemError
         If the closed loop is unstable at a grid point (no bound, no step responses).
     """
@@ -353,47 +388,68 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
     t0 = time.perf_counter()
     rho_plot = _plot_grid(G, opts.plot_rho)
     omega = np.asarray(opts.omega, dtype=float)
-    # sigma of single channels: T = r->y (output 0), S = r->e (output 2)
-    sigma_T = np.abs(_siso_response(CL, rho_plot, omega, out=0))
-    sigma_S = np.abs(_siso_response(CL, rho_plot, omega, out=2))
+    ny, nu = G.ny, G.nu
+    # largest singular values: T = r->y (outputs 0..ny-1), S = r->e (the last ny outputs)
+    sigma_T = _sigma_max(CL, rho_plot, omega, rows=slice(0, ny))
+    sigma_S = _sigma_max(CL, rho_plot, omega, rows=slice(ny + nu, 2 * ny + nu))
     Kp = K.with_parameters(G.parameters) if K.parameters != G.parameters else K
     sigma_K = frozen_sigma(Kp, rho_plot, omega)[:, :, 0]
     timings["frequency"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     n_t = int(round(opts.t_final / opts.dt)) + 1
     t = np.arange(n_t) * opts.dt
-    resp = frozen_step(CL, rho_plot, t)
-    y_step, u_step = resp[:, 0, 0, :], resp[:, 1, 0, :]
+    resp = frozen_step(CL, rho_plot, t)  # (n_rho, 2 ny + nu, ny, n_t)
+    y_steps, u_steps = resp[:, :ny], resp[:, ny:ny + nu]
     ones = np.ones_like(t)
-    frozen_metrics = tuple(step_metrics(t, y_step[i], ones, u_step[i], step_time=0.0, step_amplitude=1.0)
-                           for i in range(len(rho_plot)))
+    frozen_metrics = tuple(step_metrics(t, y_steps[i, j, j], ones, _largest(u_steps[i, :, j]), step_time=0.0,
+                                        step_amplitude=1.0) for i in range(len(rho_plot)) for j in range(ny))
+    off = ~np.eye(ny, dtype=bool)
+    coupling = float(np.max(np.abs(y_steps[:, off]))) if ny > 1 else 0.0
     timings["frozen_steps"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runs = []
     n_steps = int(round(opts.t_final / opts.sample_time)) + 1
-    reference = StepProfile(initial=1.0, times=(0.0,), levels=(1.0,))
     for name, spec in opts.profiles:
         sched = scheduling_from_spec(G.parameters, spec)
-        trace = simulate_sampled_loop(G, K, sample_time=opts.sample_time, n_steps=n_steps, scheduling=sched,
-                                      reference=reference)
-        m = step_metrics(trace.t, trace.y[:, 0], trace.r[:, 0], trace.u[:, 0], step_time=0.0, step_amplitude=1.0)
-        runs.append(TimeVaryingRun(name=name, trace=trace, metrics=m))
+        for j in range(ny):
+            trace = simulate_sampled_loop(G, K, sample_time=opts.sample_time, n_steps=n_steps, scheduling=sched,
+                                          reference=_unit_step_on(j, ny))
+            m = step_metrics(trace.t, trace.y[:, j], trace.r[:, j], _largest(trace.u.T), step_time=0.0, step_amplitude=1.0)
+            runs.append(TimeVaryingRun(name=name if ny == 1 else f"{name}_r{j + 1}", trace=trace, metrics=m))
     timings["time_varying"] = time.perf_counter() - t0
     return ControllerEvaluation(
         bound=bound, stable=bool(stable), max_real_part=float(worst), worst_rho=np.asarray(where),
         n_stability_points=int(len(grid)), steady_state_error_max=float(np.max(sse_grid)),
         rho_plot=rho_plot, steady_state_error=steady_state_errors(CL, rho_plot), omega=omega,
-        sigma_T=sigma_T, sigma_S=sigma_S, sigma_K=sigma_K, t=t, y_step=y_step, u_step=u_step,
+        sigma_T=sigma_T, sigma_S=sigma_S, sigma_K=sigma_K, t=t, y_step=y_steps[:, 0, 0], u_step=u_steps[:, 0, 0],
+        y_steps=y_steps, u_steps=u_steps, coupling_peak=coupling,
         frozen_metrics=frozen_metrics, time_varying=tuple(runs), timings=timings,
     )
 
 
-def _siso_response(sys: LFTSystem, rho_grid: np.ndarray, omega: np.ndarray, *, out: int) -> np.ndarray:
-    """Complex frequency response of input 0 -> output ``out`` at frozen rho, shape (n_rho, n_omega)."""
-    res = np.empty((len(rho_grid), len(omega)), dtype=complex)
+def _largest(signals: np.ndarray) -> np.ndarray:
+    """The row of ``signals`` (channels x samples) with the largest peak magnitude."""
+    return signals[int(np.argmax(np.max(np.abs(signals), axis=1)))]
+
+
+def _unit_step_on(j: int, n: int):
+    """A reference profile: a unit step at t = 0 on channel ``j`` of ``n``, zero on the others."""
+    step = StepProfile(initial=1.0, times=(0.0,), levels=(1.0,))
+
+    def profile(t):
+        out = np.zeros((np.size(t), n))
+        out[:, j] = np.asarray(step(t), dtype=float).reshape(-1)
+        return out
+    return profile
+
+
+def _sigma_max(sys: LFTSystem, rho_grid: np.ndarray, omega: np.ndarray, *, rows: slice) -> np.ndarray:
+    """Largest singular value of the frozen response from every input to outputs ``rows``, shape (n_rho, n_omega)."""
+    res = np.empty((len(rho_grid), len(omega)))
     for i, rho in enumerate(rho_grid):
         A, B, C, D = sys.frozen_matrices(rho)
+        C, D = C[rows], D[rows]
         eye = np.eye(A.shape[0])
         for k, w in enumerate(omega):
-            res[i, k] = D[out, 0] + C[out] @ np.linalg.solve(1j * w * eye - A, B[:, 0])
+            res[i, k] = np.linalg.norm(D + C @ np.linalg.solve(1j * w * eye - A, B), 2)
     return res
