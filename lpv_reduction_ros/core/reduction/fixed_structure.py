@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..analysis import L2Bound, certified_l2_bound
+from ..analysis import L2Bound, bound_from_certificate, certified_l2_bound
 from .scaling import certified_bound_scaled
 from ..errors import ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
@@ -191,6 +191,15 @@ class FixedStructureSynthesis:
         K = self.controller(theta)
         cl = self.map.closed_loop_system(theta)
         optimiser = OPTIMISERS[method]
+        if cert_gamma is not None:
+            # the optimiser's own certificate is reported only if it passes the analysis's numpy
+            # check for this closed loop (D, X positive definite with margin, LMI negative definite)
+            try:
+                bound_from_certificate(cl, cert_gamma.certificate)
+            except VerificationError as exc:
+                notes = notes + (f"the {method} method's own certificate did not pass the numpy check of the "
+                                 f"closed loop ({exc}); the final analysis decides",)
+                cert_gamma = None
         if cert_gamma is not None and not optimiser.final_analysis:
             final = cert_gamma
         else:

@@ -126,6 +126,10 @@ def well_posedness_margin(closed_loop: LFTSystem, certificate: BoundCertificate)
     order). A negative value proves ``I - Dvw Delta`` invertible for every Delta in the box, for the
     closed loop and so for the reduced model (module docstring).
 
+    Where rounding in badly scaled coordinates hides the sign, the block is evaluated in the
+    power-of-two equilibrated coordinates (:mod:`.scaling`), where it is a positive multiple of an
+    exact congruence of this one (the value returned is then that one's).
+
     Raises
     ------
     VerificationError
@@ -134,12 +138,26 @@ def well_posedness_margin(closed_loop: LFTSystem, certificate: BoundCertificate)
     msys = closed_loop.merged()
     if msys.nw == 0:
         return -np.inf
-    X = 0.5 * (certificate.X + certificate.X.T)
-    F0, _ = lmi_parts(msys, X, certificate.D_matrix(), certificate.G_matrix())
-    W = F0[msys.nx:msys.nx + msys.nw, msys.nx:msys.nx + msys.nw]
-    lam = float(np.linalg.eigvalsh(W)[-1])
-    rounding = 100.0 * W.shape[0] * np.finfo(float).eps * max(1.0, float(np.linalg.norm(W, 2)))
+    lam, rounding = _ww_block_eigenvalue(msys, certificate)
+    if not lam < -rounding:
+        # rounding in badly scaled coordinates can hide the sign: the block in the power-of-two
+        # equilibrated coordinates is a positive multiple of an exact congruence of this one
+        from .scaling import equilibrate
+
+        sc = equilibrate(msys)
+        if not sc.is_identity():
+            lam_s, rounding_s = _ww_block_eigenvalue(sc.apply(msys), sc.scale_certificate(msys, certificate))
+            if lam_s < -rounding_s:
+                return lam_s
     if not lam < -rounding:
         raise VerificationError(f"well-posedness: the certificate's (w, w) block has eigenvalue {lam:.3e} "
                                 f"(needs < {-rounding:.1e}); the reduced LFT is not certified well posed")
     return lam
+
+
+def _ww_block_eigenvalue(msys: LFTSystem, certificate: BoundCertificate) -> tuple[float, float]:
+    X = 0.5 * (certificate.X + certificate.X.T)
+    F0, _ = lmi_parts(msys, X, certificate.D_matrix(), certificate.G_matrix())
+    W = F0[msys.nx:msys.nx + msys.nw, msys.nx:msys.nx + msys.nw]
+    lam = float(np.linalg.eigvalsh(W)[-1])
+    return lam, 100.0 * W.shape[0] * np.finfo(float).eps * max(1.0, float(np.linalg.norm(W, 2)))
