@@ -73,6 +73,7 @@ def test_mimo_time_varying_runs_step_each_reference_channel(evaluation):
     assert sorted(runs) == ["sine_r1", "sine_r2"]
     for j, name in enumerate(["sine_r1", "sine_r2"]):
         tr = runs[name].trace
+        assert runs[name].channel == j
         assert np.all(tr.r[:, j] == 1.0) and np.all(tr.r[:, 1 - j] == 0.0)
         assert abs(tr.y[-1, j] - 1.0) < 0.05  # tracks under rho(t)
     summary = evaluation.summary()
@@ -85,6 +86,7 @@ def test_mimo_evaluation_round_trips_and_checks_dimensions(evaluation, tmp_path)
     evaluation.save(tmp_path)
     back = ControllerEvaluation.load(tmp_path)
     assert np.array_equal(back.y_steps, evaluation.y_steps) and back.coupling_peak == evaluation.coupling_peak
+    assert [r.channel for r in back.time_varying] == [0, 1]
     wrong = LFTSystem.from_lti(np.zeros((1, 1)), np.ones((1, 2)), np.ones((1, 1)), np.zeros((1, 2)))
     with pytest.raises(ModelValidationError, match="controller: must map the plant's 2 tracking error"):
         evaluate_controller(two_by_two_plant(), wrong, weights=weights_from_config(WEIGHTS), settings=SETTINGS)

@@ -146,7 +146,7 @@ def closed_loop_figures(folder: Path, evals: dict, *, rho_normalised) -> list[tu
         axs[0].legend(fontsize=8)
         for i, (name, ev) in enumerate(evals.items()):
             for k, run in enumerate(ev.time_varying):
-                axs[k + 1].plot(run.trace.t, run.trace.y[:, 0], color=COLOURS[i % len(COLOURS)],
+                axs[k + 1].plot(run.trace.t, run.trace.y[:, run.channel], color=COLOURS[i % len(COLOURS)],
                                 lw=WIDTHS[min(i, len(WIDTHS) - 1)], label=name)
                 axs[k + 1].set(ylabel=f"y ({run.name})")
         axs[1].legend(fontsize=8)

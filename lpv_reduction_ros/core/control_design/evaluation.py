@@ -144,12 +144,14 @@ class TimeVaryingRun:
     """One sampled-data step response under a time-varying rho(t).
 
     ``name`` is the profile's name for a SISO loop and ``<profile>_r<j>`` (unit step on reference
-    channel ``j``, counted from 1) for a MIMO one; ``metrics`` are those of output ``j``.
+    channel ``j``, counted from 1) for a MIMO one; ``metrics`` are those of output ``j``;
+    ``channel`` is ``j`` counted from 0.
     """
 
     name: str
     trace: LoopTrace
     metrics: StepMetrics
+    channel: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -238,7 +240,7 @@ class ControllerEvaluation:
         data = {"bound": bound, "stable": self.stable, "max_real_part": self.max_real_part, "coupling_peak": self.coupling_peak,
                 "n_stability_points": self.n_stability_points, "steady_state_error_max": self.steady_state_error_max,
                 "frozen_metrics": [m.to_dict() for m in self.frozen_metrics], "timings": dict(self.timings),
-                "time_varying": [{"name": r.name, "metrics": r.metrics.to_dict(), "sample_time": r.trace.sample_time,
+                "time_varying": [{"name": r.name, "channel": r.channel, "metrics": r.metrics.to_dict(), "sample_time": r.trace.sample_time,
                                   "names": list(r.trace.names), "n_saturated": r.trace.n_saturated} for r in self.time_varying]}
         folder = Path(folder)
         np.savez(folder / "evaluation.npz", **arrays)
@@ -262,7 +264,7 @@ class ControllerEvaluation:
             cert = certificate_from_arrays({k[5:]: v for k, v in arrays.items() if k.startswith("cert_")})
             bound = L2Bound(gamma=b["gamma"], certificate=cert, max_eigenvalue=b["max_eigenvalue"], margin=b["margin"],
                             solver=SolverStats(**b["solver"]), wall_time=b["wall_time"])
-        runs = tuple(TimeVaryingRun(name=r["name"], metrics=StepMetrics(**r["metrics"]), trace=LoopTrace(
+        runs = tuple(TimeVaryingRun(name=r["name"], channel=r["channel"], metrics=StepMetrics(**r["metrics"]), trace=LoopTrace(
             **{n: arrays[f"tv{i}_{n}"] for n in cls._TRACE}, sample_time=r["sample_time"], names=tuple(r["names"]),
             n_saturated=r["n_saturated"])) for i, r in enumerate(data["time_varying"]))
         return cls(bound=bound, stable=data["stable"], max_real_part=data["max_real_part"],
@@ -415,7 +417,7 @@ def evaluate_controller(G: LFTSystem, K: LFTSystem, *, weights: MixedSensitivity
             trace = simulate_sampled_loop(G, K, sample_time=opts.sample_time, n_steps=n_steps, scheduling=sched,
                                           reference=_unit_step_on(j, ny))
             m = step_metrics(trace.t, trace.y[:, j], trace.r[:, j], _largest(trace.u.T), step_time=0.0, step_amplitude=1.0)
-            runs.append(TimeVaryingRun(name=name if ny == 1 else f"{name}_r{j + 1}", trace=trace, metrics=m))
+            runs.append(TimeVaryingRun(name=name if ny == 1 else f"{name}_r{j + 1}", trace=trace, metrics=m, channel=j))
     timings["time_varying"] = time.perf_counter() - t0
     return ControllerEvaluation(
         bound=bound, stable=bool(stable), max_real_part=float(worst), worst_rho=np.asarray(where),

@@ -134,13 +134,7 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
     if sc.is_identity():
         return _gramians_with_retry(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0)
     g = _gramians_with_retry(sc.apply(m), iterations=iterations, eps=eps, solvers=solvers, t0=t0)
-    tt, sa, sb = np.outer(sc.t, sc.t), sc.a ** 2, sc.b ** 2
-    offs = np.cumsum([0] + [b.size for b in m.blocks])
-    ss = [np.outer(sc.s[offs[j]:offs[j + 1]], sc.s[offs[j]:offs[j + 1]]) for j in range(len(m.blocks))]
-    return GeneralizedGramians(P=g.P * tt / sa, Q=g.Q / tt / sb, Pd=tuple(v / (s2 * sa) for v, s2 in zip(g.Pd, ss)),
-                               Qd=tuple(v * s2 / sb for v, s2 in zip(g.Qd, ss)), blocks=g.blocks,
-                               solve_time=time.perf_counter() - t0, n_sdp=g.n_sdp,
-                               solver_status=tuple(f"{st} (equilibrated)" for st in g.solver_status))
+    return sc.unscale_gramians(m, g)
 
 
 def _gramians_with_retry(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float) -> GeneralizedGramians:

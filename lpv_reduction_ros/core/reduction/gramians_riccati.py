@@ -389,7 +389,18 @@ def _sdp_gramians(sys: LFTSystem) -> GeneralizedGramians:
 
 
 #: Structured-Gramian methods by name (``ReductionSettings.gramians``).
-GRAMIAN_METHODS = MappingProxyType({"sdp": _sdp_gramians, "riccati": riccati_gramians})
+def _equilibrated_riccati_gramians(sys: LFTSystem) -> GeneralizedGramians:
+    """:func:`riccati_gramians` of the power-of-two equilibrated model (.scaling), mapped back exactly."""
+    from .scaling import equilibrate
+
+    m = sys.merged()
+    sc = equilibrate(m)
+    if sc.is_identity():
+        return riccati_gramians(m)
+    return sc.unscale_gramians(m, riccati_gramians(sc.apply(m)))
+
+
+GRAMIAN_METHODS = MappingProxyType({"sdp": _sdp_gramians, "riccati": _equilibrated_riccati_gramians})
 
 
 def resolve_gramian_method(method: str, n_states: int) -> str:

@@ -97,6 +97,22 @@ class ModelScaling:
                                 G=tuple(k2 * w * Gj for w, Gj in zip(inv, cert.G)), block_parameters=cert.block_parameters)
 
 
+    def unscale_gramians(self, m: LFTSystem, g):
+        """The structured Gramians of merged ``m`` from those of ``self.apply(m)`` (exact congruences).
+
+        ``P = T P~ T' / a^2``, ``P_j = S_j^-1 P~_j S_j^-1 / a^2``, ``Q = T^-1 Q~ T^-1 / b^2``,
+        ``Q_j = S_j Q~_j S_j / b^2`` (``T``, ``S`` diagonal); the solver statuses say "(equilibrated)".
+        """
+        from dataclasses import replace as _replace
+
+        tt, sa, sb = np.outer(self.t, self.t), self.a ** 2, self.b ** 2
+        offs = np.cumsum([0] + [b.size for b in m.blocks])
+        ss = [np.outer(self.s[offs[j]:offs[j + 1]], self.s[offs[j]:offs[j + 1]]) for j in range(len(m.blocks))]
+        return _replace(g, P=g.P * tt / sa, Q=g.Q / tt / sb, Pd=tuple(v / (s2 * sa) for v, s2 in zip(g.Pd, ss)),
+                        Qd=tuple(v * s2 / sb for v, s2 in zip(g.Qd, ss)),
+                        solver_status=tuple(f"{st} (equilibrated)" for st in g.solver_status))
+
+
 def _pow2(x: np.ndarray) -> np.ndarray:
     return np.exp2(np.round(np.log2(np.asarray(x, dtype=float))))
 
@@ -141,9 +157,10 @@ def equilibrate(sys: LFTSystem) -> ModelScaling:
         if not changed:
             break
     Ms = core * (d[None, :] / d[:, None])
-    ref = max(float(np.linalg.norm(Ms)), 1e-300)
-    nb = float(np.linalg.norm(B / d[:, None]))
-    nc = float(np.linalg.norm(C * d[None, :]))
+    # root-mean-square row of the core against the root-mean-square input column and output row
+    ref = max(float(np.linalg.norm(Ms)) / np.sqrt(nx + q), 1e-300)
+    nb = float(np.linalg.norm(B / d[:, None])) / np.sqrt(max(m.nu, 1))
+    nc = float(np.linalg.norm(C * d[None, :])) / np.sqrt(max(m.ny, 1))
     a = float(_pow2(ref / nb)) if nb > 0 else 1.0
     b = float(_pow2(ref / nc)) if nc > 0 else 1.0
     # channels: (v~, w~) = s (v, w) scales their rows by s, so s is the inverse of Osborne's factor
