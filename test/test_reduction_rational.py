@@ -60,14 +60,25 @@ def test_rational_model_is_the_mass_spring_chain():
         assert np.isclose(B[3, 0], 1.0 / m1)
 
 
-@pytest.mark.parametrize("structure", ["affine", "modal", "lft"])
-def test_rational_model_reduces_with_a_verified_bound(rational_reductor, structure):
+def _verified_again(G: LFTSystem, K: LFTSystem, bound) -> float:
+    """The bound's certificate checked again in numpy on ``G - K`` built independently.
+
+    Where the reductor says it verified in the power-of-two equilibrated coordinates (rounding in
+    the model's own hides the margin), the check is made there (an exact congruence).
+    """
+    E = difference(G, K).merged()
+    if EQUILIBRATED_NOTE in bound.solver.status:
+        sc = equilibrate(E)
+        return bound_from_certificate(sc.apply(E), sc.scale_certificate(E, bound.certificate)).gamma / sc.gain
+    return bound_from_certificate(E, bound.certificate).gamma
+
+
+@pytest.mark.parametrize("structure, method", [("affine", "auto"), ("modal", "auto"), ("lft", "auto"), ("affine", "riccati")])
+def test_rational_model_reduces_with_a_verified_bound(rational_reductor, structure, method):
     G = rational_chain()
-    result = rational_reductor.reduce(2, structure=structure, maxit=6, frozen_points=11)
+    result = rational_reductor.reduce(2, structure=structure, method=method, maxit=6, frozen_points=11)
     K = result.reduced
-    # the certificate verifies again, in numpy, on the error system built independently
-    again = bound_from_certificate(difference(G, K), result.bound.certificate)
-    assert again.gamma <= result.bound.gamma * (1 + 1e-6)
+    assert _verified_again(G, K, result.bound) <= result.bound.gamma * (1 + 1e-6)
     assert result.bound.gamma <= result.baseline_bound.gamma * (1 + 1e-9)
     assert result.bound.gamma >= result.frozen_error.max
     # independent frozen lower bound: python-control's frequency response of G - K at frozen m1
@@ -133,14 +144,7 @@ def test_badly_scaled_model_reduces_in_equilibrated_coordinates(gain, states):
     assert not equilibrate(G).is_identity()
     result = FixedStructureReductor(G).reduce(2, structure="affine", maxit=6, frozen_points=11)
     K = result.reduced
-    E = difference(G, K).merged()
-    cert = result.bound.certificate
-    if EQUILIBRATED_NOTE in result.bound.solver.status:
-        sc = equilibrate(E)  # verified where rounding does not hide the margin (exact power-of-two scaling)
-        again = bound_from_certificate(sc.apply(E), sc.scale_certificate(E, cert)).gamma / sc.gain
-    else:
-        again = bound_from_certificate(E, cert).gamma
-    assert again <= result.bound.gamma * (1 + 1e-6)
+    assert _verified_again(G, K, result.bound) <= result.bound.gamma * (1 + 1e-6)
     assert result.bound.gamma >= result.frozen_error.max
     omega = np.logspace(-2, 2, 400)
     for rho in (0.5, 1.0, 1.5):

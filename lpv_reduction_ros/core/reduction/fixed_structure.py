@@ -50,8 +50,9 @@ PENALTY = 1.0
 # Bumped whenever a change of the optimisers changes their results. It is part of every reduction
 # cache key (core.workflow.reduction_key), so results cached by an older engine are not reused.
 # 2: trace caps on the multipliers and the longer first barrier stage. 3: the Riccati method, the
-# default.
-ENGINE_REVISION = 3
+# default. 4: rational models, equilibrated Gramians and certification of badly scaled models, the
+# optimiser's own certificate checked again (issue 15).
+ENGINE_REVISION = 4
 
 
 def choose_method(cl_map, structure: Structure) -> str:
