@@ -19,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..analysis import L2Bound, certified_l2_bound
-from ..errors import ModelValidationError
+from ..analysis import L2Bound, bound_from_certificate, certified_l2_bound
+from .scaling import certified_bound_scaled
+from ..errors import ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
@@ -49,8 +50,9 @@ PENALTY = 1.0
 # Bumped whenever a change of the optimisers changes their results. It is part of every reduction
 # cache key (core.workflow.reduction_key), so results cached by an older engine are not reused.
 # 2: trace caps on the multipliers and the longer first barrier stage. 3: the Riccati method, the
-# default.
-ENGINE_REVISION = 3
+# default. 4: rational models, equilibrated Gramians and certification of badly scaled models, the
+# optimiser's own certificate checked again (issue 15).
+ENGINE_REVISION = 4
 
 
 def choose_method(cl_map, structure: Structure) -> str:
@@ -183,18 +185,34 @@ class FixedStructureSynthesis:
                                 first_stage_factor=first_stage_factor, penalty=penalty)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
-        b0 = initial_bound if initial_bound is not None else certified_l2_bound(self.map.closed_loop_system(theta0))
+        b0 = initial_bound if initial_bound is not None else certified_bound_scaled(self.map.closed_loop_system(theta0))
         out = OPTIMISERS[method].run(self, theta0, b0, options=options, progress=progress, t0=t0)
         theta, cert_gamma, history, n_eval, n_sdp = out.theta, out.certified, out.history, out.n_evaluations, out.n_sdp
         notes, converged = out.notes, out.converged
         K = self.controller(theta)
         cl = self.map.closed_loop_system(theta)
         optimiser = OPTIMISERS[method]
+        if cert_gamma is not None:
+            # the optimiser's own certificate is reported only if it passes the analysis's numpy
+            # check for this closed loop (D, X positive definite with margin, LMI negative definite)
+            try:
+                bound_from_certificate(cl, cert_gamma.certificate)
+            except VerificationError as exc:
+                notes = notes + (f"the {method} method's own certificate did not pass the numpy check of the "
+                                 f"closed loop ({exc}); the final analysis decides",)
+                cert_gamma = None
         if cert_gamma is not None and not optimiser.final_analysis:
             final = cert_gamma
         else:
-            final = certified_l2_bound(cl)
-            n_sdp += int(final.solver.solver != "riccati")
+            try:
+                final = certified_bound_scaled(cl)
+                n_sdp += int(final.solver.solver != "riccati")
+            except (SolverError, VerificationError) as exc:
+                if cert_gamma is None:
+                    raise
+                final = cert_gamma
+                notes = notes + (f"the final analysis failed ({type(exc).__name__}); the {method} method's own "
+                                 "verified certificate is reported",)
         best = final
         if cert_gamma is not None and cert_gamma.gamma < final.gamma:
             best = cert_gamma
