@@ -305,3 +305,73 @@ def test_auto_method_takes_the_joint_barrier_for_small_closed_loops_and_riccati_
         ReductionSettings(method="newton")
     r = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1)).reduce(2, settings=ReductionSettings(maxit=5))
     assert r.synthesis.method == "barrier"   # the resolved method is recorded
+
+
+def test_lbfgs_direction_is_the_bfgs_inverse_hessian_times_the_gradient():
+    """The shared two-loop recursion (core.linalg) against the explicit BFGS inverse-Hessian updates."""
+    from lpv_reduction_ros.core.linalg import lbfgs_direction
+    rng = np.random.default_rng(3)
+    n = 6
+    A = rng.standard_normal((n, n))
+    H_true = A @ A.T + n * np.eye(n)          # a convex quadratic: y_k = H s_k, so y_k' s_k > 0
+    S = [rng.standard_normal(n) for _ in range(4)]
+    Y = [H_true @ s for s in S]
+    g = rng.standard_normal(n)
+    h0 = rng.uniform(0.5, 2.0, n)
+    for diag in (None, h0):
+        Hinv0 = np.diag(1.0 / (np.ones(n) if diag is None else diag))
+        s_l, y_l = S[-1], Y[-1]
+        Hk = Hinv0 * float(s_l @ y_l) / float(y_l @ Hinv0 @ y_l)
+        for s, y in zip(S, Y):
+            rho = 1.0 / float(y @ s)
+            V = np.eye(n) - rho * np.outer(y, s)
+            Hk = V.T @ Hk @ V + rho * np.outer(s, s)
+        np.testing.assert_allclose(lbfgs_direction(g, S, Y, h0=diag), -Hk @ g, rtol=1e-10, atol=1e-12)
+    # without pairs: the scaled gradient
+    np.testing.assert_allclose(lbfgs_direction(g, [], [], h0=h0, first_scale=0.3), -0.3 * g / h0)
+
+
+def test_path_stops_when_the_certified_bound_stops_decreasing():
+    """follow_path's certified early stop: the stage whose certified gain is below certified_tol is the last."""
+    from lpv_reduction_ros.core.kyp.path import PathSettings, follow_path
+    sys = mass_spring_damper(n_masses=2, n_rho=1).merged()
+    fam = LMIFamily.for_system(sys)
+    g0 = 2.0 * certified_l2_bound(sys, method="sdp").gamma
+    y = fam.pack(np.zeros((0, 0)), [np.eye(r) for r in fam.sizes], [np.zeros((r, r)) for r in fam.sizes], g0)
+    barrier = GapBarrier(fam, objective=fam.i_gamma, scale=g0)   # D = I, G = 0 at twice the bound: inside
+    values = iter([1.0, 0.5, 0.4999, 0.1, 0.01])
+    settings = PathSettings(mu0=1e-2, max_stages=5, stage_iterations=5, first_stage_factor=1, centring=0.5,
+                            certified_tol=1e-3)
+    res = follow_path(barrier, y, settings=settings, convex=True, certify=lambda b, z: next(values))
+    assert [r.certified for r in res.history] == [1.0, 0.5, 0.4999]
+    assert res.converged and "certified bound went from 0.5 to 0.4999" in res.notes[-1]
+    with pytest.raises(ModelValidationError, match="centring"):
+        PathSettings(centring=0.0)
+
+
+def test_adaptive_schedule_ends_certified_and_no_worse_than_the_fixed_schedule():
+    """The Riccati method's adaptive schedule (default) against the fixed one (engine revision 3) on a
+    small chain: fewer Newton steps, every stage certified, a bound within 1e-3 of the fixed schedule's."""
+    reductor = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1))
+    fixed = reductor.reduce(2, settings=ReductionSettings(method="riccati", schedule="fixed", maxit=10))
+    adaptive = reductor.reduce(2, settings=ReductionSettings(method="riccati", maxit=10))
+    for r in (fixed, adaptive):
+        b = r.bound
+        assert b.max_eigenvalue < -b.margin
+        lam = np.linalg.eigvalsh(bound_lmi_of(r)).max()
+        assert lam < 0
+    assert adaptive.bound.gamma <= fixed.bound.gamma * (1 + 1e-3)
+    assert sum(h.iteration for h in adaptive.history) < sum(h.iteration for h in fixed.history)
+    certified = [h.certified for h in adaptive.history]
+    assert all(np.isfinite(certified)) and all(np.isnan([h.certified for h in fixed.history]))
+    # the best certified stage is kept, and the final analysis can only lower it
+    assert adaptive.bound.gamma <= min(certified) * (1 + 1e-12)
+    with pytest.raises(ModelValidationError, match="schedule"):
+        ReductionSettings(schedule="fast")
+
+
+def bound_lmi_of(result):
+    """The bound LMI of the result's error system at its certificate (the numpy check, repeated)."""
+    from lpv_reduction_ros.core.analysis import bound_lmi
+    cert = result.bound.certificate
+    return bound_lmi(result.synthesis.closed_loop.merged(), cert.X, cert.D_matrix(), cert.G_matrix(), result.bound.gamma)

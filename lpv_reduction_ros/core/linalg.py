@@ -1,10 +1,12 @@
-"""Small dense linear-algebra helpers shared by the core (symmetric part, PSD square roots)."""
+"""Small dense linear-algebra helpers shared by the core (symmetric part, PSD square roots, L-BFGS directions)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-__all__ = ["sym", "psd_sqrt", "psd_factor"]
+__all__ = ["sym", "psd_sqrt", "psd_factor", "lbfgs_direction"]
 
 
 def sym(M: np.ndarray) -> np.ndarray:
@@ -32,3 +34,40 @@ def psd_factor(M: np.ndarray) -> np.ndarray:
     (eigenvectors scaled by the square roots of the eigenvalues, negative rounding clipped to 0)."""
     w, U = np.linalg.eigh(sym(M))
     return U * np.sqrt(np.clip(w, 0.0, None))
+
+
+def lbfgs_direction(g: np.ndarray, S: Sequence[np.ndarray], Y: Sequence[np.ndarray], *, h0: np.ndarray | None = None,
+                    first_scale: float = 1.0) -> np.ndarray:
+    """The L-BFGS search direction ``-H g`` by the two-loop recursion (Nocedal and Wright, Alg. 7.4).
+
+    Parameters
+    ----------
+    g : ndarray
+        The gradient.
+    S, Y : sequences of ndarray
+        The correction pairs ``s_k = x_{k+1} - x_k``, ``y_k = g_{k+1} - g_k``, oldest first
+        (every ``y_k' s_k > 0``; the caller keeps the memory).
+    h0 : ndarray, optional
+        Diagonal of the initial Hessian approximation (its inverse scales the gradient);
+        the identity if omitted.
+    first_scale : float
+        Without pairs the direction is ``-first_scale * g / h0``. With pairs the initial inverse
+        Hessian ``diag(1 / h0)`` is scaled by ``s'y / (y' diag(1 / h0) y)`` of the newest pair.
+    """
+    q = np.array(g, dtype=float)
+    alphas = []
+    for s_k, y_k in zip(reversed(S), reversed(Y)):
+        rho = 1.0 / float(y_k @ s_k)
+        a = rho * float(s_k @ q)
+        alphas.append((a, rho, s_k, y_k))
+        q -= a * y_k
+    if h0 is not None:
+        q /= h0
+    if len(S):
+        y_last = Y[-1]
+        q *= float(S[-1] @ y_last) / float(y_last @ (y_last if h0 is None else y_last / h0))
+    else:
+        q *= first_scale
+    for a, rho, s_k, y_k in reversed(alphas):
+        q += (a - rho * float(y_k @ q)) * s_k
+    return -q

@@ -191,7 +191,7 @@ def evaluation_key(plant_sha256: str, controller_sha256: str, settings: Synthesi
 
 def _history_csv(result: ReductionResult) -> str:
     buf = io.StringIO()
-    wr = csv.DictWriter(buf, fieldnames=["stage", "iteration", "gamma", "step", "mu", "evaluations", "elapsed"])
+    wr = csv.DictWriter(buf, fieldnames=["stage", "iteration", "gamma", "step", "mu", "evaluations", "elapsed", "certified"])
     wr.writeheader()
     for rec in result.history:
         wr.writerow(rec.to_dict())

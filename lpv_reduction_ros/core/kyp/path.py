@@ -19,6 +19,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import ModelValidationError, VerificationError
+from ..linalg import lbfgs_direction
 from .barrier import GapBarrier
 
 __all__ = ["PathSettings", "StageRecord", "PathResult", "follow_path", "central_mu", "group_diagonal", "STEP_METHODS"]
@@ -55,6 +56,14 @@ class PathSettings:
         Conjugate-gradient iterations per truncated Newton step at most.
     cg_tol : float
         Relative residual at which the conjugate gradients stop.
+    centring : float or None
+        Adaptive centring: a stage also ends once the Newton decrement is at most ``centring * mu``
+        (the decrement of ``f / mu`` below ``centring``: the point is near enough to the central
+        path for the next, smaller ``mu``). ``None``: a stage runs until ``decrement_tol`` or its
+        budget (the fixed schedule).
+    certified_tol : float or None
+        With a ``certify`` callback (:func:`follow_path`): stop once the certified bound decreased
+        by less than this (relative) over a stage, or increased. ``None``: no such stop.
     """
 
     mu0: float = 1e-3
@@ -69,6 +78,8 @@ class PathSettings:
     lbfgs_memory: int = 20
     cg_iterations: int = 60
     cg_tol: float = 0.05
+    centring: float | None = None
+    certified_tol: float | None = None
 
     def __post_init__(self) -> None:
         if self.steps not in STEP_METHODS:
@@ -79,6 +90,10 @@ class PathSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ModelValidationError(f"{name}: must be a positive finite number, got {v!r}")
+        for name in ("centring", "certified_tol"):
+            c = getattr(self, name)
+            if c is not None and (isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0):
+                raise ModelValidationError(f"{name}: must be a positive finite number or None, got {c!r}")
         if not (isinstance(self.mu_factor, (int, float)) and 0 < self.mu_factor < 1):
             raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
         for name in ("max_stages", "stage_iterations", "first_stage_factor"):
@@ -98,6 +113,8 @@ class StageRecord:
     evaluations: int
     decrement: float
     elapsed: float
+    #: the certified bound at the stage's end point (``certify`` of :func:`follow_path`; nan without)
+    certified: float = math.nan
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -114,6 +131,12 @@ class PathResult:
     newton_iterations: int
     converged: bool
     notes: tuple[str, ...] = field(default=())
+
+
+def _centred(decrement: float, mu: float, settings: PathSettings) -> bool:
+    """Whether a stage may end: the decrement is below ``decrement_tol`` or, with adaptive
+    centring, below ``centring * mu``."""
+    return decrement < settings.decrement_tol or (settings.centring is not None and decrement <= settings.centring * mu)
 
 
 def _shifted_newton_step(g: np.ndarray, H: np.ndarray, lam: float, *, convex: bool) -> tuple[np.ndarray, float]:
@@ -174,7 +197,7 @@ def _stage(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, setting
         if g is None:
             raise VerificationError("barrier path: an iterate left the domain")
         dy, decrement = _shifted_newton_step(g, H, lam, convex=convex)
-        if decrement < settings.decrement_tol:
+        if _centred(decrement, mu, settings):
             break
         trial, ft, step, accepted = _armijo(barrier, y, dy, f, decrement, mu, counter)
         if not accepted:
@@ -273,19 +296,7 @@ def _stage_lbfgs(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, s
     decrement = math.inf
     it = 0
     for it in range(1, maxit + 1):
-        q = g.copy()
-        alphas = []
-        for s_k, y_k in zip(reversed(S), reversed(Yc)):
-            rho = 1.0 / float(y_k @ s_k)
-            a = rho * float(s_k @ q)
-            alphas.append((a, rho, s_k, y_k))
-            q -= a * y_k
-        q /= h0
-        if S:
-            q *= float(S[-1] @ Yc[-1]) / float(Yc[-1] @ (Yc[-1] / h0))
-        for a, rho, s_k, y_k in reversed(alphas):
-            q += (a - rho * float(y_k @ q)) * s_k
-        d = -q
+        d = lbfgs_direction(g, S, Yc, h0=h0)
         slope = float(g @ d)
         if slope >= 0.0:
             S.clear()
@@ -293,7 +304,7 @@ def _stage_lbfgs(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, s
             d = -g / h0
             slope = float(g @ d)
         decrement = -slope
-        if decrement < settings.decrement_tol:
+        if _centred(decrement, mu, settings):
             break
         step, accepted = 1.0, False
         for _ in range(60):
@@ -372,7 +383,7 @@ def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: in
         if decrement <= 0.0:
             d = -g / M
             decrement = -float(g @ d)
-        if decrement < settings.decrement_tol:
+        if _centred(decrement, mu, settings):
             break
         trial, ft, step, accepted = _armijo(barrier, y, d, f, decrement, mu, counter)
         if not accepted:
@@ -390,13 +401,17 @@ def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: in
 def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings = PathSettings(), convex: bool = False,
                 progress: Callable[[StageRecord], None] | None = None, barrier_parameter: float | None = None,
                 mu0: float | None = None,
-                recentre: Callable[[GapBarrier, np.ndarray], tuple[GapBarrier, np.ndarray]] | None = None) -> PathResult:
+                recentre: Callable[[GapBarrier, np.ndarray], tuple[GapBarrier, np.ndarray]] | None = None,
+                certify: Callable[[GapBarrier, np.ndarray], float] | None = None) -> PathResult:
     """Minimise ``y[objective]`` over the barrier's domain from the strictly feasible ``y0``.
 
     ``barrier_parameter`` (the sum of the sizes of the log-determinants) lets the path stop early
     once ``mu`` times it is below ``tol`` times the objective (the duality-gap estimate of a
     log-det barrier). ``mu0`` overrides ``settings.mu0``. ``recentre``, called after every stage,
     may return the barrier and the point in new coordinates (the returned ``y`` is then in them).
+    ``certify``, called with every stage's end point, returns its certified bound (``inf`` if none
+    verifies); it is recorded in the history, and with ``settings.certified_tol`` the path stops
+    once it no longer decreases by that much (the caller keeps the best certified point).
     """
     mu = settings.mu0 if mu0 is None else float(mu0)
     if not np.isfinite(barrier.value(y0, mu)):
@@ -409,6 +424,7 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
     converged = False
     newton = 0
     last = float(y[barrier.objective])
+    last_cert = math.inf
     for stage in range(settings.max_stages):
         budget = settings.stage_iterations * (settings.first_stage_factor if stage == 0 else 1)
         if settings.steps == "lbfgs":
@@ -420,8 +436,9 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
             y, its, decrement = _stage(barrier, y, mu, maxit=budget, settings=settings, convex=convex, counter=counter)
         newton += its
         obj = float(y[barrier.objective])
+        cert = float(certify(barrier, y)) if certify is not None else math.nan
         rec = StageRecord(stage=stage, mu=mu, objective=obj, iterations=its, evaluations=counter[0],
-                          decrement=decrement, elapsed=time.perf_counter() - t0)
+                          decrement=decrement, elapsed=time.perf_counter() - t0, certified=cert)
         history.append(rec)
         if progress is not None:
             progress(rec)
@@ -431,6 +448,12 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
         if stage >= 3 and abs(last - obj) <= settings.tol * abs(obj):
             converged = True
             break
+        if settings.certified_tol is not None and math.isfinite(cert) and math.isfinite(last_cert):
+            if not last_cert - cert > settings.certified_tol * cert:
+                converged = True
+                notes.append(f"stopped after stage {stage}: the certified bound went from {last_cert:.7g} to {cert:.7g}")
+                break
+        last_cert = min(last_cert, cert) if math.isfinite(cert) else last_cert
         if barrier_parameter is not None and mu * barrier_parameter * barrier.scale <= settings.tol * abs(obj) and stage >= 1:
             converged = True
             break

@@ -36,7 +36,7 @@ from ..config_limits import read_config_file
 from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
 from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
-from .fixed_structure import DEFAULT_METHOD, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY
+from .fixed_structure import DEFAULT_METHOD, DEFAULT_SCHEDULE, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY, SCHEDULES
 from .gramians_riccati import resolve_gramian_method
 from .registry import STRUCTURES
 from .structure import Structure
@@ -86,6 +86,11 @@ class ReductionSettings:
         Barrier methods: Newton budget of the first stage, in per-stage budgets.
     penalty : float or None
         Riccati method: weight of the linear terms bounding the multipliers (None: none).
+    schedule : {"adaptive", "fixed"}
+        Riccati method: the barrier schedule. ``"adaptive"`` (default) ends each stage once it is
+        centred relative to the barrier weight, certifies every stage's end point and stops when the
+        certified bound decreased by less than ``tol`` over a stage; ``"fixed"`` runs every stage
+        to its decrement tolerance or budget (the schedule of engine revision 3).
     gramians : {"auto", "sdp", "riccati"}
         How the structured Gramians of the balanced-truncation baseline are computed: an SDP, or
         Riccati equations with searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"``
@@ -112,6 +117,7 @@ class ReductionSettings:
     multiplier_cap: float | None = field(default=MULTIPLIER_CAP, metadata=ENGINE)
     first_stage_factor: int = field(default=FIRST_STAGE_FACTOR, metadata=ENGINE)
     penalty: float | None = field(default=PENALTY, metadata=ENGINE)
+    schedule: str = field(default=DEFAULT_SCHEDULE, metadata=ENGINE)
     gramians: str = "auto"
     starts: int = 1
     seed: int = 0
@@ -134,6 +140,8 @@ class ReductionSettings:
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not 0 < self.tol < 1:
             raise ModelValidationError(f"tol: must be a number in (0, 1) (a relative decrease of gamma), got {self.tol!r}")
         _positive_int("maxit", self.maxit)
+        if self.schedule not in SCHEDULES:
+            raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.gramians != "auto":
             resolve_gramian_method(self.gramians, 0)
         _positive_int("starts", self.starts)

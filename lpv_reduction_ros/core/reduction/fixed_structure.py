@@ -24,12 +24,13 @@ from ..errors import ModelValidationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
+from .optimisers.base import SCHEDULES
 from .optimisers.joint_barrier import FIRST_STAGE_FACTOR, MULTIPLIER_CAP
 from .structure import Structure
 
 __all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "METHODS", "DEFAULT_METHOD", "choose_method",
            "AUTO_JOINT_UNKNOWNS",
-           "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY"]
+           "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY", "DEFAULT_SCHEDULE", "SCHEDULES"]
 
 #: The optimiser used when none is named: ``"auto"`` (:func:`choose_method`).
 DEFAULT_METHOD = "auto"
@@ -45,12 +46,16 @@ DEFAULT_METHOD = "auto"
 AUTO_JOINT_UNKNOWNS = 1050
 #: Weight of the multiplier terms of the Riccati method's barrier (EngineOptions.penalty).
 PENALTY = 1.0
+#: The Riccati method's barrier schedule when none is named (EngineOptions.schedule); ``"fixed"``
+#: reproduces engine revision 3.
+DEFAULT_SCHEDULE = "adaptive"
 
 # Bumped whenever a change of the optimisers changes their results. It is part of every reduction
 # cache key (core.workflow.reduction_key), so results cached by an older engine are not reused.
 # 2: trace caps on the multipliers and the longer first barrier stage. 3: the Riccati method, the
-# default.
-ENGINE_REVISION = 3
+# default. 4: the adaptive schedule of the Riccati method (schedule="adaptive", the default; "fixed"
+# is revision 3's).
+ENGINE_REVISION = 4
 
 
 def choose_method(cl_map, structure: Structure) -> str:
@@ -136,7 +141,8 @@ class FixedStructureSynthesis:
     def optimise(self, initial: LFTSystem, *, method: str = DEFAULT_METHOD, tol: float = 1e-4, maxit: int = 400,
                  steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
                  initial_bound: L2Bound | None = None, multiplier_cap: float | None = MULTIPLIER_CAP,
-                 first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY) -> SynthesisResult:
+                 first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY,
+                 schedule: str = DEFAULT_SCHEDULE) -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
         Parameters
@@ -169,6 +175,10 @@ class FixedStructureSynthesis:
         penalty : float or None
             Riccati method: weight of the linear multiplier terms of its barrier (they bound the
             multipliers without a steep cap, see docs/reduction.md); ``None``: none.
+        schedule : {"adaptive", "fixed"}
+            Riccati method: ``"adaptive"`` ends each barrier stage once it is centred relative to
+            ``mu`` and stops when the certified bound (computed after every stage) decreased by less
+            than ``tol``; ``"fixed"`` is the schedule of engine revision 3 (docs/reduction.md).
 
         Raises
         ------
@@ -180,7 +190,7 @@ class FixedStructureSynthesis:
         elif method not in OPTIMISERS:
             raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {method!r}")
         options = EngineOptions(tol=tol, maxit=maxit, steps=steps, multiplier_cap=multiplier_cap,
-                                first_stage_factor=first_stage_factor, penalty=penalty)
+                                first_stage_factor=first_stage_factor, penalty=penalty, schedule=schedule)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
         b0 = initial_bound if initial_bound is not None else certified_l2_bound(self.map.closed_loop_system(theta0))

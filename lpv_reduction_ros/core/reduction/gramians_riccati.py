@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import InfeasibleError, ModelValidationError
 from ..kyp.riccati import riccati_pair
+from ..linalg import lbfgs_direction
 from ..lft import LFTSystem
 from .balanced import GeneralizedGramians, _check_gramian
 
@@ -205,21 +206,7 @@ def _refine_full(args, Pd0, sizes, q_raise, W, Wd, maxit: int, tol: float, shift
     hist_s, hist_y = [], []
     f_start = f
     for _ in range(maxit):
-        # two-loop recursion
-        qv = g.copy()
-        alphas = []
-        for s_, y_ in reversed(list(zip(hist_s, hist_y))):
-            a = (s_ @ qv) / (y_ @ s_)
-            alphas.append(a)
-            qv -= a * y_
-        if hist_s:
-            qv *= (hist_s[-1] @ hist_y[-1]) / (hist_y[-1] @ hist_y[-1])
-        else:
-            qv *= 0.1 * np.linalg.norm(x) / max(np.linalg.norm(g), 1e-300)
-        for (s_, y_), a in zip(zip(hist_s, hist_y), reversed(alphas)):
-            b = (y_ @ qv) / (y_ @ s_)
-            qv += (a - b) * s_
-        d = -qv
+        d = lbfgs_direction(g, hist_s, hist_y, first_scale=0.1 * np.linalg.norm(x) / max(np.linalg.norm(g), 1e-300))
         slope = float(g @ d)
         if slope >= 0.0:
             hist_s.clear()

@@ -12,10 +12,14 @@ import numpy as np
 from ...analysis import L2Bound
 from ...errors import ModelValidationError
 
-__all__ = ["IterationRecord", "EngineOptions", "OptimiserOutcome", "Optimiser", "STEP_CHOICES"]
+__all__ = ["IterationRecord", "EngineOptions", "OptimiserOutcome", "Optimiser", "STEP_CHOICES", "SCHEDULES"]
 
 #: Inner step choices (``steps=``); each optimiser documents which it uses.
 STEP_CHOICES = ("auto", "newton", "newton-cg", "lbfgs")
+#: Barrier schedules of the Riccati method (``schedule=``): ``"fixed"`` runs every stage to its
+#: decrement tolerance or budget (engine revision 3); ``"adaptive"`` ends a stage once it is
+#: centred relative to ``mu`` and stops the path when the certified bound stops decreasing.
+SCHEDULES = ("fixed", "adaptive")
 
 
 @dataclass(frozen=True)
@@ -29,6 +33,8 @@ class IterationRecord:
     mu: float
     evaluations: int
     elapsed: float
+    #: the certified bound at the end of the stage, where the optimiser certifies it (nan otherwise)
+    certified: float = math.nan
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -53,6 +59,10 @@ class EngineOptions:
     penalty : float or None
         Riccati barrier (``"riccati"``): weight of the linear terms that bound the multipliers
         (:class:`~...kyp.barrier.GapBarrier`); ``None`` for none.
+    schedule : {"fixed", "adaptive"}
+        Riccati method: the barrier schedule (:data:`SCHEDULES`). ``"adaptive"`` certifies every
+        stage's end point and stops once the certified bound decreased by less than ``tol``
+        (relative) over a stage; the best certified point is returned.
     """
 
     tol: float = 1e-4
@@ -61,8 +71,11 @@ class EngineOptions:
     multiplier_cap: float | None = 100.0
     first_stage_factor: int = 5
     penalty: float | None = 1.0
+    schedule: str = "adaptive"
 
     def __post_init__(self) -> None:
+        if self.schedule not in SCHEDULES:
+            raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.steps not in STEP_CHOICES:
             raise ModelValidationError(f"steps: must be one of {STEP_CHOICES}, got {self.steps!r}")
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not math.isfinite(self.tol) or self.tol <= 0:

@@ -14,6 +14,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ...errors import VerificationError
+from ...linalg import lbfgs_direction
 from ..closed_loop import ClosedLoopMap
 from ..structure import Structure
 
@@ -145,23 +146,7 @@ def lbfgs(fg, z0: np.ndarray, *, maxit: int, ftol: float, memory: int = 30, on_i
     small = 0
     it = 0
     for it in range(1, maxit + 1):
-        # two-loop recursion
-        qv = g.copy()
-        alphas = []
-        for s, y in zip(reversed(S), reversed(Y)):
-            rho = 1.0 / float(y @ s)
-            a = rho * float(s @ qv)
-            alphas.append((a, rho, s, y))
-            qv -= a * y
-        if S:
-            gamma_h = float(S[-1] @ Y[-1]) / float(Y[-1] @ Y[-1])
-            r = gamma_h * qv
-        else:
-            r = qv / max(1.0, float(np.linalg.norm(g)))
-        for a, rho, s, y in reversed(alphas):
-            b = rho * float(y @ r)
-            r += (a - b) * s
-        d = -r
+        d = lbfgs_direction(g, S, Y, first_scale=1.0 / max(1.0, float(np.linalg.norm(g))))
         slope = float(g @ d)
         if slope >= 0:
             S.clear(); Y.clear()

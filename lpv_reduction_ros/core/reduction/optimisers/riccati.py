@@ -31,13 +31,21 @@ from ...linalg import psd_sqrt
 from .base import EngineOptions, IterationRecord, Optimiser, OptimiserOutcome
 from .joint_barrier import BARRIER_MU0, BARRIER_MU_FACTOR, BARRIER_STAGES
 
-__all__ = ["RiccatiOptimiser", "NEWTON_MAX_VARIABLES", "DECREMENT_TOL"]
+__all__ = ["RiccatiOptimiser", "NEWTON_MAX_VARIABLES", "DECREMENT_TOL", "CENTRING"]
 
 #: ``steps="auto"`` takes exact Newton steps up to this many variables, truncated Newton above.
 NEWTON_MAX_VARIABLES = 600
 #: A stage ends when the Newton decrement of ``gamma/gamma0 + mu phi`` is below this (an error of
 #: that order in the stage's relative gamma); 1e-9 took 20 % more iterations for the same bounds.
 DECREMENT_TOL = 1e-7
+#: ``schedule="adaptive"``: a stage also ends once the decrement is below this times ``mu``
+#: (PathSettings.centring). On the N = 10 chain (order 4, affine) the fixed schedule's stages ran
+#: into their budgets (300, then 60 Newton steps; 560 in all) while gamma had settled after about
+#: 80, then 10-20 steps, at decrements of 0.1-1 times mu; the remaining steps only re-centred the
+#: multipliers. Measured while choosing (/tmp harness, not kept; the bench has the result): 0.5
+#: took 183 steps, 0.1 took 303, both to the same certified bound (0.0033624 before the final
+#: analysis); 0.5 with mu decreasing by 10 per stage took 201.
+CENTRING = 0.5
 
 
 def _closed_loop_system(m, theta) -> LFTSystem:
@@ -82,26 +90,47 @@ class RiccatiOptimiser(Optimiser):
             steps = options.steps
             if steps in ("auto", "lbfgs"):
                 steps = "newton" if fam.p <= NEWTON_MAX_VARIABLES else "newton-cg"
+            adaptive = options.schedule == "adaptive"
             settings = PathSettings(mu0=BARRIER_MU0, mu_factor=BARRIER_MU_FACTOR, max_stages=BARRIER_STAGES,
                                     stage_iterations=options.stage_budget, first_stage_factor=options.first_stage_factor,
-                                    tol=options.tol, decrement_tol=DECREMENT_TOL, steps=steps)
+                                    tol=options.tol, decrement_tol=DECREMENT_TOL, steps=steps,
+                                    centring=CENTRING if adaptive else None, certified_tol=options.tol if adaptive else None)
             history: list[IterationRecord] = []
+            # adaptive schedule: every stage's end point is certified, the best one is kept
+            best: dict = {}
+
+            def certify(_barrier, y_stage) -> float:
+                th = fam.theta(y_stage)
+                try:
+                    found = riccati_certificate(_closed_loop_system(m, th), fam, y_stage, margin=b0.margin)
+                except VerificationError:
+                    return float("inf")
+                if not best or found[0] < best["found"][0]:
+                    best.update(found=found, y=np.array(y_stage, dtype=float))
+                return found[0]
 
             def on_stage(rec) -> None:
                 it = IterationRecord(stage=rec.stage, iteration=rec.iterations, gamma=rec.objective, step=0.0, mu=rec.mu,
-                                     evaluations=rec.evaluations + trials, elapsed=time.perf_counter() - t0)
+                                     evaluations=rec.evaluations + trials, elapsed=time.perf_counter() - t0,
+                                     certified=rec.certified)
                 history.append(it)
                 if progress is not None:
                     progress(it)
 
-            res = follow_path(barrier, y, settings=settings, convex=False, progress=on_stage)
-            theta = fam.theta(res.y)
+            res = follow_path(barrier, y, settings=settings, convex=False, progress=on_stage,
+                              certify=certify if adaptive else None)
+            notes.extend(res.notes)
+            y_end = best["y"] if best else res.y
+            theta = fam.theta(y_end)
             certified = None
             try:
-                gamma, lam, cert_w = riccati_certificate(_closed_loop_system(m, theta), fam, res.y, margin=b0.margin)
+                if best:
+                    gamma, lam, cert_w = best["found"]
+                else:
+                    gamma, lam, cert_w = riccati_certificate(_closed_loop_system(m, theta), fam, y_end, margin=b0.margin)
                 Xo, Do, Go = m.to_original(cert_w.X, list(cert_w.D), list(cert_w.G))
                 stats = SolverStats(solver="riccati", status="verified", iterations=res.newton_iterations,
-                                    solve_time=time.perf_counter() - t0, setup_time=0.0, objective=float(res.y[fam.i_gamma]))
+                                    solve_time=time.perf_counter() - t0, setup_time=0.0, objective=float(y_end[fam.i_gamma]))
                 certified = L2Bound(gamma=gamma, certificate=BoundCertificate(X=Xo, D=tuple(Do), G=tuple(Go),
                                                                               block_parameters=cert_w.block_parameters),
                                     max_eigenvalue=lam, margin=b0.margin, solver=stats, wall_time=0.0)
