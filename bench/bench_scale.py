@@ -11,6 +11,10 @@ be below ``-margin``) and the ratio of the times. Tasks:
   vs the joint barrier ``method="barrier"``, whose Newton system is over all of X); modal only for
   one parameter.
 
+``--schedule fixed`` runs the reductions' new route with the Riccati method's fixed barrier schedule
+(engine revision 3) instead of the default adaptive one; those rows are keyed and shown apart
+(task ``affine4 (fixed schedule)``), so that both can be compared from one run.
+
 Every finished case is merged into ``bench/results/scale.json`` (keyed by case, so runs of subsets
 accumulate) and the table ``bench/results/scale.md`` is rewritten from it. The machine load is
 recorded with every case (1-minute load average at start and end).
@@ -19,6 +23,7 @@ Run::
 
     .venv/bin/python bench/bench_scale.py                          # every case, default limits
     .venv/bin/python bench/bench_scale.py --n 10 25 --n-rho 1 --tasks bound affine4 --sdp
+    .venv/bin/python bench/bench_scale.py --n 10 --n-rho 1 --tasks affine4 modal4 --schedule fixed adaptive
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ def _child(spec: dict) -> dict:
 
     G = mass_spring_damper(n_masses=spec["N"], n_rho=spec["n_rho"])
     task, route = spec["task"], spec["route"]
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     with threadpool_limits(limits=2, user_api="blas"):
         if task == "bound":
             b = certified_l2_bound(G, method=NEW_ROUTE["bound"] if route == "new" else SDP_ROUTE["bound"])
@@ -57,13 +62,15 @@ def _child(spec: dict) -> dict:
         else:
             structure, order = task[:-1], int(task[-1])
             method = NEW_ROUTE["reduction"] if route == "new" else SDP_ROUTE["reduction"]
-            settings = ReductionSettings(structure=structure, method=method, maxit=60)
+            settings = ReductionSettings(structure=structure, method=method, maxit=60,
+                                         schedule=spec.get("schedule", "adaptive"))
             r = FixedStructureReductor(G).reduce(order, settings=settings)
             b = r.bound
             extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
                      "timings": {k: v for k, v in r.timings.items() if isinstance(v, float)},
                      "gramians": r.baseline.gramians.solver_status[0] or "sdp"}
     wall = time.perf_counter() - t0
+    extra["cpu_time"] = time.process_time() - cpu0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {"gamma": float(b.gamma), "max_eigenvalue": float(b.max_eigenvalue), "margin": float(b.margin),
             "time": wall, "peak_mb": peak_mb, "states": 2 * spec["N"], "verified": bool(b.max_eigenvalue < -b.margin)
@@ -89,8 +96,20 @@ def _run(spec: dict, timeout: float) -> dict:
     return res
 
 
+def _migrate(results: dict) -> dict:
+    """Reductions on the new route recorded before the ``schedule`` setting ran the fixed schedule."""
+    out = {}
+    for v in results.values():
+        spec = v["spec"]
+        if spec["route"] == "new" and spec["task"] != "bound" and "schedule" not in spec:
+            v = dict(v, spec=dict(spec, schedule="fixed"))
+        out[_key(v["spec"])] = v
+    return out
+
+
 def _key(spec: dict) -> str:
-    return f"N={spec['N']} n_rho={spec['n_rho']} {spec['task']} {spec['route']}"
+    extra = f" schedule={spec['schedule']}" if "schedule" in spec else ""
+    return f"N={spec['N']} n_rho={spec['n_rho']} {spec['task']} {spec['route']}{extra}"
 
 
 def _fmt(r: dict | None, what: str) -> str:
@@ -101,7 +120,8 @@ def _fmt(r: dict | None, what: str) -> str:
     if r["status"] == "error":
         return f"failed after {r['time']:.0f} s" if what == "time" else r["error"][:80]
     if what == "time":
-        return f"{r['time']:.1f} s"
+        cpu = f" (CPU {r['cpu_time']:.1f} s)" if "cpu_time" in r else ""
+        return f"{r['time']:.1f} s{cpu}"
     if what == "gamma":
         return f"{r['gamma']:.6g}"
     if what == "peak":
@@ -118,15 +138,21 @@ def _table(results: dict) -> str:
              "Each case ran in a child process with a time limit; peak = the child's peak resident memory; "
              "check = largest eigenvalue of the bound LMI at the reported bound in numpy (negative beyond a margin of 1e-9 "
              "relative to the LMI's norm: verified); load = 1-min load average "
-             "at start/end of the new-route case (2 cores, shared machine).", "",
+             "at start/end of the new-route case (2 cores, shared machine); CPU = the child's process time, where recorded. "
+             "Reductions on the new route: the Riccati method with its adaptive schedule (the default since engine revision 4) "
+             "or, where the task says \"fixed schedule\", engine revision 3's schedule (`--schedule fixed`); the SDP-route "
+             "columns of both rows are the same joint-barrier run.", "",
              "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
              "bound rel. diff | time ratio SDP/new | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"]) for v in results.values()},
-                   key=lambda t: (t[1], t[0], TASKS.index(t[2])))
-    for N, n_rho, task in specs:
-        new = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "new"}))
+    specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"], v["spec"].get("schedule", ""))
+                    for v in results.values()}, key=lambda t: (t[1], t[0], TASKS.index(t[2]), t[3] != "fixed"))
+    for N, n_rho, task, schedule in specs:
+        sched = {"schedule": schedule} if schedule else {}
+        new = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "new", **sched}))
         old = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "sdp"}))
+        if new is None:
+            continue
         new_r = new["result"] if new else None
         old_r = old["result"] if old else None
         diff = ratio = "-"
@@ -140,7 +166,8 @@ def _table(results: dict) -> str:
         peak, gamma, check = (_fmt(new_r, "peak"), _fmt(new_r, "gamma"), _fmt(new_r, "check")) if ok else ("-", "-", "-")
         old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else (
             _fmt(old_r, "gamma") if old_r and old_r["status"] == "error" else "-")
-        lines.append(f"| {N} | {2 * N} | {n_rho} | {task} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
+        label = f"{task} (fixed schedule)" if schedule == "fixed" else task
+        lines.append(f"| {N} | {2 * N} | {n_rho} | {label} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
                      f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} |")
     return "\n".join(lines) + "\n"
 
@@ -154,12 +181,14 @@ def main(argv=None) -> int:
     ap.add_argument("--sdp", action="store_true", help="also run the SDP route on each case")
     ap.add_argument("--timeout", type=float, default=1200.0, help="time limit per new-route case [s]")
     ap.add_argument("--sdp-timeout", type=float, default=300.0, help="time limit per SDP-route case [s]")
+    ap.add_argument("--schedule", nargs="+", default=["adaptive"], choices=("adaptive", "fixed"),
+                    help="barrier schedules of the Riccati method for the reductions' new route (both: one after the other)")
     ap.add_argument("--results", type=Path, default=RESULTS / "scale.json")
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(_child(json.loads(args.child))))
         return 0
-    results = json.loads(args.results.read_text()) if args.results.exists() else {}
+    results = _migrate(json.loads(args.results.read_text())) if args.results.exists() else {}
     print(f"bench_scale: load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
     for n_rho in args.n_rho:
         for N in args.n:
@@ -168,9 +197,12 @@ def main(argv=None) -> int:
                     continue
                 if task != "bound" and int(task[-1]) >= 2 * N:
                     continue
-                routes = ["new", "sdp"] if args.sdp else ["new"]
-                for route in routes:
+                runs = [("new", sched) for sched in (args.schedule if task != "bound" else ["adaptive"])]
+                runs += [("sdp", "adaptive")] if args.sdp else []
+                for route, sched in runs:
                     spec = {"N": N, "n_rho": n_rho, "task": task, "route": route}
+                    if route == "new" and task != "bound":
+                        spec["schedule"] = sched
                     res = _run(spec, args.timeout if route == "new" else args.sdp_timeout)
                     results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M")}
                     shown = {k: (round(v, 7) if isinstance(v, float) else v) for k, v in res.items() if k != "timings"}
