@@ -351,23 +351,30 @@ def test_path_stops_when_the_certified_bound_stops_decreasing():
 
 def test_adaptive_schedule_ends_certified_and_no_worse_than_the_fixed_schedule():
     """The Riccati method's adaptive schedule (default) against the fixed one (engine revision 3) on a
-    small chain: fewer Newton steps, every stage certified, a bound within 1e-3 of the fixed schedule's."""
+    small chain: fewer Newton steps, every stage certified, a bound within 1e-3 of the fixed schedule's
+    even without the final analysis (which can only lower it)."""
     reductor = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1))
     fixed = reductor.reduce(2, settings=ReductionSettings(method="riccati", schedule="fixed", maxit=10))
-    adaptive = reductor.reduce(2, settings=ReductionSettings(method="riccati", maxit=10))
+    adaptive = reductor.reduce(2, settings=ReductionSettings(method="riccati", maxit=10, final_analysis=False))
     for r in (fixed, adaptive):
         b = r.bound
         assert b.max_eigenvalue < -b.margin
-        lam = np.linalg.eigvalsh(bound_lmi_of(r)).max()
-        assert lam < 0
+        assert np.linalg.eigvalsh(bound_lmi_of(r)).max() < 0
     assert adaptive.bound.gamma <= fixed.bound.gamma * (1 + 1e-3)
     assert sum(h.iteration for h in adaptive.history) < sum(h.iteration for h in fixed.history)
     certified = [h.certified for h in adaptive.history]
     assert all(np.isfinite(certified)) and all(np.isnan([h.certified for h in fixed.history]))
-    # the best certified stage is kept, and the final analysis can only lower it
-    assert adaptive.bound.gamma <= min(certified) * (1 + 1e-12)
+    # without the final analysis the best certified stage is what is reported
+    assert adaptive.bound.gamma == min(certified)
+    assert adaptive.synthesis.n_sdp < fixed.synthesis.n_sdp
+    # the padded affine start: the baseline's certificate carried over (numpy check) instead of an SDP,
+    # with the same bound as the fixed schedule's SDP of the start
+    assert adaptive.synthesis.n_sdp == 0
+    assert adaptive.synthesis.initial_gamma == pytest.approx(fixed.synthesis.initial_gamma, rel=1e-6)
     with pytest.raises(ModelValidationError, match="schedule"):
         ReductionSettings(schedule="fast")
+    with pytest.raises(ModelValidationError, match="final_analysis"):
+        ReductionSettings(final_analysis="no")
 
 
 def bound_lmi_of(result):

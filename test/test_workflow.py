@@ -120,7 +120,8 @@ def test_reduction_config_reads_every_field_and_rejects_unknown_keys():
                                                        "first_stage_factor": 2, "perturbation": 0.1}})
     assert cfg.order == 2 and cfg.settings.structure == "modal" and cfg.settings.maxit == 7
     assert cfg.settings.engine_options() == {"method": "auto", "tol": 1e-4, "maxit": 7, "steps": "auto",
-                                             "multiplier_cap": None, "first_stage_factor": 2, "penalty": 1.0}
+                                             "multiplier_cap": None, "first_stage_factor": 2, "penalty": 1.0,
+                                             "schedule": "adaptive", "final_analysis": True}
     with pytest.raises(ConfigError, match=r"unknown keys \['maxiter'\]"):
         reduction_config_from_mapping({"reduction": {"order": 2, "maxiter": 3}})
     with pytest.raises(ConfigError, match="reduction.maxit: expected an integer"):

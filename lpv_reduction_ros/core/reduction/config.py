@@ -91,6 +91,11 @@ class ReductionSettings:
         centred relative to the barrier weight, certifies every stage's end point and stops when the
         certified bound decreased by less than ``tol`` over a stage; ``"fixed"`` runs every stage
         to its decrement tolerance or budget (the schedule of engine revision 3).
+    final_analysis : bool
+        Analyse the final reduced model's error again (``certified_l2_bound``, the SDP where it
+        is affordable) and report the lower of that and the optimiser's own verified certificate
+        (default); ``false``: report the optimiser's own certificate (one SDP less: on the N = 10
+        chain, order 4, about 10 s and a bound 0.02-0.2 % higher, docs/reduction.md).
     gramians : {"auto", "sdp", "riccati"}
         How the structured Gramians of the balanced-truncation baseline are computed: an SDP, or
         Riccati equations with searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"``
@@ -118,6 +123,7 @@ class ReductionSettings:
     first_stage_factor: int = field(default=FIRST_STAGE_FACTOR, metadata=ENGINE)
     penalty: float | None = field(default=PENALTY, metadata=ENGINE)
     schedule: str = field(default=DEFAULT_SCHEDULE, metadata=ENGINE)
+    final_analysis: bool = field(default=True, metadata=ENGINE)
     gramians: str = "auto"
     starts: int = 1
     seed: int = 0
@@ -140,6 +146,8 @@ class ReductionSettings:
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) or not 0 < self.tol < 1:
             raise ModelValidationError(f"tol: must be a number in (0, 1) (a relative decrease of gamma), got {self.tol!r}")
         _positive_int("maxit", self.maxit)
+        if not isinstance(self.final_analysis, bool):
+            raise ModelValidationError(f"final_analysis: must be true or false, got {self.final_analysis!r}")
         if self.schedule not in SCHEDULES:
             raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.gramians != "auto":

@@ -142,7 +142,7 @@ class FixedStructureSynthesis:
                  steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
                  initial_bound: L2Bound | None = None, multiplier_cap: float | None = MULTIPLIER_CAP,
                  first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY,
-                 schedule: str = DEFAULT_SCHEDULE) -> SynthesisResult:
+                 schedule: str = DEFAULT_SCHEDULE, final_analysis: bool = True) -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
         Parameters
@@ -179,6 +179,10 @@ class FixedStructureSynthesis:
             Riccati method: ``"adaptive"`` ends each barrier stage once it is centred relative to
             ``mu`` and stops when the certified bound (computed after every stage) decreased by less
             than ``tol``; ``"fixed"`` is the schedule of engine revision 3 (docs/reduction.md).
+        final_analysis : bool
+            Analyse the final closed loop again (``certified_l2_bound``) and report the lower of
+            that and the optimiser's own verified certificate; ``False``: report the optimiser's
+            own certificate where it has one (the Riccati and joint barrier methods; one SDP less).
 
         Raises
         ------
@@ -190,7 +194,8 @@ class FixedStructureSynthesis:
         elif method not in OPTIMISERS:
             raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {method!r}")
         options = EngineOptions(tol=tol, maxit=maxit, steps=steps, multiplier_cap=multiplier_cap,
-                                first_stage_factor=first_stage_factor, penalty=penalty, schedule=schedule)
+                                first_stage_factor=first_stage_factor, penalty=penalty, schedule=schedule,
+                                final_analysis=final_analysis)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
         b0 = initial_bound if initial_bound is not None else certified_l2_bound(self.map.closed_loop_system(theta0))
@@ -200,7 +205,7 @@ class FixedStructureSynthesis:
         K = self.controller(theta)
         cl = self.map.closed_loop_system(theta)
         optimiser = OPTIMISERS[method]
-        if cert_gamma is not None and not optimiser.final_analysis:
+        if cert_gamma is not None and not (optimiser.final_analysis and options.final_analysis):
             final = cert_gamma
         else:
             final = certified_l2_bound(cl)

@@ -12,14 +12,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
+from ..analysis import (BoundCertificate, FrozenNorms, L2Bound, bound_from_certificate, certified_l2_bound, frozen_hinf_grid,
+                        frozen_stability, parameter_grid)
 from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
-from ..lft import LFTSystem, difference
+from ..lft import Block, LFTSystem, difference
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
 from .gramians_riccati import GRAMIAN_METHODS, resolve_gramian_method
 from .closed_loop import system_from_theta
 from .config import ReductionSettings
-from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult
+from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult, choose_method
 from .registry import STRUCTURES, start_for, to_structure
 from .starts import frozen_projection_starts, modal_start, refactor_affine
 from .structure import Structure, structure_from_mapping
@@ -41,6 +42,52 @@ def reduction_generalized_plant(G: LFTSystem) -> LFTSystem:
         Dyu=np.block([[G.Dyu, -np.eye(ny)], [np.eye(nu), np.zeros((nu, ny))]]),
         parameters=G.parameters, blocks=G.blocks,
     )
+
+
+def _unused_channels(sys: LFTSystem) -> list[int]:
+    """Delta channels that nothing enters and nothing leaves (zero columns of ``Bw, Dvw, Dyw``, zero
+    rows of ``Cv, Dvw, Dvu``): the padding of a start with more channels than its baseline."""
+    return [i for i in range(sys.nw) if not (sys.Bw[:, i].any() or sys.Dvw[:, i].any() or sys.Dyw[:, i].any()
+                                             or sys.Cv[i].any() or sys.Dvw[i].any() or sys.Dvu[i].any())]
+
+
+def _without_channels(sys: LFTSystem, drop: list[int]) -> LFTSystem:
+    keep = [i for i in range(sys.nw) if i not in set(drop)]
+    offs = np.cumsum([0] + [b.size for b in sys.blocks])
+    blocks = tuple(Block(b.parameter, b.size - sum(offs[j] <= i < offs[j + 1] for i in drop)) for j, b in enumerate(sys.blocks))
+    return LFTSystem(A=sys.A, Bw=sys.Bw[:, keep], Bu=sys.Bu, Cv=sys.Cv[keep], Dvw=sys.Dvw[np.ix_(keep, keep)], Dvu=sys.Dvu[keep],
+                     Cy=sys.Cy, Dyw=sys.Dyw[:, keep], Dyu=sys.Dyu, parameters=sys.parameters,
+                     blocks=tuple(b for b in blocks if b.size > 0))
+
+
+def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_error: LFTSystem, baseline_bound: L2Bound) -> L2Bound:
+    """The verified bound of the closed loop with ``start``, without an SDP where the baseline's carries over.
+
+    ``baseline_bound`` certifies ``baseline_error`` (``G - baseline``, merged). If the start's closed loop
+    is that system with unused delta channels added (the affine start pads the minimal
+    factorisation of the baseline), the baseline's certificate extended by ``D = 1, G = 0`` on those
+    channels satisfies the same LMI with an extra ``-w'w`` term; it is verified on the closed loop
+    in numpy (:func:`~..analysis.bound_from_certificate`). Otherwise (or if that check fails) the
+    closed loop is analysed (:func:`~..analysis.certified_l2_bound`).
+    """
+    cl = engine.closed_loop(start).merged()
+    drop = _unused_channels(cl)
+    if drop and len(cl.blocks) == len(baseline_error.blocks) and _without_channels(cl, drop).equals(baseline_error):
+        cert = baseline_bound.certificate
+        Dm, Gm = cert.D_matrix(), cert.G_matrix()
+        n = cl.nw
+        keep = [i for i in range(n) if i not in set(drop)]
+        D, G = np.eye(n), np.zeros((n, n))
+        D[np.ix_(keep, keep)], G[np.ix_(keep, keep)] = Dm, Gm
+        offs = np.cumsum([0] + [b.size for b in cl.blocks])
+        blocks = [slice(offs[j], offs[j + 1]) for j in range(len(cl.blocks))]
+        carried = BoundCertificate(X=cert.X, D=tuple(D[b, b] for b in blocks), G=tuple(G[b, b] for b in blocks),
+                                   block_parameters=tuple(b.parameter for b in cl.blocks))
+        try:
+            return bound_from_certificate(cl, carried, margin=baseline_bound.margin)
+        except VerificationError:
+            pass
+    return certified_l2_bound(cl)
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,12 +217,17 @@ class FixedStructureReductor:
         bt_bound = certified_l2_bound(difference(G, affine_bt))
         timings["baseline_certification"] = time.perf_counter() - t
         start = start_for(affine_bt, struct)
-        # when the start is exactly the baseline, its certificate is reused (one SDP less)
-        start_equals_bt = start.equals(affine_bt)
+        # when the start is the baseline (or, for the Riccati method's adaptive schedule, the baseline
+        # with unused channels), its certificate is reused (one SDP less)
         engine = FixedStructureSynthesis(self.plant, struct)
         t = time.perf_counter()
         engine_options = s.engine_options()
-        syn = engine.optimise(start, progress=progress, initial_bound=bt_bound if start_equals_bt else None, **engine_options)
+        b_start = bt_bound if start.equals(affine_bt) else None
+        method = s.method if s.method != "auto" else choose_method(engine.map, struct)
+        if b_start is None and method == "riccati" and s.schedule == "adaptive":
+            # engine revision 4 (the fixed schedule reproduces revision 3, which analysed the start)
+            b_start = start_bound(engine, start, difference(G, affine_bt).merged(), bt_bound)
+        syn = engine.optimise(start, progress=progress, initial_bound=b_start, **engine_options)
         start_log = [{"start": 0, "kind": "baseline", "initial_bound": syn.initial_gamma, "final_bound": syn.bound.gamma}]
         rng = np.random.default_rng(s.seed)
         theta0 = start.system_matrix()

@@ -63,6 +63,10 @@ class EngineOptions:
         Riccati method: the barrier schedule (:data:`SCHEDULES`). ``"adaptive"`` certifies every
         stage's end point and stops once the certified bound decreased by less than ``tol``
         (relative) over a stage; the best certified point is returned.
+    final_analysis : bool
+        Analyse the final closed loop again (``certified_l2_bound``: the SDP where it is
+        affordable) and report the lower of that and the optimiser's own verified certificate.
+        ``False``: an optimiser that has its own verified certificate reports it (one SDP less).
     """
 
     tol: float = 1e-4
@@ -72,8 +76,11 @@ class EngineOptions:
     first_stage_factor: int = 5
     penalty: float | None = 1.0
     schedule: str = "adaptive"
+    final_analysis: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.final_analysis, bool):
+            raise ModelValidationError(f"final_analysis: must be true or false, got {self.final_analysis!r}")
         if self.schedule not in SCHEDULES:
             raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.steps not in STEP_CHOICES:

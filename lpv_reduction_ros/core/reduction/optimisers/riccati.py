@@ -46,6 +46,8 @@ DECREMENT_TOL = 1e-7
 #: took 183 steps, 0.1 took 303, both to the same certified bound (0.0033624 before the final
 #: analysis); 0.5 with mu decreasing by 10 per stage took 201.
 CENTRING = 0.5
+#: solvers of a start bound that count as an SDP solve (a numpy check of a carried certificate does not)
+SDP_SOLVERS = ("clarabel", "scs")
 
 
 def _closed_loop_system(m, theta) -> LFTSystem:
@@ -139,5 +141,5 @@ class RiccatiOptimiser(Optimiser):
         finally:
             m.set_preconditioner(np.eye(m.nx), [np.eye(b.size) for b in m.blocks])
         return OptimiserOutcome(theta=theta, certified=certified, history=tuple(history),
-                                n_evaluations=res.evaluations + trials, n_sdp=int(b0.solver.solver != "riccati"),
+                                n_evaluations=res.evaluations + trials, n_sdp=int(b0.solver.solver in SDP_SOLVERS),
                                 converged=res.converged, notes=tuple(notes))
