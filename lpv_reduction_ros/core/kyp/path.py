@@ -61,9 +61,6 @@ class PathSettings:
         (the decrement of ``f / mu`` below ``centring``: the point is near enough to the central
         path for the next, smaller ``mu``). ``None``: a stage runs until ``decrement_tol`` or its
         budget (the fixed schedule).
-    hessian_every : int
-        Exact Newton steps: the Hessian is computed at every ``hessian_every``-th iterate of a
-        stage and reused (with the current gradient) in between.
     certified_tol : float or None
         With a ``certify`` callback (:func:`follow_path`): stop once the certified bound decreased
         by less than this (relative) over a stage, or increased. ``None``: no such stop.
@@ -83,7 +80,6 @@ class PathSettings:
     cg_tol: float = 0.05
     centring: float | None = None
     certified_tol: float | None = None
-    hessian_every: int = 1
 
     def __post_init__(self) -> None:
         if self.steps not in STEP_METHODS:
@@ -100,7 +96,7 @@ class PathSettings:
                 raise ModelValidationError(f"{name}: must be a positive finite number or None, got {c!r}")
         if not (isinstance(self.mu_factor, (int, float)) and 0 < self.mu_factor < 1):
             raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
-        for name in ("max_stages", "stage_iterations", "first_stage_factor", "hessian_every"):
+        for name in ("max_stages", "stage_iterations", "first_stage_factor"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ModelValidationError(f"{name}: must be a positive integer, got {v!r}")
@@ -195,15 +191,11 @@ def _stage(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, setting
     lam = 1e-6
     decrement = math.inf
     it = 0
-    H = None
     for it in range(1, maxit + 1):
-        fresh = H is None or (it - 1) % settings.hessian_every == 0
-        f, g, H_new = barrier.derivatives(y, mu, hessian=fresh)
+        f, g, H = barrier.derivatives(y, mu)
         counter[0] += 1
         if g is None:
             raise VerificationError("barrier path: an iterate left the domain")
-        if fresh:
-            H = H_new
         dy, decrement = _shifted_newton_step(g, H, lam, convex=convex)
         if _centred(decrement, mu, settings):
             break
