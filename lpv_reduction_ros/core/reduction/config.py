@@ -95,7 +95,7 @@ class ReductionSettings:
         Analyse the final reduced model's error again (``certified_l2_bound``, the SDP where it
         is affordable) and report the lower of that and the optimiser's own verified certificate
         (default); ``false``: report the optimiser's own certificate (one SDP less: on the N = 10
-        chain, order 4, about 10 s and a bound 0.02-0.2 % higher, docs/reduction.md).
+        chain, order 4, about 9 s of CPU time and a bound 0.02-0.2 % higher, docs/reduction.md).
     gramians : {"auto", "sdp", "riccati"}
         How the structured Gramians of the balanced-truncation baseline are computed: an SDP, or
         Riccati equations with searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"``
