@@ -141,7 +141,8 @@ def _table(results: dict) -> str:
              "at start/end of the new-route case (2 cores, shared machine); CPU = the child's process time, where recorded. "
              "Reductions on the new route: the Riccati method with its adaptive schedule (the default since engine revision 4) "
              "or, where the task says \"fixed schedule\", engine revision 3's schedule (`--schedule fixed`); the SDP-route "
-             "columns of both rows are the same joint-barrier run.", "",
+             "columns of both rows are the same joint-barrier run, and the time ratio is shown only where both routes ran in "
+             "the same bench run (rows recorded before runs were tagged count as one run).", "",
              "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
              "bound rel. diff | time ratio SDP/new | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -156,10 +157,11 @@ def _table(results: dict) -> str:
         new_r = new["result"] if new else None
         old_r = old["result"] if old else None
         diff = ratio = "-"
+        same_run = bool(new and old and new.get("run") == old.get("run"))
         if new_r and old_r and new_r["status"] == "ok" and old_r["status"] == "ok":
             diff = f"{(new_r['gamma'] - old_r['gamma']) / old_r['gamma']:+.2%}"
-            ratio = f"{old_r['time'] / new_r['time']:.1f}"
-        elif new_r and old_r and new_r["status"] == "ok" and old_r["status"] == "timeout":
+            ratio = f"{old_r['time'] / new_r['time']:.1f}" if same_run else "-"
+        elif new_r and old_r and new_r["status"] == "ok" and old_r["status"] == "timeout" and same_run:
             ratio = f"> {old_r['time_limit'] / new_r['time']:.1f}"
         load = f"{new_r['load'][0]:.1f}/{new_r['load'][1]:.1f}" if new_r else "-"
         ok = bool(new_r and new_r["status"] == "ok")
@@ -190,6 +192,7 @@ def main(argv=None) -> int:
         return 0
     results = _migrate(json.loads(args.results.read_text())) if args.results.exists() else {}
     print(f"bench_scale: load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
+    run = time.strftime("%Y-%m-%d %H:%M:%S")  # the time ratio compares only cases of one run
     for n_rho in args.n_rho:
         for N in args.n:
             for task in args.tasks:
@@ -204,7 +207,7 @@ def main(argv=None) -> int:
                     if route == "new" and task != "bound":
                         spec["schedule"] = sched
                     res = _run(spec, args.timeout if route == "new" else args.sdp_timeout)
-                    results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M")}
+                    results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M"), "run": run}
                     shown = {k: (round(v, 7) if isinstance(v, float) else v) for k, v in res.items() if k != "timings"}
                     print(_key(spec), json.dumps(shown), flush=True)
                     args.results.parent.mkdir(parents=True, exist_ok=True)
