@@ -25,12 +25,13 @@ from ..errors import ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
+from .optimisers.base import SCHEDULES
 from .optimisers.joint_barrier import FIRST_STAGE_FACTOR, MULTIPLIER_CAP
 from .structure import Structure
 
 __all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "METHODS", "DEFAULT_METHOD", "choose_method",
            "AUTO_JOINT_UNKNOWNS",
-           "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY"]
+           "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY", "DEFAULT_SCHEDULE", "SCHEDULES"]
 
 #: The optimiser used when none is named: ``"auto"`` (:func:`choose_method`).
 DEFAULT_METHOD = "auto"
@@ -46,13 +47,18 @@ DEFAULT_METHOD = "auto"
 AUTO_JOINT_UNKNOWNS = 1050
 #: Weight of the multiplier terms of the Riccati method's barrier (EngineOptions.penalty).
 PENALTY = 1.0
+#: The Riccati method's barrier schedule when none is named (EngineOptions.schedule); ``"fixed"``
+#: reproduces engine revision 3; ``"auto"`` is adaptive with exact Newton steps, fixed with
+#: truncated Newton steps (optimisers/base.py, SCHEDULES).
+DEFAULT_SCHEDULE = "auto"
 
 # Bumped whenever a change of the optimisers changes their results. It is part of every reduction
 # cache key (core.workflow.reduction_key), so results cached by an older engine are not reused.
 # 2: trace caps on the multipliers and the longer first barrier stage. 3: the Riccati method, the
 # default. 4: rational models, equilibrated Gramians and certification of badly scaled models, the
-# optimiser's own certificate checked again (issue 15).
-ENGINE_REVISION = 4
+# optimiser's own certificate checked again (issue 15). 5: the adaptive schedule of the Riccati
+# method (schedule="auto": adaptive with exact Newton steps; "fixed" is revision 3's path).
+ENGINE_REVISION = 5
 
 
 def choose_method(cl_map, structure: Structure) -> str:
@@ -138,7 +144,8 @@ class FixedStructureSynthesis:
     def optimise(self, initial: LFTSystem, *, method: str = DEFAULT_METHOD, tol: float = 1e-4, maxit: int = 400,
                  steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
                  initial_bound: L2Bound | None = None, multiplier_cap: float | None = MULTIPLIER_CAP,
-                 first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY) -> SynthesisResult:
+                 first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY,
+                 schedule: str = DEFAULT_SCHEDULE, final_analysis: bool = True) -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
         Parameters
@@ -171,6 +178,14 @@ class FixedStructureSynthesis:
         penalty : float or None
             Riccati method: weight of the linear multiplier terms of its barrier (they bound the
             multipliers without a steep cap, see docs/reduction.md); ``None``: none.
+        schedule : {"auto", "adaptive", "fixed"}
+            Riccati method: ``"adaptive"`` ends each barrier stage once it is centred relative to
+            ``mu`` and stops when the certified bound (computed after every stage) decreased by less
+            than ``tol``; ``"fixed"`` is the schedule of engine revision 3 (docs/reduction.md).
+        final_analysis : bool
+            Analyse the final closed loop again (``certified_l2_bound``) and report the lower of
+            that and the optimiser's own verified certificate; ``False``: report the optimiser's
+            own certificate where it has one (the Riccati and joint barrier methods; one SDP less).
 
         Raises
         ------
@@ -182,7 +197,8 @@ class FixedStructureSynthesis:
         elif method not in OPTIMISERS:
             raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {method!r}")
         options = EngineOptions(tol=tol, maxit=maxit, steps=steps, multiplier_cap=multiplier_cap,
-                                first_stage_factor=first_stage_factor, penalty=penalty)
+                                first_stage_factor=first_stage_factor, penalty=penalty, schedule=schedule,
+                                final_analysis=final_analysis)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
         b0 = initial_bound if initial_bound is not None else certified_bound_scaled(self.map.closed_loop_system(theta0))
@@ -201,7 +217,7 @@ class FixedStructureSynthesis:
                 notes = notes + (f"the {method} method's own certificate did not pass the numpy check of the "
                                  f"closed loop ({exc}); the final analysis decides",)
                 cert_gamma = None
-        if cert_gamma is not None and not optimiser.final_analysis:
+        if cert_gamma is not None and not (optimiser.final_analysis and options.final_analysis):
             final = cert_gamma
         else:
             try:
