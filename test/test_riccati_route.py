@@ -377,6 +377,15 @@ def test_adaptive_schedule_ends_certified_and_no_worse_than_the_fixed_schedule()
         ReductionSettings(final_analysis="no")
 
 
+def test_auto_schedule_is_fixed_with_truncated_newton_steps():
+    """``schedule="auto"`` (default) is adaptive with exact Newton steps (test above) and the fixed
+    schedule with truncated Newton steps: no stage is certified along the way."""
+    reductor = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1))
+    res = reductor.reduce(2, settings=ReductionSettings(method="riccati", steps="newton-cg", maxit=10))
+    assert res.history and all(np.isnan([h.certified for h in res.history]))
+    assert res.bound.max_eigenvalue < -res.bound.margin
+
+
 def bound_lmi_of(result):
     """The bound LMI of the result's error system at its certificate (the numpy check, repeated)."""
     from lpv_reduction_ros.core.analysis import bound_lmi
