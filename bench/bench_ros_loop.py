@@ -218,16 +218,20 @@ def uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
-def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], composed: bool) -> dict:
+def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], composed: bool, code: str = "") -> dict:
     env = {**env, "LPV_ROS_EXECUTOR": executor}
     steps = a.composed_steps if composed else a.steps
     short = run_loop(env, workdir, steps=a.cpu_steps, mode="lockstep", sample_time=0.01, rho=rho, composed=composed)
     s = run_loop(env, workdir, steps=steps, mode="lockstep", sample_time=0.01, rho=rho, composed=composed)
     cpu = cpu_per_step(s["cpu"], short["cpu"], steps, a.cpu_steps)
+    if "cpu_us_per_step" in s:
+        # the plant's own figure: its process's CPU time from the first to the last sample (no start-up in it;
+        # the difference of two runs varies by +-30 us per step with the start-up CPU under load)
+        cpu["loop" if composed else "plant"] = s["cpu_us_per_step"]
     row = {"form": "composed" if composed else "separate", "executor": executor, "rho": label, "steps": s["samples"],
            "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"], "retransmits": s["retransmits"],
            "cpu_us_per_step": cpu, "load_average_1min": os.getloadavg()[0]}
-    print(f"lockstep  {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
+    print(f"lockstep  [{code}] {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
           f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); CPU per step: "
           + ", ".join(f"{k} {v:.0f} us" for k, v in cpu.items()) + f" (load {row['load_average_1min']:.2f})", flush=True)
     return row
@@ -259,9 +263,9 @@ def markdown(results: dict) -> str:
              f"at end. {m.get('note', '')}", "",
              f"Ping-pong baseline (two processes, one JointState each way, EventsExecutor): "
              f"{results['pingpong_round_trips_per_second']:.0f} round trips/s.", "",
-             "| loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|"]
+             "| code | loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|---|"]
     for r in results["lockstep"]:
-        lines.append(f"| {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
+        lines.append(f"| {r.get('code', 'this tree')} | {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
                      + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items()) + " |")
     lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
               "| free running | rate | latency p50 / p99 / max (ms) | missed deadlines | late controls | "
@@ -286,8 +290,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-seconds", type=float, default=60.0, help="seconds of each free-running run")
     ap.add_argument("--rates", default="100,1000", help="free-running rates [Hz]")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
-    ap.add_argument("--only", choices=("all", "lockstep", "free"), default="all",
-                    help="free: the ping-pong and the free-running runs only (a rerun of those)")
+    ap.add_argument("--only", choices=("all", "lockstep", "free", "composed"), default="all",
+                    help="free: the ping-pong and the free-running runs only (a rerun of those); composed: the ping-pong "
+                         "and the composed lockstep rows only")
+    ap.add_argument("--baseline-tree", default="",
+                    help="a source tree of an earlier commit (e.g. from git archive): its lockstep rows are run in the "
+                         "same bench run (PYTHONPATH), labelled 'before', for before/after ratios under the same load")
     ap.add_argument("--executors", default="events,single", help="executors of the separate-process runs")
     ap.add_argument("--note", default="", help="a remark stored with the results (e.g. what else ran)")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_loop.json"))
@@ -316,25 +324,48 @@ def main(argv=None) -> int:
         print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s, CPU per round "
               f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
               flush=True)
+        codes = [("this tree", base_env)]
+        if a.baseline_tree:
+            tree = str(Path(a.baseline_tree).resolve())
+            codes.append(("before", {**base_env, "PYTHONPATH": tree}))
+        separate = a.only in ("all", "lockstep")
         for label, rho in (("constant rho", constant), ("sine rho", sine)):
-            if a.only != "free":
-                results["lockstep"].append(lockstep_row(base_env, workdir, a, executor="events", label=label, rho=rho,
-                                                        composed=True))
-        for executor in a.executors.split(",") if a.only != "free" else ():
+            for code, env in codes if a.only != "free" else ():
+                results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor="events", label=label,
+                                                                         rho=rho, composed=True, code=code)})
+        for executor in a.executors.split(",") if separate else ():
             for label, rho in (("constant rho", constant), ("sine rho", sine)):
-                results["lockstep"].append(lockstep_row(base_env, workdir, a, executor=executor, label=label, rho=rho,
-                                                        composed=False))
+                for code, env in codes:
+                    results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor=executor, label=label,
+                                                                             rho=rho, composed=False, code=code)})
 
-        def rate(form, label):
+        def rate(form, label, code="this tree"):
             return next(r["steps_per_second"] for r in results["lockstep"]
-                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label)
+                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
+
+        def cpu(form, label, code="this tree"):
+            return next(sum(r["cpu_us_per_step"].values()) for r in results["lockstep"]
+                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
 
         results["ratios"] = {}
         if a.only != "free":
-            results["ratios"] = {
-                "composed / separate (constant rho)": rate("composed", "constant rho") / rate("separate", "constant rho"),
-                "composed / separate (sine rho)": rate("composed", "sine rho") / rate("separate", "sine rho"),
-                "separate / ping-pong (constant rho)": rate("separate", "constant rho") / base}
+            for code, _ in codes:
+                tag = "" if code == "this tree" else f" [{code}]"
+                if separate:
+                    results["ratios"].update({
+                        f"composed / separate (constant rho){tag}": rate("composed", "constant rho", code)
+                        / rate("separate", "constant rho", code),
+                        f"composed / separate (sine rho){tag}": rate("composed", "sine rho", code)
+                        / rate("separate", "sine rho", code),
+                        f"separate / ping-pong (constant rho){tag}": rate("separate", "constant rho", code) / base})
+            if a.baseline_tree:
+                forms = ("composed", "separate") if separate else ("composed",)
+                for form in forms:
+                    for label in ("constant rho", "sine rho"):
+                        results["ratios"][f"{form} {label}: CPU per step after / before"] = (
+                            cpu(form, label) / cpu(form, label, "before"))
+                        results["ratios"][f"{form} {label}: steps/s after / before"] = (
+                            rate(form, label) / rate(form, label, "before"))
         print("ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), flush=True)
         if a.only in ("all", "free"):
             for hz in (float(r) for r in a.rates.split(",")):

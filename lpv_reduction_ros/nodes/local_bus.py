@@ -184,7 +184,10 @@ class LocalPublisher:
 
     def publish(self, msg) -> None:
         if self._local:
-            self.bus.post(self.topic, self._snapshot(msg))
+            snapshot = self._snapshot(msg)
+            queue = self.bus.queue
+            for callback in self._local:
+                queue.append((callback, snapshot))
         if self._raw:
             # the CDR bytes DDS would carry (what a raw subscription receives): the recorder's input
             self.bus.post_raw(self.topic, serialize_message(msg)[:self._cdr_length(msg)])
@@ -192,8 +195,11 @@ class LocalPublisher:
             self.publisher.publish(msg)
 
     def get_subscription_count(self) -> int:
-        """Matched DDS subscriptions (asked now) plus the in-process subscribers."""
-        self._dds_checked = -1.0
+        """Matched DDS subscriptions (as of at most :data:`DDS_COUNT_PERIOD_S` ago) plus the in-process subscribers.
+
+        Cached like the count :meth:`publish` uses: the plant asks it every sample (``/lpv/state``
+        is built only for someone), and a fresh count each time cost 3-4 us per step.
+        """
         return self._dds_subscribers() + len(self._local) + len(self._raw)
 
     @property

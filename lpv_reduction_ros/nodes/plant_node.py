@@ -136,6 +136,7 @@ class PlantNode(Node):
         self.throttle = Throttle(2.0)
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
+        self.cpu_first_sample = self.cpu_last_sample = None
         if source.kind == "file" or plant.nx % 2:
             self.state_names = [f"x_{i + 1}" for i in range(plant.nx)]
             self.split_state = False
@@ -390,7 +391,10 @@ class PlantNode(Node):
         now = time.monotonic()
         if self.t_first_sample is None:
             self.t_first_sample = now
+            self.cpu_first_sample = time.process_time()  # the process's CPU (all threads): the bench's CPU per step
         self.t_last_sample = now
+        if self.cfg.n_steps and self.k >= self.cfg.n_steps:
+            self.cpu_last_sample = time.process_time()
 
     # ------------------------------------------------------------------ health
     def waiting_for(self) -> str:
@@ -432,6 +436,8 @@ class PlantNode(Node):
             # Rate of the running loop (first to last completed sample), without start-up/discovery.
             loop = self.t_last_sample - self.t_first_sample
             out.update(loop_seconds=loop, steps_per_second=(self.counts["samples"] - 1) / loop if loop > 0 else 0.0)
+            if self.cpu_last_sample is not None:  # CPU time of this process per sample of the running loop
+                out["cpu_us_per_step"] = (self.cpu_last_sample - self.cpu_first_sample) / (self.counts["samples"] - 1) * 1e6
         if self.cfg.mode == "free_running":
             out.update(self.stats.summary())
         return out

@@ -20,7 +20,6 @@ import math
 import time
 from dataclasses import dataclass
 
-import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -35,6 +34,7 @@ from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
 from .realtime import steady_timer
 from .local_bus import LocalBus, loop_publisher, loop_subscription
+from .sample_block import SampleBlocks
 
 NODE_NAME = "scheduling_node"
 
@@ -81,6 +81,7 @@ class SchedulingConfig:
     lookahead: int
     rho: ProfileSpec
     reference: ProfileSpec
+    batch: int = 1
 
 
 class SchedulingNode(Node):
@@ -98,6 +99,9 @@ class SchedulingNode(Node):
                          max_value=1e6),
             lookahead=declare(node, "lookahead", 1, "lockstep: also answer this many future samples per tick",
                               min_value=0, max_value=1000),
+            batch=declare(node, "batch", 1, "lockstep: send the samples ahead in batches of this many (a new tick is "
+                          "answered only when fewer than lookahead - batch + 1 samples ahead are sent; fewer wakeups "
+                          "per sample in the receivers); at most lookahead, 1: every tick", min_value=1, max_value=1000),
             rho=declare_profile(node, "rho", DEFAULT_RHO, "scheduling profile"),
             reference=declare_profile(node, "reference", DEFAULT_REFERENCE, "reference profile"),
         )
@@ -110,12 +114,16 @@ class SchedulingNode(Node):
             warn_unknown_parameters(self)
         if cfg.mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
+        if cfg.batch > max(1, cfg.lookahead):
+            raise NodeConfigError(f"parameter batch: must be at most lookahead ({cfg.lookahead}), got {cfg.batch}")
         self.ts_ns = sample_time_ns(cfg.sample_time)
         plant = load_plant(source)
         self.cfg = cfg
         self.names = plant.parameter_names
         self.rho_profile: SchedulingProfile = scheduling_from_spec(plant.parameters, cfg.rho)
         self.ref_profile = profile_from_spec(cfg.reference)
+        self.rho_samples = SampleBlocks(self.rho_profile, self.ts_ns)
+        self.ref_samples = SampleBlocks(self.ref_profile, self.ts_ns)
         # rho and r depend on t_k alone: they carry this source's identity, not a plant run (loop_identity.py).
         self.instance = new_instance_id()
         self.write_rho = JointStateWriter(self.names, frame_id=f"scheduling/{self.instance}")
@@ -141,9 +149,8 @@ class SchedulingNode(Node):
     def publish_sample(self, k: int) -> None:
         """Publish rho and r stamped ``t_k`` (``t_k = k * Ts_ns / 1e9``, as in the simulator)."""
         t_ns = k * self.ts_ns
-        t = np.array([t_ns / 1e9])
-        rho = self.rho_profile(t)[0]
-        r = self.ref_profile(t)
+        rho = self.rho_samples(k)  # evaluated a block of samples at a time (nodes/sample_block.py)
+        r = self.ref_samples(k)
         self.pub_rho.publish(self.write_rho(t_ns, position=rho))
         self.pub_r.publish(self.write_r(t_ns, position=r))
         self.n_published += 1
@@ -161,6 +168,8 @@ class SchedulingNode(Node):
         last = k + self.cfg.lookahead
         # A tick at or before the last one is the plant re-sending a pending request: answer again.
         first = k if k <= self.last_tick else max(k, self.sent_up_to + 1)
+        if k > self.last_tick and self.sent_up_to >= k + self.cfg.lookahead - self.cfg.batch + 1:
+            first = last + 1  # enough samples ahead are out: the next batch goes with a later tick
         self.last_tick = max(self.last_tick, k)
         for j in range(first, last + 1):
             self.publish_sample(j)
