@@ -50,7 +50,6 @@ from lpv_reduction_ros.core.benchmark import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text, dumps_system  # noqa: E402
 from lpv_reduction_ros.core.lft import LFTSystem  # noqa: E402
 
-CONFIG = REPO / "config"
 
 # Baseline under the same load: the smallest two-process lockstep (one JointState each way, the
 # EventsExecutor on both sides, as in the table of docs/ros2-notes.md).
@@ -178,31 +177,33 @@ def _stop(procs: list, logs: list) -> None:
 
 
 def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: float, rho: list[str],
-             composed: bool = False) -> dict:
+             composed: bool = False, extra: tuple[str, ...] = ()) -> dict:
     """Run the loop until the plant has done ``steps`` samples (composed: one loop_node process).
 
     Returns the plant's summary with ``"cpu"``: CPU seconds of each process (start-up included)
     when the plant has finished (composed: ``{"loop": ...}``).
     """
     stats = workdir / f"stats-{mode}-{time.monotonic_ns()}.json"
-    common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}"]
+    # the parameter files of the code under test (a --baseline-tree run uses that tree's files)
+    config = Path(env.get("PYTHONPATH") or REPO) / "config"
+    common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}", *extra]
     ctrl = ["-p", f"controller_files:=[{workdir / 'K.json'}]"]
     procs: list = []
     logs: list = []
     try:
         if composed:
             loop = _start(workdir, env, procs, logs, node(
-                "loop_node", "--params-file", str(CONFIG / "plant.yaml"), "--params-file", str(CONFIG / "scheduling.yaml"),
-                "--params-file", str(CONFIG / "full.yaml"), *common, *rho,
+                "loop_node", "--params-file", str(config / "plant.yaml"), "--params-file", str(config / "scheduling.yaml"),
+                "--params-file", str(config / "full.yaml"), *common, *rho,
                 "-p", f"controller_node:controller_files:=[{workdir / 'K.json'}]",
                 "-p", f"plant_node:n_steps:={steps}", "-p", f"plant_node:stats_file:={stats}"))
             rc, cpu_loop = wait_cpu(loop, 900)
             cpu = {"loop": cpu_loop}
         else:
-            c = _start(workdir, env, procs, logs, node("controller_node", "--params-file", str(CONFIG / "full.yaml"), *common, *ctrl))
-            sch = _start(workdir, env, procs, logs, node("scheduling_node", "--params-file", str(CONFIG / "scheduling.yaml"),
+            c = _start(workdir, env, procs, logs, node("controller_node", "--params-file", str(config / "full.yaml"), *common, *ctrl))
+            sch = _start(workdir, env, procs, logs, node("scheduling_node", "--params-file", str(config / "scheduling.yaml"),
                                                         *common, *rho))
-            plant = _start(workdir, env, procs, logs, node("plant_node", "--params-file", str(CONFIG / "plant.yaml"), *common,
+            plant = _start(workdir, env, procs, logs, node("plant_node", "--params-file", str(config / "plant.yaml"), *common,
                                                           "-p", f"n_steps:={steps}", "-p", f"stats_file:={stats}",
                                                           "-p", "wait_for_subscribers:=1"))
             rc, plant_cpu = wait_cpu(plant, 900)
@@ -237,17 +238,19 @@ def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], 
     return row
 
 
-def free_running_row(env, workdir, a, *, rate: float, composed: bool, rho: list[str]) -> dict:
+def free_running_row(env, workdir, a, *, rate: float, composed: bool, rho: list[str], realtime: str = "") -> dict:
     steps = int(round(a.rt_seconds * rate))
+    extra = tuple(x for p in realtime.split(",") if p for x in ("-p", p))
     s = run_loop({**env, "LPV_ROS_EXECUTOR": "events"}, workdir, steps=steps, mode="free_running",
-                 sample_time=1.0 / rate, rho=rho, composed=composed)
+                 sample_time=1.0 / rate, rho=rho, composed=composed, extra=extra)
     keys = ("samples", "missed_deadlines", "stale_control", "latency_p50", "latency_p99", "latency_max", "latency_count",
             "lateness_p50", "lateness_p99", "lateness_max", "period_p50", "period_p99", "period_max", "jitter_std",
             "nominal_period")
     row = {"form": "composed" if composed else "separate", "rate_hz": rate, "seconds": a.rt_seconds,
+           "realtime": realtime or "none",
            **{k: s.get(k) for k in keys}, "load_average_1min": os.getloadavg()[0]}
     ms = 1e3
-    print(f"free running {rate:6.0f} Hz {row['form']:8s}: latency p50 {row['latency_p50'] * ms:.3f} ms, p99 "
+    print(f"free running {rate:6.0f} Hz {row['form']:8s} (real time: {row['realtime']}): latency p50 {row['latency_p50'] * ms:.3f} ms, p99 "
           f"{row['latency_p99'] * ms:.3f} ms, max {row['latency_max'] * ms:.3f} ms; missed deadlines {row['missed_deadlines']} "
           f"of {row['samples'] + row['missed_deadlines']} deadlines "
           f"({100 * row['missed_deadlines'] / max(1, row['samples'] + row['missed_deadlines']):.2f} %), late controls "
@@ -272,7 +275,8 @@ def markdown(results: dict) -> str:
               "tick lateness p99 / max (ms) | period std (ms) |",
               "|---|---|---|---|---|---|---|"]
     for r in results["free_running"]:
-        lines.append(f"| {r['form']} | {r['rate_hz']:.0f} Hz, {r['seconds']:g} s | {r['latency_p50'] * 1e3:.3f} / "
+        lines.append(f"| {r['form']}, real time: {r.get('realtime', 'none')} | {r['rate_hz']:.0f} Hz, {r['seconds']:g} s | "
+                     f"{r['latency_p50'] * 1e3:.3f} / "
                      f"{r['latency_p99'] * 1e3:.3f} / {r['latency_max'] * 1e3:.3f} | {r['missed_deadlines']} of "
                      f"{r['samples'] + r['missed_deadlines']} "
                      f"({100 * r['missed_deadlines'] / max(1, r['samples'] + r['missed_deadlines']):.2f} %) | "
@@ -293,6 +297,10 @@ def main(argv=None) -> int:
     ap.add_argument("--only", choices=("all", "lockstep", "free", "composed"), default="all",
                     help="free: the ping-pong and the free-running runs only (a rerun of those); composed: the ping-pong "
                          "and the composed lockstep rows only")
+    ap.add_argument("--realtime", default="",
+                    help="comma-separated realtime.* parameters (e.g. realtime.priority:=20,realtime.lock_memory:=true,"
+                         "realtime.spin_margin:=0.0002): each free-running row is run without and with them")
+    ap.add_argument("--forms", default="composed,separate", help="free-running forms to run")
     ap.add_argument("--baseline-tree", default="",
                     help="a source tree of an earlier commit (e.g. from git archive): its lockstep rows are run in the "
                          "same bench run (PYTHONPATH), labelled 'before', for before/after ratios under the same load")
@@ -369,9 +377,10 @@ def main(argv=None) -> int:
         print("ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), flush=True)
         if a.only in ("all", "free"):
             for hz in (float(r) for r in a.rates.split(",")):
-                for composed in (True, False):
-                    results["free_running"].append(free_running_row(base_env, workdir, a, rate=hz, composed=composed,
-                                                                     rho=constant))
+                for composed in (f == "composed" for f in a.forms.split(",")):
+                    for realtime in ("", *([a.realtime] if a.realtime else [])):
+                        results["free_running"].append(free_running_row(base_env, workdir, a, rate=hz, composed=composed,
+                                                                         rho=constant, realtime=realtime))
         results["machine"]["load_average_at_end"] = list(os.getloadavg())
         results["machine"]["uptime_at_end"] = uptime()
         print(f"uptime at end: {results['machine']['uptime_at_end']}")

@@ -15,7 +15,8 @@ scheduling_node:
     sample_time: 0.01
     mode: lockstep
     rate: 0.0
-    lookahead: 1              # lockstep: answer this many future samples per clock tick
+    lookahead: 32             # lockstep: samples ahead of the plant (rho_{k+1}.. before the plant needs them)
+    batch: 16                 # lockstep: sent in batches of this many (fewer wakeups per sample)
     rho:
       kind: sine
       offset: 0.0

@@ -44,6 +44,8 @@ def test_composed_loop_equals_the_offline_simulation_exactly(design_model, plant
     out = proc.output()
     assert "composed loop: recorder_node, scheduling_node, controller_node, plant_node in one process" in out
     assert f"samples={N_STEPS}," in out and "ignoring parameters" not in out, out
+    # in-process, lockstep: never a stall (the scheduling batches of config/scheduling.yaml arrive in time)
+    assert "retransmits=0," in out, out
     run = load_loop_run(bag)
     sim = loop_reference(plant, K, N_STEPS)
     assert run.t.size == N_STEPS

@@ -86,7 +86,8 @@ def test_free_running_loop_reports_deadlines(plant, controllers, tmp_path, ros_d
         probe.wait_matched("/lpv/control")
         plant_proc = start_node(rosproc.module_command(node_module("plant_node"), "--ros-args", "--params-file",
                                                        str(CONFIG / "plant.yaml"), *mode, "-p", "n_steps:=400",
-                                                       "-p", "wait_for_subscribers:=2",
+                                                       "-p", "wait_for_subscribers:=2", "-p", "realtime.priority:=5",
+                                                       "-p", "realtime.spin_margin:=0.0002",
                                                        "-p", f"stats_file:={stats}"))
         assert plant_proc.wait(timeout=60) == 0, plant_proc.output()
         with probe.lock:
@@ -101,3 +102,6 @@ def test_free_running_loop_reports_deadlines(plant, controllers, tmp_path, ros_d
     assert n_u > 100  # the controller answered
     assert y_max > 0.05  # and the forces moved the plant
     assert "summary: mode=free_running" in plant_proc.output()
+    # the opt-in real-time scheduling: applied, or refused with the reason (never silently)
+    out = plant_proc.output()
+    assert "real time: SCHED_FIFO priority 5 on" in out or "SCHED_FIFO priority 5 not permitted" in out, out

@@ -30,7 +30,7 @@ from ..core.errors import LPVError
 from ..core.lft import LFTSystem
 from ..core.sources import ModelSource, model_source
 from .node_help import help_text, wants_help
-from .realtime import realtime_process
+from .realtime import merge_realtime, realtime_process, spin_ticking
 
 __all__ = [
     "TOPIC_CONTROLLER", "TOPIC_DESIGN_MODEL", "TOPIC_BOUNDS", "TOPIC_SCHEDULING", "TOPIC_REFERENCE",
@@ -82,6 +82,8 @@ def ns_from_stamp(stamp: Time) -> int:
 
 def float_array(values: np.ndarray) -> array.array:
     """``array.array('d')`` of a float64 vector (about 8x faster to assign than an ndarray; docs/ros2-notes.md)."""
+    if type(values) is np.ndarray and values.dtype == np.float64:  # the hot path: tobytes() is C order anyway
+        return array.array("d", values.tobytes())
     return array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes())
 
 
@@ -104,13 +106,13 @@ class JointStateWriter:
         self.msg.name = list(names)
         # The loop's run identity (nodes/loop_identity.py); set once, like the names.
         self.msg.header.frame_id = frame_id
+        self._stamp = self.msg.header.stamp  # the message's own stamp object (two attribute lookups less per sample)
 
     def __call__(self, stamp_ns: int, *, position: np.ndarray | None = None, velocity: np.ndarray | None = None,
                  effort: np.ndarray | None = None) -> JointState:
         msg = self.msg
-        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        msg.header.stamp.sec = sec
-        msg.header.stamp.nanosec = nanosec
+        stamp = self._stamp
+        stamp.sec, stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
         if position is not None:
             msg.position = float_array(position)
         if velocity is not None:
@@ -347,10 +349,17 @@ def teardown_watchdog(node_name: str, code: int, timeout: float):
         timer.cancel()
 
 
-def _spin(executor, context, stop, dones, bus, nodes) -> None:
-    """The spin loop of :func:`run_nodes` (until a signal, shutdown, or a node's ``done``)."""
+def _spin(executor, context, stop, dones, bus, nodes, tickers=(), spin_margin: float = 0.0) -> None:
+    """The spin loop of :func:`run_nodes` (until a signal, shutdown, or a node's ``done``).
+
+    With ``tickers`` (free running, nodes/realtime.py) the ticks are driven by
+    :func:`.realtime.spin_ticking` (hybrid sleep + spin, ``spin_margin``).
+    """
     try:
         polled = time.monotonic()
+        if tickers:
+            spin_ticking(executor, list(tickers), lambda: stop.signal is None and context.ok()
+                         and not any(d.done() for d in dones), bus, spin_margin)
         while stop.signal is None and context.ok() and not any(d.done() for d in dones):
             if bus is not None and bus.queue:
                 bus.drain()
@@ -372,9 +381,9 @@ def _spin(executor, context, stop, dones, bus, nodes) -> None:
         pass
 
 
-def _spin_guarded(executor, context, stop, dones, bus, nodes, failure: list) -> None:
+def _spin_guarded(executor, context, stop, dones, bus, nodes, failure: list, tickers=(), spin_margin: float = 0.0) -> None:
     try:
-        _spin(executor, context, stop, dones, bus, nodes)
+        _spin(executor, context, stop, dones, bus, nodes, tickers, spin_margin)
     except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
         failure.append(exc)
 
@@ -470,19 +479,23 @@ def run_nodes(process_name: str, build: Callable[..., None], args: Sequence[str]
                 executor.add_node(node)
             dones = [d for d in (getattr(node, "done", None) for node in nodes) if d is not None]
             realtime = any(getattr(node, "realtime", False) for node in nodes)
-            with realtime_process(realtime):
+            # opt-in SCHED_FIFO / mlockall / affinity (the realtime.* parameters) and the wall-clock ticks (realtime.py)
+            settings = merge_realtime(getattr(node, "realtime_settings", None) for node in nodes)
+            tickers = [t for node in nodes for t in getattr(node, "tickers", ())]
+            with realtime_process(realtime, settings, log=nodes[0].get_logger().info if nodes else None):
                 if realtime:
                     # a dedicated executor thread; this (main) thread only waits and takes the signals
                     failure: list[BaseException] = []
                     thread = threading.Thread(target=_spin_guarded, name="executor",
-                                              args=(executor, context, stop, dones, bus, nodes, failure))
+                                              args=(executor, context, stop, dones, bus, nodes, failure, tickers,
+                                                    settings.spin_margin))
                     thread.start()
                     while thread.is_alive():
                         thread.join(0.1)
                     if failure:
                         raise failure[0]
                 else:
-                    _spin(executor, context, stop, dones, bus, nodes)
+                    _spin(executor, context, stop, dones, bus, nodes, tickers, settings.spin_margin)
             code = next((c for c in (int(getattr(node, "exit_code", 0)) for node in nodes) if c), 0)
         finally:
             # The nodes' own exit work (summary, files) runs unguarded; the ROS/DDS teardown around

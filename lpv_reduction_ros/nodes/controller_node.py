@@ -56,6 +56,7 @@ from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
 from .controller_switch import SWITCH_QOS, TOPIC_SWITCH, ControllerLibrary, SwitchingMixin, controller_key
 from .diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_publisher, loop_subscription
+from .realtime import declare_realtime
 
 NODE_NAME = "controller_node"
 
@@ -120,7 +121,8 @@ class ControllerNode(SwitchingMixin, Node):
                 "sample_time": sample_time, "mode": mode, "allow_unstable": allow_unstable,
                 "output_limit": output_limit, "state_limit": state_limit, "safe_output": safe_output,
                 "persist_file": persist_file, "key_file": key_file, "max_states": max_states,
-                "controller_files": controller_files, "active_controller": active_controller}
+                "controller_files": controller_files, "active_controller": active_controller,
+                "realtime": declare_realtime(node)}
 
     def __init__(self, *, context=None, bus: LocalBus | None = None) -> None:
         super().__init__(NODE_NAME, context=context)
@@ -161,6 +163,7 @@ class ControllerNode(SwitchingMixin, Node):
                                persist_file=persist_file, contract=contract, controller_files=controller_files)
         self.ts_ns = sample_time_ns(cfg.sample_time)
         self.realtime = cfg.mode == "free_running"  # dedicated executor thread, gc frozen (realtime.py)
+        self.realtime_settings = p["realtime"]  # opt-in SCHED_FIFO / mlockall / affinity (realtime.py)
         self.cfg = cfg
         self.names = cfg.parameter_names
         self.guard = guard

@@ -49,7 +49,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOP
                      declare_plant_source, load_plant, read_loop_sample, run_node, warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 from .diagnostics import OK, WARN, Health, NodeDiagnostics
-from .realtime import FreeRunStats, steady_timer
+from .realtime import FreeRunStats, RealtimeSettings, Ticker, declare_realtime
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "plant_node"
@@ -68,6 +68,7 @@ class PlantConfig:
     initial_state: tuple[float, ...] | None
     stats_file: str
     wait_for_subscribers: int
+    realtime: RealtimeSettings = RealtimeSettings()
 
 
 class PlantNode(Node):
@@ -94,6 +95,7 @@ class PlantNode(Node):
                 node, "wait_for_subscribers", 0,
                 f"start sample 0 only when {TOPIC_MEASUREMENT} has this many subscribers (e.g. controller + "
                 "recorder, so a recorder misses nothing); 0: start at once", min_value=0, max_value=1000),
+            realtime=declare_realtime(node),
         )
         return source, cfg
 
@@ -132,6 +134,7 @@ class PlantNode(Node):
         # A restarted controller is taken over after the old one was silent this long (loop_identity.py).
         # free running: the process runs its executor in a dedicated thread with the gc frozen (realtime.py)
         self.realtime = cfg.mode == "free_running"
+        self.realtime_settings = cfg.realtime
         self.control_lock = ControlSourceLock(takeover_after=max(1.0, 2.0 * cfg.retransmit_period))
         self.throttle = Throttle(2.0)
         self.t_first_sample: float | None = None
@@ -169,7 +172,7 @@ class PlantNode(Node):
             self.next_deadline: float | None = None
             self.last_tick: float | None = None
             self.stats = FreeRunStats(self.period)
-            steady_timer(self, self.period, self._tick)
+            self.tickers = [Ticker(self.period, self._tick)]  # driven by the spin loop (realtime.spin_ticking)
         self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(
             f"plant nx={plant.nx}, parameters {list(self.names)}, Ts={cfg.sample_time} s, mode={cfg.mode}, "

@@ -32,7 +32,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, T
                      run_node, warn_unknown_parameters)
 from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
-from .realtime import steady_timer
+from .realtime import RealtimeSettings, Ticker, declare_realtime
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 from .sample_block import SampleBlocks
 
@@ -82,6 +82,7 @@ class SchedulingConfig:
     rho: ProfileSpec
     reference: ProfileSpec
     batch: int = 1
+    realtime: RealtimeSettings = RealtimeSettings()
 
 
 class SchedulingNode(Node):
@@ -104,6 +105,7 @@ class SchedulingNode(Node):
                           "per sample in the receivers); at most lookahead, 1: every tick", min_value=1, max_value=1000),
             rho=declare_profile(node, "rho", DEFAULT_RHO, "scheduling profile"),
             reference=declare_profile(node, "reference", DEFAULT_REFERENCE, "reference profile"),
+            realtime=declare_realtime(node),
         )
         return source, cfg
 
@@ -135,12 +137,13 @@ class SchedulingNode(Node):
         self.n_published = 0
         self.n_rejected_ticks = 0
         self.realtime = cfg.mode == "free_running"
+        self.realtime_settings = cfg.realtime
         if cfg.mode == "lockstep":
             loop_subscription(self, Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS, bus)
         else:
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
             self.t0 = time.monotonic()
-            steady_timer(self, 1.0 / rate, self._tick)
+            self.tickers = [Ticker(1.0 / rate, self._tick)]  # driven by the spin loop (realtime.spin_ticking)
         self.t_last_tick: float | None = None
         self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(f"scheduling {list(self.names)}: rho {cfg.rho.kind}, reference {cfg.reference.kind}, "
@@ -168,9 +171,9 @@ class SchedulingNode(Node):
         last = k + self.cfg.lookahead
         # A tick at or before the last one is the plant re-sending a pending request: answer again.
         first = k if k <= self.last_tick else max(k, self.sent_up_to + 1)
-        if k > self.last_tick and self.sent_up_to >= k + self.cfg.lookahead - self.cfg.batch + 1:
-            first = last + 1  # enough samples ahead are out: the next batch goes with a later tick
         self.last_tick = max(self.last_tick, k)
+        if first > k and self.sent_up_to >= k + self.cfg.lookahead - self.cfg.batch + 1:
+            return  # enough samples ahead are out: the next batch goes with a later tick
         for j in range(first, last + 1):
             self.publish_sample(j)
         self.sent_up_to = max(self.sent_up_to, last)
