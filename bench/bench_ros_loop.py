@@ -294,12 +294,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-seconds", type=float, default=60.0, help="seconds of each free-running run")
     ap.add_argument("--rates", default="100,1000", help="free-running rates [Hz]")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
-    ap.add_argument("--only", choices=("all", "lockstep", "free", "composed"), default="all",
+    ap.add_argument("--only", choices=("all", "lockstep", "free", "composed", "separate"), default="all",
                     help="free: the ping-pong and the free-running runs only (a rerun of those); composed: the ping-pong "
-                         "and the composed lockstep rows only")
+                         "and the composed lockstep rows only; separate: the ping-pong and the separate-process lockstep rows")
     ap.add_argument("--realtime", default="",
                     help="comma-separated realtime.* parameters (e.g. realtime.priority:=20,realtime.lock_memory:=true,"
                          "realtime.spin_margin:=0.0002): each free-running row is run without and with them")
+    ap.add_argument("--rhos", default="constant,sine", help="lockstep rho profiles to run (constant, sine)")
     ap.add_argument("--forms", default="composed,separate", help="free-running forms to run")
     ap.add_argument("--baseline-tree", default="",
                     help="a source tree of an earlier commit (e.g. from git archive): its lockstep rows are run in the "
@@ -336,13 +337,16 @@ def main(argv=None) -> int:
         if a.baseline_tree:
             tree = str(Path(a.baseline_tree).resolve())
             codes.append(("before", {**base_env, "PYTHONPATH": tree}))
-        separate = a.only in ("all", "lockstep")
-        for label, rho in (("constant rho", constant), ("sine rho", sine)):
-            for code, env in codes if a.only != "free" else ():
+        separate = a.only in ("all", "lockstep", "separate")
+        composed = a.only in ("all", "lockstep", "composed")
+        rhos = [(label, rho) for label, rho in (("constant rho", constant), ("sine rho", sine))
+                 if label.split()[0] in a.rhos.split(",")]
+        for label, rho in rhos:
+            for code, env in codes if composed else ():
                 results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor="events", label=label,
                                                                          rho=rho, composed=True, code=code)})
         for executor in a.executors.split(",") if separate else ():
-            for label, rho in (("constant rho", constant), ("sine rho", sine)):
+            for label, rho in rhos:
                 for code, env in codes:
                     results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor=executor, label=label,
                                                                              rho=rho, composed=False, code=code)})
@@ -356,24 +360,21 @@ def main(argv=None) -> int:
                         if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
 
         results["ratios"] = {}
-        if a.only != "free":
-            for code, _ in codes:
-                tag = "" if code == "this tree" else f" [{code}]"
-                if separate:
-                    results["ratios"].update({
-                        f"composed / separate (constant rho){tag}": rate("composed", "constant rho", code)
-                        / rate("separate", "constant rho", code),
-                        f"composed / separate (sine rho){tag}": rate("composed", "sine rho", code)
-                        / rate("separate", "sine rho", code),
-                        f"separate / ping-pong (constant rho){tag}": rate("separate", "constant rho", code) / base})
-            if a.baseline_tree:
-                forms = ("composed", "separate") if separate else ("composed",)
-                for form in forms:
-                    for label in ("constant rho", "sine rho"):
-                        results["ratios"][f"{form} {label}: CPU per step after / before"] = (
-                            cpu(form, label) / cpu(form, label, "before"))
-                        results["ratios"][f"{form} {label}: steps/s after / before"] = (
-                            rate(form, label) / rate(form, label, "before"))
+        for code, _ in codes:
+            tag = "" if code == "this tree" else f" [{code}]"
+            if separate and composed:
+                for label, _ in rhos:
+                    results["ratios"][f"composed / separate ({label}){tag}"] = (rate("composed", label, code)
+                                                                                / rate("separate", label, code))
+            if separate:
+                results["ratios"][f"separate / ping-pong (constant rho){tag}"] = rate("separate", "constant rho", code) / base
+        if a.baseline_tree:
+            for form in [f for f, on in (("composed", composed), ("separate", separate)) if on]:
+                for label, _ in rhos:
+                    results["ratios"][f"{form} {label}: CPU per step after / before"] = (
+                        cpu(form, label) / cpu(form, label, "before"))
+                    results["ratios"][f"{form} {label}: steps/s after / before"] = (
+                        rate(form, label) / rate(form, label, "before"))
         print("ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), flush=True)
         if a.only in ("all", "free"):
             for hz in (float(r) for r in a.rates.split(",")):

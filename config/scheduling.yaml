@@ -15,8 +15,9 @@ scheduling_node:
     sample_time: 0.01
     mode: lockstep
     rate: 0.0
-    lookahead: 32             # lockstep: samples ahead of the plant (rho_{k+1}.. before the plant needs them)
-    batch: 16                 # lockstep: sent in batches of this many (fewer wakeups per sample)
+    lookahead: 8              # lockstep: samples ahead of the plant (rho_{k+1}.. before the plant needs them);
+                              # at most 9: a burst of lookahead + 1 samples must fit the depth 10 of the loop QoS
+    batch: 4                  # lockstep: sent in batches of this many (fewer wakeups per sample)
     rho:
       kind: sine
       offset: 0.0

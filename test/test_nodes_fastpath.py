@@ -107,3 +107,21 @@ def test_realtime_measures_applied_or_refused_with_the_reason():
     assert any("SCHED_FIFO priority 5 not permitted (PermissionError" in n for n in notes), notes
     assert any(n.startswith("memory not locked: mlockall failed") for n in notes), notes
     assert RealtimeSettings().any is False
+
+
+def test_in_process_snapshots_carry_the_published_fields():
+    """LocalJointState / LocalClock read the generated messages' slots: the same values as the properties."""
+    from rosgraph_msgs.msg import Clock
+
+    from lpv_reduction_ros.nodes.common import JointStateWriter
+    from lpv_reduction_ros.nodes.local_bus import LocalClock, LocalJointState
+
+    msg = JointStateWriter(["m_1", "m_2"], frame_id="run/ctrl")(3_010_000_000, position=np.array([1.5, -2.0]),
+                                                                 velocity=np.array([0.25, 0.0]))
+    snap = LocalJointState(msg)
+    assert (snap.header.stamp.sec, snap.header.stamp.nanosec, snap.header.frame_id) == (3, 10_000_000, "run/ctrl")
+    assert snap.name == ["m_1", "m_2"] and list(snap.position) == [1.5, -2.0] and list(snap.velocity) == [0.25, 0.0]
+    assert len(snap.effort) == 0
+    clock = Clock()
+    clock.clock.sec, clock.clock.nanosec = 7, 5
+    assert (LocalClock(clock).clock.sec, LocalClock(clock).clock.nanosec) == (7, 5)

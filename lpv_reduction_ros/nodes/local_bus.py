@@ -54,13 +54,16 @@ class LocalJointState:
     __slots__ = ("header", "name", "position", "velocity", "effort")
 
     def __init__(self, msg) -> None:
-        h = msg.header
-        self.header = _Header(_Stamp(h.stamp.sec, h.stamp.nanosec), h.frame_id)
-        self.name = msg.name
+        # The generated message classes keep their fields in ``_<field>`` slots (rosidl_generator_py);
+        # read directly, a snapshot costs a third of the same through the Python properties.
+        h = msg._header
+        stamp = h._stamp
+        self.header = _Header(_Stamp(stamp._sec, stamp._nanosec), h._frame_id)
+        self.name = msg._name
         # The writers assign a new array per sample (nodes/common.py JointStateWriter): kept, not copied.
-        self.position = msg.position
-        self.velocity = msg.velocity
-        self.effort = msg.effort
+        self.position = msg._position
+        self.velocity = msg._velocity
+        self.effort = msg._effort
 
 
 class LocalClock:
@@ -69,7 +72,8 @@ class LocalClock:
     __slots__ = ("clock",)
 
     def __init__(self, msg) -> None:
-        self.clock = _Stamp(msg.clock.sec, msg.clock.nanosec)
+        clock = msg._clock
+        self.clock = _Stamp(clock._sec, clock._nanosec)
 
 
 _SNAPSHOTS = {"JointState": LocalJointState, "Clock": LocalClock}

@@ -118,6 +118,12 @@ class SchedulingNode(Node):
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
         if cfg.batch > max(1, cfg.lookahead):
             raise NodeConfigError(f"parameter batch: must be at most lookahead ({cfg.lookahead}), got {cfg.batch}")
+        if cfg.mode == "lockstep" and cfg.lookahead + 1 > LOOP_QOS.depth:
+            # a tick's answer (up to lookahead + 1 samples at once) beyond the depth loses samples between processes
+            self.get_logger().warning(f"lookahead {cfg.lookahead}: a burst of {cfg.lookahead + 1} samples exceeds the "
+                                      f"depth {LOOP_QOS.depth} of {TOPIC_SCHEDULING}; between processes samples are lost "
+                                      "and re-sent after retransmit_period (use lookahead <= "
+                                      f"{LOOP_QOS.depth - 1})")
         self.ts_ns = sample_time_ns(cfg.sample_time)
         plant = load_plant(source)
         self.cfg = cfg
