@@ -35,7 +35,16 @@ from bench_ros_loop import pid  # noqa: E402
 from lpv_reduction_ros.core.benchmark import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
 from lpv_reduction_ros.core.simulation import ControllerStepper, PlantStepper  # noqa: E402
-from lpv_reduction_ros.nodes.common import LOOP_QOS, JointStateWriter, read_joint_field  # noqa: E402
+from lpv_reduction_ros.core.scheduling import ProfileSpec, scheduling_from_spec  # noqa: E402
+from lpv_reduction_ros.nodes.common import LOOP_QOS, JointStateWriter, read_joint_field, read_loop_sample  # noqa: E402
+from lpv_reduction_ros.nodes.local_bus import LocalJointState  # noqa: E402
+from lpv_reduction_ros.nodes.sample_block import SampleBlocks  # noqa: E402
+
+
+class _Counts:
+    """Stands in for a node in read_loop_sample (its counts; never logs here: the message is valid)."""
+
+    counts = {"malformed": 0}
 
 
 def per_call_us(f, n: int) -> float:
@@ -85,6 +94,16 @@ def main(argv=None) -> int:
     rows["JointStateWriter, y (1 value)"] = per_call_us(lambda: write_y(10_000_000, position=x[:1]), n)
     rows["JointStateWriter, state (2 x 10 values)"] = per_call_us(
         lambda: write_x(10_000_000, position=x[:half], velocity=x[half:]), n)
+    rows["in-process snapshot of y (LocalJointState)"] = per_call_us(lambda: LocalJointState(msg_y), n)
+    snap_y = LocalJointState(msg_y)
+    rows["read_loop_sample of an in-process snapshot, 1 value"] = per_call_us(
+        lambda: read_loop_sample(_Counts, snap_y, "position", ["y"], "measurement", 10_000_000), n)
+    spec = ProfileSpec(kind="sine", amplitude=0.8, period=4.0)
+    profile = scheduling_from_spec(G.parameters, spec)
+    rows["sine rho profile at one sample (np.array([t]))"] = per_call_us(lambda: profile(np.array([0.01]))[0], n)
+    blocks = SampleBlocks(profile, 10_000_000)
+    counter = iter(range(10 ** 9))
+    rows["sine rho profile per sample from blocks of 256 (SampleBlocks)"] = per_call_us(lambda: blocks(next(counter)), n)
     rows["plant output y = C x (cached)"] = per_call_us(lambda: plant.output(x, rho), n)
     rows["plant advance (cached)"] = per_call_us(lambda: plant.advance(x, u, rho), n)
     rows["controller step (cached)"] = per_call_us(lambda: ctrl.step(xk, e, rho), n)

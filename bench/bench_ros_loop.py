@@ -23,9 +23,21 @@
    standard deviation. The nodes run their executor in a dedicated thread with the gc frozen and
    disabled, on steady-clock timers (nodes/realtime.py).
 
+   ``--realtime "realtime.priority:=20,realtime.lock_memory:=true,realtime.spin_margin:=0.0002"`` runs each
+   free-running row again with these parameters (SCHED_FIFO, mlockall, hybrid sleep + spin; nodes/realtime.py).
+3. Before/after in one run: ``--baseline-tree DIR`` (a source tree of an earlier commit, e.g. ``git archive
+   <commit> lpv_reduction_ros config | tar -x -C DIR``) runs the same rows with ``PYTHONPATH=DIR`` and that
+   tree's parameter files, interleaved with this tree's, and prints the ratios after / before.
+
+CPU per step of the plant's process (the composed loop's one process) is the plant's own figure
+(``cpu_us_per_step`` of its summary: process CPU time, all threads, first to last sample) where the
+code reports it, otherwise the long-minus-short difference above (which varies by about +-30 us
+per step with the start-up CPU on a loaded machine).
+
 Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60]
-[--domain 77]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend on the machine and its
-load: ``uptime`` is recorded at start and end.
+[--domain 77] [--only all|lockstep|composed|separate|free] [--rhos constant,sine] [--forms composed,separate]
+[--realtime ...] [--baseline-tree DIR]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend
+on the machine and its load: ``uptime`` is recorded at start and end.
 """
 
 from __future__ import annotations
@@ -275,7 +287,8 @@ def markdown(results: dict) -> str:
               "tick lateness p99 / max (ms) | period std (ms) |",
               "|---|---|---|---|---|---|---|"]
     for r in results["free_running"]:
-        lines.append(f"| {r['form']}, real time: {r.get('realtime', 'none')} | {r['rate_hz']:.0f} Hz, {r['seconds']:g} s | "
+        lines.append(f"| {r.get('code', 'this tree')}: {r['form']}, real time: {r.get('realtime', 'none')} | "
+                     f"{r['rate_hz']:.0f} Hz, {r['seconds']:g} s | "
                      f"{r['latency_p50'] * 1e3:.3f} / "
                      f"{r['latency_p99'] * 1e3:.3f} / {r['latency_max'] * 1e3:.3f} | {r['missed_deadlines']} of "
                      f"{r['samples'] + r['missed_deadlines']} "
@@ -379,9 +392,12 @@ def main(argv=None) -> int:
         if a.only in ("all", "free"):
             for hz in (float(r) for r in a.rates.split(",")):
                 for composed in (f == "composed" for f in a.forms.split(",")):
-                    for realtime in ("", *([a.realtime] if a.realtime else [])):
-                        results["free_running"].append(free_running_row(base_env, workdir, a, rate=hz, composed=composed,
-                                                                         rho=constant, realtime=realtime))
+                    # the earlier tree (no realtime.* parameters there) first, then this tree without and with them
+                    runs = [(code, env, "") for code, env in codes[1:]] + [(codes[0][0], base_env, rt) for rt in
+                                                                           ("", *([a.realtime] if a.realtime else []))]
+                    for code, env, realtime in runs:
+                        results["free_running"].append({"code": code, **free_running_row(
+                            env, workdir, a, rate=hz, composed=composed, rho=constant, realtime=realtime)})
         results["machine"]["load_average_at_end"] = list(os.getloadavg())
         results["machine"]["uptime_at_end"] = uptime()
         print(f"uptime at end: {results['machine']['uptime_at_end']}")
