@@ -197,7 +197,7 @@ def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: fl
     """
     stats = workdir / f"stats-{mode}-{time.monotonic_ns()}.json"
     # the parameter files of the code under test (a --baseline-tree run uses that tree's files)
-    config = Path(env.get("PYTHONPATH") or REPO) / "config"
+    config = Path(env.get("LPV_BENCH_TREE", str(REPO))) / "config"
     common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}", *extra]
     ctrl = ["-p", f"controller_files:=[{workdir / 'K.json'}]"]
     procs: list = []
@@ -349,7 +349,7 @@ def main(argv=None) -> int:
         codes = [("this tree", base_env)]
         if a.baseline_tree:
             tree = str(Path(a.baseline_tree).resolve())
-            codes.append(("before", {**base_env, "PYTHONPATH": tree}))
+            codes.append(("before", {**base_env, "PYTHONPATH": tree, "LPV_BENCH_TREE": tree}))
         separate = a.only in ("all", "lockstep", "separate")
         composed = a.only in ("all", "lockstep", "composed")
         rhos = [(label, rho) for label, rho in (("constant rho", constant), ("sine rho", sine))
