@@ -23,9 +23,21 @@
    standard deviation. The nodes run their executor in a dedicated thread with the gc frozen and
    disabled, on steady-clock timers (nodes/realtime.py).
 
+   ``--realtime "realtime.priority:=20,realtime.lock_memory:=true,realtime.spin_margin:=0.0002"`` runs each
+   free-running row again with these parameters (SCHED_FIFO, mlockall, hybrid sleep + spin; nodes/realtime.py).
+3. Before/after in one run: ``--baseline-tree DIR`` (a source tree of an earlier commit, e.g. ``git archive
+   <commit> lpv_reduction_ros config | tar -x -C DIR``) runs the same rows with ``PYTHONPATH=DIR`` and that
+   tree's parameter files, interleaved with this tree's, and prints the ratios after / before.
+
+CPU per step of the plant's process (the composed loop's one process) is the plant's own figure
+(``cpu_us_per_step`` of its summary: process CPU time, all threads, first to last sample) where the
+code reports it, otherwise the long-minus-short difference above (which varies by about +-30 us
+per step with the start-up CPU on a loaded machine).
+
 Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60]
-[--domain 77]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend on the machine and its
-load: ``uptime`` is recorded at start and end.
+[--domain 77] [--only all|lockstep|composed|separate|free] [--rhos constant,sine] [--forms composed,separate]
+[--realtime ...] [--baseline-tree DIR]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend
+on the machine and its load: ``uptime`` is recorded at start and end.
 """
 
 from __future__ import annotations
@@ -50,7 +62,6 @@ from lpv_reduction_ros.core.benchmark import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text, dumps_system  # noqa: E402
 from lpv_reduction_ros.core.lft import LFTSystem  # noqa: E402
 
-CONFIG = REPO / "config"
 
 # Baseline under the same load: the smallest two-process lockstep (one JointState each way, the
 # EventsExecutor on both sides, as in the table of docs/ros2-notes.md).
@@ -178,31 +189,33 @@ def _stop(procs: list, logs: list) -> None:
 
 
 def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: float, rho: list[str],
-             composed: bool = False) -> dict:
+             composed: bool = False, extra: tuple[str, ...] = ()) -> dict:
     """Run the loop until the plant has done ``steps`` samples (composed: one loop_node process).
 
     Returns the plant's summary with ``"cpu"``: CPU seconds of each process (start-up included)
     when the plant has finished (composed: ``{"loop": ...}``).
     """
     stats = workdir / f"stats-{mode}-{time.monotonic_ns()}.json"
-    common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}"]
+    # the parameter files of the code under test (a --baseline-tree run uses that tree's files)
+    config = Path(env.get("LPV_BENCH_TREE", str(REPO))) / "config"
+    common = ["-p", f"mode:={mode}", "-p", f"sample_time:={sample_time}", *extra]
     ctrl = ["-p", f"controller_files:=[{workdir / 'K.json'}]"]
     procs: list = []
     logs: list = []
     try:
         if composed:
             loop = _start(workdir, env, procs, logs, node(
-                "loop_node", "--params-file", str(CONFIG / "plant.yaml"), "--params-file", str(CONFIG / "scheduling.yaml"),
-                "--params-file", str(CONFIG / "full.yaml"), *common, *rho,
+                "loop_node", "--params-file", str(config / "plant.yaml"), "--params-file", str(config / "scheduling.yaml"),
+                "--params-file", str(config / "full.yaml"), *common, *rho,
                 "-p", f"controller_node:controller_files:=[{workdir / 'K.json'}]",
                 "-p", f"plant_node:n_steps:={steps}", "-p", f"plant_node:stats_file:={stats}"))
             rc, cpu_loop = wait_cpu(loop, 900)
             cpu = {"loop": cpu_loop}
         else:
-            c = _start(workdir, env, procs, logs, node("controller_node", "--params-file", str(CONFIG / "full.yaml"), *common, *ctrl))
-            sch = _start(workdir, env, procs, logs, node("scheduling_node", "--params-file", str(CONFIG / "scheduling.yaml"),
+            c = _start(workdir, env, procs, logs, node("controller_node", "--params-file", str(config / "full.yaml"), *common, *ctrl))
+            sch = _start(workdir, env, procs, logs, node("scheduling_node", "--params-file", str(config / "scheduling.yaml"),
                                                         *common, *rho))
-            plant = _start(workdir, env, procs, logs, node("plant_node", "--params-file", str(CONFIG / "plant.yaml"), *common,
+            plant = _start(workdir, env, procs, logs, node("plant_node", "--params-file", str(config / "plant.yaml"), *common,
                                                           "-p", f"n_steps:={steps}", "-p", f"stats_file:={stats}",
                                                           "-p", "wait_for_subscribers:=1"))
             rc, plant_cpu = wait_cpu(plant, 900)
@@ -218,32 +231,38 @@ def uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
-def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], composed: bool) -> dict:
+def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], composed: bool, code: str = "") -> dict:
     env = {**env, "LPV_ROS_EXECUTOR": executor}
     steps = a.composed_steps if composed else a.steps
     short = run_loop(env, workdir, steps=a.cpu_steps, mode="lockstep", sample_time=0.01, rho=rho, composed=composed)
     s = run_loop(env, workdir, steps=steps, mode="lockstep", sample_time=0.01, rho=rho, composed=composed)
     cpu = cpu_per_step(s["cpu"], short["cpu"], steps, a.cpu_steps)
+    if "cpu_us_per_step" in s:
+        # the plant's own figure: its process's CPU time from the first to the last sample (no start-up in it;
+        # the difference of two runs varies by +-30 us per step with the start-up CPU under load)
+        cpu["loop" if composed else "plant"] = s["cpu_us_per_step"]
     row = {"form": "composed" if composed else "separate", "executor": executor, "rho": label, "steps": s["samples"],
            "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"], "retransmits": s["retransmits"],
            "cpu_us_per_step": cpu, "load_average_1min": os.getloadavg()[0]}
-    print(f"lockstep  {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
+    print(f"lockstep  [{code}] {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
           f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); CPU per step: "
           + ", ".join(f"{k} {v:.0f} us" for k, v in cpu.items()) + f" (load {row['load_average_1min']:.2f})", flush=True)
     return row
 
 
-def free_running_row(env, workdir, a, *, rate: float, composed: bool, rho: list[str]) -> dict:
+def free_running_row(env, workdir, a, *, rate: float, composed: bool, rho: list[str], realtime: str = "") -> dict:
     steps = int(round(a.rt_seconds * rate))
+    extra = tuple(x for p in realtime.split(",") if p for x in ("-p", p))
     s = run_loop({**env, "LPV_ROS_EXECUTOR": "events"}, workdir, steps=steps, mode="free_running",
-                 sample_time=1.0 / rate, rho=rho, composed=composed)
+                 sample_time=1.0 / rate, rho=rho, composed=composed, extra=extra)
     keys = ("samples", "missed_deadlines", "stale_control", "latency_p50", "latency_p99", "latency_max", "latency_count",
             "lateness_p50", "lateness_p99", "lateness_max", "period_p50", "period_p99", "period_max", "jitter_std",
             "nominal_period")
     row = {"form": "composed" if composed else "separate", "rate_hz": rate, "seconds": a.rt_seconds,
+           "realtime": realtime or "none",
            **{k: s.get(k) for k in keys}, "load_average_1min": os.getloadavg()[0]}
     ms = 1e3
-    print(f"free running {rate:6.0f} Hz {row['form']:8s}: latency p50 {row['latency_p50'] * ms:.3f} ms, p99 "
+    print(f"free running {rate:6.0f} Hz {row['form']:8s} (real time: {row['realtime']}): latency p50 {row['latency_p50'] * ms:.3f} ms, p99 "
           f"{row['latency_p99'] * ms:.3f} ms, max {row['latency_max'] * ms:.3f} ms; missed deadlines {row['missed_deadlines']} "
           f"of {row['samples'] + row['missed_deadlines']} deadlines "
           f"({100 * row['missed_deadlines'] / max(1, row['samples'] + row['missed_deadlines']):.2f} %), late controls "
@@ -259,16 +278,18 @@ def markdown(results: dict) -> str:
              f"at end. {m.get('note', '')}", "",
              f"Ping-pong baseline (two processes, one JointState each way, EventsExecutor): "
              f"{results['pingpong_round_trips_per_second']:.0f} round trips/s.", "",
-             "| loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|"]
+             "| code | loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|---|"]
     for r in results["lockstep"]:
-        lines.append(f"| {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
+        lines.append(f"| {r.get('code', 'this tree')} | {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
                      + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items()) + " |")
     lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
               "| free running | rate | latency p50 / p99 / max (ms) | missed deadlines | late controls | "
               "tick lateness p99 / max (ms) | period std (ms) |",
               "|---|---|---|---|---|---|---|"]
     for r in results["free_running"]:
-        lines.append(f"| {r['form']} | {r['rate_hz']:.0f} Hz, {r['seconds']:g} s | {r['latency_p50'] * 1e3:.3f} / "
+        lines.append(f"| {r.get('code', 'this tree')}: {r['form']}, real time: {r.get('realtime', 'none')} | "
+                     f"{r['rate_hz']:.0f} Hz, {r['seconds']:g} s | "
+                     f"{r['latency_p50'] * 1e3:.3f} / "
                      f"{r['latency_p99'] * 1e3:.3f} / {r['latency_max'] * 1e3:.3f} | {r['missed_deadlines']} of "
                      f"{r['samples'] + r['missed_deadlines']} "
                      f"({100 * r['missed_deadlines'] / max(1, r['samples'] + r['missed_deadlines']):.2f} %) | "
@@ -286,8 +307,17 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-seconds", type=float, default=60.0, help="seconds of each free-running run")
     ap.add_argument("--rates", default="100,1000", help="free-running rates [Hz]")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
-    ap.add_argument("--only", choices=("all", "lockstep", "free"), default="all",
-                    help="free: the ping-pong and the free-running runs only (a rerun of those)")
+    ap.add_argument("--only", choices=("all", "lockstep", "free", "composed", "separate"), default="all",
+                    help="free: the ping-pong and the free-running runs only (a rerun of those); composed: the ping-pong "
+                         "and the composed lockstep rows only; separate: the ping-pong and the separate-process lockstep rows")
+    ap.add_argument("--realtime", default="",
+                    help="comma-separated realtime.* parameters (e.g. realtime.priority:=20,realtime.lock_memory:=true,"
+                         "realtime.spin_margin:=0.0002): each free-running row is run without and with them")
+    ap.add_argument("--rhos", default="constant,sine", help="lockstep rho profiles to run (constant, sine)")
+    ap.add_argument("--forms", default="composed,separate", help="free-running forms to run")
+    ap.add_argument("--baseline-tree", default="",
+                    help="a source tree of an earlier commit (e.g. from git archive): its lockstep rows are run in the "
+                         "same bench run (PYTHONPATH), labelled 'before', for before/after ratios under the same load")
     ap.add_argument("--executors", default="events,single", help="executors of the separate-process runs")
     ap.add_argument("--note", default="", help="a remark stored with the results (e.g. what else ran)")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_loop.json"))
@@ -316,31 +346,58 @@ def main(argv=None) -> int:
         print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s, CPU per round "
               f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
               flush=True)
-        for label, rho in (("constant rho", constant), ("sine rho", sine)):
-            if a.only != "free":
-                results["lockstep"].append(lockstep_row(base_env, workdir, a, executor="events", label=label, rho=rho,
-                                                        composed=True))
-        for executor in a.executors.split(",") if a.only != "free" else ():
-            for label, rho in (("constant rho", constant), ("sine rho", sine)):
-                results["lockstep"].append(lockstep_row(base_env, workdir, a, executor=executor, label=label, rho=rho,
-                                                        composed=False))
+        codes = [("this tree", base_env)]
+        if a.baseline_tree:
+            tree = str(Path(a.baseline_tree).resolve())
+            codes.append(("before", {**base_env, "PYTHONPATH": tree, "LPV_BENCH_TREE": tree}))
+        separate = a.only in ("all", "lockstep", "separate")
+        composed = a.only in ("all", "lockstep", "composed")
+        rhos = [(label, rho) for label, rho in (("constant rho", constant), ("sine rho", sine))
+                 if label.split()[0] in a.rhos.split(",")]
+        for label, rho in rhos:
+            for code, env in codes if composed else ():
+                results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor="events", label=label,
+                                                                         rho=rho, composed=True, code=code)})
+        for executor in a.executors.split(",") if separate else ():
+            for label, rho in rhos:
+                for code, env in codes:
+                    results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor=executor, label=label,
+                                                                             rho=rho, composed=False, code=code)})
 
-        def rate(form, label):
+        def rate(form, label, code="this tree"):
             return next(r["steps_per_second"] for r in results["lockstep"]
-                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label)
+                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
+
+        def cpu(form, label, code="this tree"):
+            return next(sum(r["cpu_us_per_step"].values()) for r in results["lockstep"]
+                        if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
 
         results["ratios"] = {}
-        if a.only != "free":
-            results["ratios"] = {
-                "composed / separate (constant rho)": rate("composed", "constant rho") / rate("separate", "constant rho"),
-                "composed / separate (sine rho)": rate("composed", "sine rho") / rate("separate", "sine rho"),
-                "separate / ping-pong (constant rho)": rate("separate", "constant rho") / base}
+        for code, _ in codes:
+            tag = "" if code == "this tree" else f" [{code}]"
+            if separate and composed:
+                for label, _ in rhos:
+                    results["ratios"][f"composed / separate ({label}){tag}"] = (rate("composed", label, code)
+                                                                                / rate("separate", label, code))
+            if separate:
+                results["ratios"][f"separate / ping-pong (constant rho){tag}"] = rate("separate", "constant rho", code) / base
+        if a.baseline_tree:
+            for form in [f for f, on in (("composed", composed), ("separate", separate)) if on]:
+                for label, _ in rhos:
+                    results["ratios"][f"{form} {label}: CPU per step after / before"] = (
+                        cpu(form, label) / cpu(form, label, "before"))
+                    results["ratios"][f"{form} {label}: steps/s after / before"] = (
+                        rate(form, label) / rate(form, label, "before"))
         print("ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), flush=True)
         if a.only in ("all", "free"):
             for hz in (float(r) for r in a.rates.split(",")):
-                for composed in (True, False):
-                    results["free_running"].append(free_running_row(base_env, workdir, a, rate=hz, composed=composed,
-                                                                     rho=constant))
+                for composed in (f == "composed" for f in a.forms.split(",")):
+                    # the earlier tree (no realtime.* parameters there) first, then this tree without and with them
+                    runs = [(code, env, "") for code, env in codes[1:]] + [(codes[0][0], base_env, rt) for rt in
+                                                                           ("", *([a.realtime] if a.realtime else []))]
+                    for code, env, realtime in runs:
+                        results["free_running"].append({"code": code, **free_running_row(
+                            env, workdir, a, rate=hz, composed=composed, rho=constant, realtime=realtime)})
         results["machine"]["load_average_at_end"] = list(os.getloadavg())
         results["machine"]["uptime_at_end"] = uptime()
         print(f"uptime at end: {results['machine']['uptime_at_end']}")

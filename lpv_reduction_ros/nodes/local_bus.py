@@ -54,13 +54,16 @@ class LocalJointState:
     __slots__ = ("header", "name", "position", "velocity", "effort")
 
     def __init__(self, msg) -> None:
-        h = msg.header
-        self.header = _Header(_Stamp(h.stamp.sec, h.stamp.nanosec), h.frame_id)
-        self.name = msg.name
+        # The generated message classes keep their fields in ``_<field>`` slots (rosidl_generator_py);
+        # read directly, a snapshot costs a third of the same through the Python properties.
+        h = msg._header
+        stamp = h._stamp
+        self.header = _Header(_Stamp(stamp._sec, stamp._nanosec), h._frame_id)
+        self.name = msg._name
         # The writers assign a new array per sample (nodes/common.py JointStateWriter): kept, not copied.
-        self.position = msg.position
-        self.velocity = msg.velocity
-        self.effort = msg.effort
+        self.position = msg._position
+        self.velocity = msg._velocity
+        self.effort = msg._effort
 
 
 class LocalClock:
@@ -69,7 +72,8 @@ class LocalClock:
     __slots__ = ("clock",)
 
     def __init__(self, msg) -> None:
-        self.clock = _Stamp(msg.clock.sec, msg.clock.nanosec)
+        clock = msg._clock
+        self.clock = _Stamp(clock._sec, clock._nanosec)
 
 
 _SNAPSHOTS = {"JointState": LocalJointState, "Clock": LocalClock}
@@ -184,7 +188,10 @@ class LocalPublisher:
 
     def publish(self, msg) -> None:
         if self._local:
-            self.bus.post(self.topic, self._snapshot(msg))
+            snapshot = self._snapshot(msg)
+            queue = self.bus.queue
+            for callback in self._local:
+                queue.append((callback, snapshot))
         if self._raw:
             # the CDR bytes DDS would carry (what a raw subscription receives): the recorder's input
             self.bus.post_raw(self.topic, serialize_message(msg)[:self._cdr_length(msg)])
@@ -192,8 +199,11 @@ class LocalPublisher:
             self.publisher.publish(msg)
 
     def get_subscription_count(self) -> int:
-        """Matched DDS subscriptions (asked now) plus the in-process subscribers."""
-        self._dds_checked = -1.0
+        """Matched DDS subscriptions (as of at most :data:`DDS_COUNT_PERIOD_S` ago) plus the in-process subscribers.
+
+        Cached like the count :meth:`publish` uses: the plant asks it every sample (``/lpv/state``
+        is built only for someone), and a fresh count each time cost 3-4 us per step.
+        """
         return self._dds_subscribers() + len(self._local) + len(self._raw)
 
     @property

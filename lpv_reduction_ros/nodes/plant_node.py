@@ -50,7 +50,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOP
                      warn_unknown_parameters)
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 from .diagnostics import OK, WARN, Health, NodeDiagnostics
-from .realtime import FreeRunStats, steady_timer
+from .realtime import FreeRunStats, RealtimeSettings, Ticker, declare_realtime
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 
 NODE_NAME = "plant_node"
@@ -71,6 +71,7 @@ class PlantConfig:
     wait_for_subscribers: int
     control_inputs: tuple[str, ...] = ()
     measured_outputs: tuple[str, ...] = ()
+    realtime: RealtimeSettings = RealtimeSettings()
 
 
 class PlantNode(Node):
@@ -99,6 +100,7 @@ class PlantNode(Node):
                 node, "wait_for_subscribers", 0,
                 f"start sample 0 only when {TOPIC_MEASUREMENT} has this many subscribers (e.g. controller + "
                 "recorder, so a recorder misses nothing); 0: start at once", min_value=0, max_value=1000),
+            realtime=declare_realtime(node),
         )
         return source, cfg
 
@@ -137,10 +139,12 @@ class PlantNode(Node):
         # A restarted controller is taken over after the old one was silent this long (loop_identity.py).
         # free running: the process runs its executor in a dedicated thread with the gc frozen (realtime.py)
         self.realtime = cfg.mode == "free_running"
+        self.realtime_settings = cfg.realtime
         self.control_lock = ControlSourceLock(takeover_after=max(1.0, 2.0 * cfg.retransmit_period))
         self.throttle = Throttle(2.0)
         self.t_first_sample: float | None = None
         self.t_last_sample: float | None = None
+        self.cpu_first_sample = self.cpu_last_sample = None
         self.state_names = list(ch.names.states)
         self.split_state = ch.names.split_state
         self.control_names = list(ch.controls)
@@ -170,7 +174,7 @@ class PlantNode(Node):
             self.next_deadline: float | None = None
             self.last_tick: float | None = None
             self.stats = FreeRunStats(self.period)
-            steady_timer(self, self.period, self._tick)
+            self.tickers = [Ticker(self.period, self._tick)]  # driven by the spin loop (realtime.spin_ticking)
         self.diagnostics = NodeDiagnostics(self, self.health)
         self.get_logger().info(
             f"plant nx={plant.nx}, parameters {list(self.names)}, controls {list(ch.controls)}, measurements "
@@ -393,7 +397,10 @@ class PlantNode(Node):
         now = time.monotonic()
         if self.t_first_sample is None:
             self.t_first_sample = now
+            self.cpu_first_sample = time.process_time()  # the process's CPU (all threads): the bench's CPU per step
         self.t_last_sample = now
+        if self.cfg.n_steps and self.k >= self.cfg.n_steps:
+            self.cpu_last_sample = time.process_time()
 
     # ------------------------------------------------------------------ health
     def waiting_for(self) -> str:
@@ -435,6 +442,8 @@ class PlantNode(Node):
             # Rate of the running loop (first to last completed sample), without start-up/discovery.
             loop = self.t_last_sample - self.t_first_sample
             out.update(loop_seconds=loop, steps_per_second=(self.counts["samples"] - 1) / loop if loop > 0 else 0.0)
+            if self.cpu_last_sample is not None:  # CPU time of this process per sample of the running loop
+                out["cpu_us_per_step"] = (self.cpu_last_sample - self.cpu_first_sample) / (self.counts["samples"] - 1) * 1e6
         if self.cfg.mode == "free_running":
             out.update(self.stats.summary())
         return out

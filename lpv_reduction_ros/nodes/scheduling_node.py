@@ -20,7 +20,6 @@ import math
 import time
 from dataclasses import dataclass
 
-import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -34,8 +33,9 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, T
                      loop_channels, ns_from_stamp, run_node, warn_unknown_parameters)
 from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
-from .realtime import steady_timer
+from .realtime import RealtimeSettings, Ticker, declare_realtime
 from .local_bus import LocalBus, loop_publisher, loop_subscription
+from .sample_block import SampleBlocks
 
 NODE_NAME = "scheduling_node"
 
@@ -86,6 +86,8 @@ class SchedulingConfig:
     reference_profiles: tuple[tuple[str, ProfileSpec], ...] = ()
     control_inputs: tuple[str, ...] = ()
     measured_outputs: tuple[str, ...] = ()
+    batch: int = 1
+    realtime: RealtimeSettings = RealtimeSettings()
 
 
 def declare_named_profiles(node, prefix: str, default: ProfileSpec, what: str) -> tuple[tuple[str, ProfileSpec], ...]:
@@ -118,6 +120,10 @@ class SchedulingNode(Node):
                          max_value=1e6),
             lookahead=declare(node, "lookahead", 1, "lockstep: also answer this many future samples per tick",
                               min_value=0, max_value=1000),
+            batch=declare(node, "batch", 1, "lockstep: send the samples ahead in batches of this many (a new tick is "
+                          "answered only when fewer than lookahead - batch + 1 samples ahead are sent; fewer wakeups "
+                          "per sample in the receivers); at most lookahead, 1: every tick", min_value=1, max_value=1000),
+            realtime=declare_realtime(node),
         )
         return source, cfg
 
@@ -128,6 +134,14 @@ class SchedulingNode(Node):
             warn_unknown_parameters(self)
         if cfg.mode not in MODES:
             raise NodeConfigError(f"parameter mode: must be one of {list(MODES)}, got {cfg.mode!r}")
+        if cfg.batch > max(1, cfg.lookahead):
+            raise NodeConfigError(f"parameter batch: must be at most lookahead ({cfg.lookahead}), got {cfg.batch}")
+        if cfg.mode == "lockstep" and cfg.lookahead + 1 > LOOP_QOS.depth:
+            # a tick's answer (up to lookahead + 1 samples at once) beyond the depth loses samples between processes
+            self.get_logger().warning(f"lookahead {cfg.lookahead}: a burst of {cfg.lookahead + 1} samples exceeds the "
+                                      f"depth {LOOP_QOS.depth} of {TOPIC_SCHEDULING}; between processes samples are lost "
+                                      "and re-sent after retransmit_period (use lookahead <= "
+                                      f"{LOOP_QOS.depth - 1})")
         self.ts_ns = sample_time_ns(cfg.sample_time)
         plant = load_plant(source)
         self.cfg = cfg
@@ -138,6 +152,8 @@ class SchedulingNode(Node):
             self.ref_profile = reference_from_spec(channels.references, cfg.reference, dict(cfg.reference_profiles))
         except ConfigError as exc:
             raise NodeConfigError(f"parameter {exc}") from None
+        self.rho_samples = SampleBlocks(self.rho_profile, self.ts_ns)
+        self.ref_samples = SampleBlocks(self.ref_profile, self.ts_ns)
         # rho and r depend on t_k alone: they carry this source's identity, not a plant run (loop_identity.py).
         self.instance = new_instance_id()
         self.write_rho = JointStateWriter(self.names, frame_id=f"scheduling/{self.instance}")
@@ -149,12 +165,13 @@ class SchedulingNode(Node):
         self.n_published = 0
         self.n_rejected_ticks = 0
         self.realtime = cfg.mode == "free_running"
+        self.realtime_settings = cfg.realtime
         if cfg.mode == "lockstep":
             loop_subscription(self, Clock, TOPIC_CLOCK, self._on_clock, CLOCK_QOS, bus)
         else:
             rate = cfg.rate if cfg.rate > 0 else 1.0 / cfg.sample_time
             self.t0 = time.monotonic()
-            steady_timer(self, 1.0 / rate, self._tick)
+            self.tickers = [Ticker(1.0 / rate, self._tick)]  # driven by the spin loop (realtime.spin_ticking)
         self.t_last_tick: float | None = None
         self.diagnostics = NodeDiagnostics(self, self.health)
         own = {n: spec.kind for n, spec in cfg.rho_profiles}
@@ -166,9 +183,8 @@ class SchedulingNode(Node):
     def publish_sample(self, k: int) -> None:
         """Publish rho and r stamped ``t_k`` (``t_k = k * Ts_ns / 1e9``, as in the simulator)."""
         t_ns = k * self.ts_ns
-        t = np.array([t_ns / 1e9])
-        rho = self.rho_profile(t)[0]
-        r = self.ref_profile(t).ravel()
+        rho = self.rho_samples(k)  # evaluated a block of samples at a time (nodes/sample_block.py)
+        r = self.ref_samples(k)
         self.pub_rho.publish(self.write_rho(t_ns, position=rho))
         self.pub_r.publish(self.write_r(t_ns, position=r))
         self.n_published += 1
@@ -187,6 +203,8 @@ class SchedulingNode(Node):
         # A tick at or before the last one is the plant re-sending a pending request: answer again.
         first = k if k <= self.last_tick else max(k, self.sent_up_to + 1)
         self.last_tick = max(self.last_tick, k)
+        if first > k and self.sent_up_to >= k + self.cfg.lookahead - self.cfg.batch + 1:
+            return  # enough samples ahead are out: the next batch goes with a later tick
         for j in range(first, last + 1):
             self.publish_sample(j)
         self.sent_up_to = max(self.sent_up_to, last)
