@@ -19,15 +19,21 @@ lemma and optimises the multipliers only. Either way the certificate is checked 
 with ``X, D, G`` fixed, ``gamma`` is bisected with eigenvalues until the LMI holds with a margin;
 that verified ``gamma`` is what is reported, never a solver's objective.
 
+Less conservative option: full-block S-procedure multipliers (``multipliers="full-block"``;
+:mod:`.fullblock_certificate` for the conditions and their check, :mod:`.fullblock` for the SDP).
+
 Modules: :mod:`.certificate` (certificates, the LMI, verification), :mod:`.sdp`, :mod:`.riccati`,
 :mod:`.bound` (the entry point), :mod:`.frozen` (grids, frozen H-infinity norms, responses).
 """
 
-from .bound import AUTO_SDP_FALLBACK_VARIABLES, AUTO_SDP_VARIABLES, BOUND_METHODS, RiccatiFallbackWarning, certified_l2_bound, choose_method
+from .bound import (AUTO_SDP_FALLBACK_VARIABLES, AUTO_SDP_VARIABLES, BOUND_METHODS, MULTIPLIER_CLASSES, MultiplierClass,
+                    RiccatiFallbackWarning, certified_l2_bound, choose_method)
 from .certificate import (VERIFY_MARGIN, BoundCertificate, L2Bound, SolverStats, bound_from_certificate, bound_lmi,
                           certificate_arrays, certificate_from_arrays, verify_certificate)
 from .frozen import (FrozenNorms, frozen_hinf_grid, frozen_sigma, frozen_stability, frozen_step,
                      hankel_singular_values_grid, parameter_grid)
+from .fullblock_certificate import (MAX_FULL_BLOCK_VERTICES, FullBlockCertificate, full_block_bound_from_certificate,
+                                    full_block_lmi_parts, verify_full_block)
 from .riccati import RiccatiSettings
 
 __all__ = [
@@ -38,6 +44,13 @@ __all__ = [
     "RiccatiSettings",
     "VERIFY_MARGIN",
     "BOUND_METHODS",
+    "MULTIPLIER_CLASSES",
+    "MultiplierClass",
+    "FullBlockCertificate",
+    "MAX_FULL_BLOCK_VERTICES",
+    "full_block_bound_from_certificate",
+    "full_block_lmi_parts",
+    "verify_full_block",
     "AUTO_SDP_VARIABLES",
     "AUTO_SDP_FALLBACK_VARIABLES",
     "RiccatiFallbackWarning",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -13,9 +14,11 @@ from ..lft import LFTSystem
 from .certificate import VERIFY_MARGIN, L2Bound
 from .frozen import frozen_stability, parameter_grid
 from .riccati import RiccatiSettings, riccati_bound
+from .fullblock import check_full_block_size, full_block_bound
 from .sdp import sdp_bound
 
-__all__ = ["certified_l2_bound", "BOUND_METHODS", "AUTO_SDP_VARIABLES", "AUTO_SDP_FALLBACK_VARIABLES", "choose_method",
+__all__ = ["certified_l2_bound", "BOUND_METHODS", "MULTIPLIER_CLASSES", "MultiplierClass",
+            "AUTO_SDP_VARIABLES", "AUTO_SDP_FALLBACK_VARIABLES", "choose_method",
            "RiccatiFallbackWarning"]
 
 #: ``method="auto"`` takes the SDP route while its number of scalar unknowns
@@ -45,6 +48,41 @@ BOUND_METHODS: dict[str, Callable[[LFTSystem, dict, float], L2Bound]] = {"sdp": 
 AUTO_SDP_FALLBACK_VARIABLES = 4000
 
 
+@dataclass(frozen=True)
+class MultiplierClass:
+    """A class of multipliers for the uncertainty ``Delta = blkdiag(delta_j I)`` (docs/analysis.md).
+
+    ``bound(msys, dg, opts, t0)`` receives the D/G bound ``dg`` of the merged system (every class
+    starts from it, so none is ever higher) and returns the class's verified bound; ``check(msys)``
+    raises ModelValidationError before any computation when the class cannot be used on ``msys``.
+    """
+
+    name: str
+    description: str
+    bound: Callable[[LFTSystem, L2Bound, dict, float], L2Bound]
+    check: Callable[[LFTSystem], None] = lambda msys: None
+
+
+def _full_block(coupling: str) -> Callable[[LFTSystem, L2Bound, dict, float], L2Bound]:
+    def run(msys: LFTSystem, dg: L2Bound, opts: dict, t0: float) -> L2Bound:
+        return full_block_bound(msys, dg, coupling=coupling, solver=opts["solver"], eps=opts["eps"], margin=opts["margin"],
+                                max_passes=opts["max_passes"], solver_options=opts["solver_options"], t0=t0)
+    return run
+
+
+#: The multiplier classes by name (``multipliers=``).
+MULTIPLIER_CLASSES: dict[str, MultiplierClass] = {
+    "dg": MultiplierClass("dg", "D/G scalings per parameter (D_j > 0, G_j skew); the default",
+                          lambda msys, dg, opts, t0: dg),
+    "full-block": MultiplierClass("full-block", "full-block S-procedure, Q, S, R full: vertex conditions at all 2^n_rho "
+                                  "vertices and Q_jj <= 0 (an SDP; n_rho <= 10)", _full_block("full"),
+                                  lambda msys: check_full_block_size(msys, "full")),
+    "full-block-diagonal": MultiplierClass("full-block-diagonal", "full-block S-procedure without couplings between "
+                                           "parameters: 2 n_rho vertex conditions (an SDP)", _full_block("block-diagonal"),
+                                           lambda msys: check_full_block_size(msys, "block-diagonal")),
+}
+
+
 class RiccatiFallbackWarning(UserWarning):
     """``method="auto"``: the Riccati route failed and the SDP route computed the bound."""
 
@@ -61,7 +99,7 @@ def choose_method(msys: LFTSystem) -> str:
 def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "clarabel", eps: float = 1e-9,
                        margin: float = VERIFY_MARGIN, max_passes: int = 3, fallback: bool = True,
                        solver_options: dict | None = None, riccati: RiccatiSettings | None = None,
-                       progress: Callable | None = None) -> L2Bound:
+                       progress: Callable | None = None, multipliers: str = "dg") -> L2Bound:
     """Certified induced-L2 bound of an LFT system under arbitrarily fast parameter variation.
 
     Parameters
@@ -88,6 +126,14 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
         Riccati route: schedule and options.
     progress : callable, optional
         Riccati route: called with each :class:`~..kyp.path.StageRecord` (stage, weight, gamma, time).
+    multipliers : str
+        A name of :data:`MULTIPLIER_CLASSES`: ``"dg"`` (D/G scalings, the default), ``"full-block"``
+        (full-block S-procedure, vertex conditions at all ``2^n_rho`` vertices) or
+        ``"full-block-diagonal"`` (one full block per parameter). The full-block classes start from
+        the D/G bound computed by ``method`` and solve one more SDP (``solver``, ``eps``,
+        ``max_passes``); their certificate is a :class:`~.fullblock_certificate.FullBlockCertificate`
+        and their bound is never above the D/G bound. ModelValidationError when the full-block SDP
+        is beyond its limits (vertex count, unknowns).
 
     Returns
     -------
@@ -112,7 +158,10 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
     t0 = time.perf_counter()
     if method != "auto" and method not in BOUND_METHODS:
         raise ModelValidationError(f"method: must be 'auto' or one of {sorted(BOUND_METHODS)}, got {method!r}")
+    if not isinstance(multipliers, str) or multipliers not in MULTIPLIER_CLASSES:
+        raise ModelValidationError(f"multipliers: must be one of {sorted(MULTIPLIER_CLASSES)}, got {multipliers!r}")
     msys = sys.merged()
+    MULTIPLIER_CLASSES[multipliers].check(msys)
     stable, worst, where = frozen_stability(msys, parameter_grid(msys, points_per_parameter=5, max_points=243))
     if not stable:
         raise UnstableSystemError(
@@ -122,6 +171,11 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
     opts = {"solver": solver, "eps": eps, "margin": margin, "max_passes": max_passes, "fallback": fallback,
             "solver_options": solver_options, "riccati": riccati if riccati is not None else RiccatiSettings(),
             "progress": progress}
+    dg = _dg_bound(msys, method, route, opts, t0)
+    return MULTIPLIER_CLASSES[multipliers].bound(msys, dg, opts, t0)
+
+
+def _dg_bound(msys: LFTSystem, method: str, route: str, opts: dict, t0: float) -> L2Bound:
     try:
         return BOUND_METHODS[route](msys, opts, t0)
     except (InfeasibleError, VerificationError) as exc:
@@ -130,5 +184,5 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
         # solution is ill-conditioned, docs/analysis.md "Limits"); the SDP decides while affordable.
         if method != "auto" or route != "riccati" or _sdp_unknowns(msys) > AUTO_SDP_FALLBACK_VARIABLES:
             raise
-        warnings.warn(f"certified bound: the Riccati route failed ({exc}); solving the SDP", RiccatiFallbackWarning, stacklevel=2)
+        warnings.warn(f"certified bound: the Riccati route failed ({exc}); solving the SDP", RiccatiFallbackWarning, stacklevel=3)
         return BOUND_METHODS["sdp"](msys, opts, t0)

@@ -185,7 +185,17 @@ def verify_certificate(sys: LFTSystem, certificate: BoundCertificate, *, gamma_h
     Gm = certificate.G_matrix()
     Gm = 0.5 * (Gm - Gm.T)
     F0, E = lmi_parts(sys, X, 0.5 * (Dm + Dm.T), Gm)
+    return bisect_gamma(F0, E, gamma_hint=gamma_hint, margin=margin, rel_tol=rel_tol)
 
+
+def bisect_gamma(F0: np.ndarray, E: np.ndarray, *, gamma_hint: float | None = None, margin: float = VERIFY_MARGIN,
+                 rel_tol: float = 1e-7) -> tuple[float, float]:
+    """Smallest ``gamma`` (to ``rel_tol``) with ``F0 - gamma E`` negative definite with the margin.
+
+    The check of :func:`verify_certificate` (any multiplier class): ``lambda_max(F0 - gamma E) <=
+    -max(margin * max(1, ||F0||_2), rounding)``. Returns ``(gamma, max_eigenvalue_at_gamma)``;
+    :class:`VerificationError` if no gamma passes.
+    """
     scale = lmi_scale(F0)
 
     n_lmi = F0.shape[0]

@@ -1,0 +1,250 @@
+"""Full-block S-procedure certificates of the induced-L2 bound and their verification in numpy.
+
+A full-block multiplier ``Pi = [[Q, S], [S', R]]`` (``q x q`` blocks, ``Q = Q'``, ``R = R'``, ``S``
+any matrix) acts on ``[w; v]`` (``w = Delta v``). It is admissible for the parameter box when
+
+- the vertex conditions hold: ``V(delta) = Delta' Q Delta + Delta' S + S' Delta + R >= 0`` at every
+  vertex ``delta in {-1, 1}^k`` of the normalised box (``Delta = blkdiag(delta_j I_{r_j})``), and
+- partial convexity holds: ``Q_jj <= 0`` for the diagonal block of every parameter ``j``.
+
+Then ``V(delta) >= 0`` on the whole box: for fixed ``v``, ``v' V(delta) v`` is a quadratic in each
+``delta_j`` alone with leading coefficient ``v_j' Q_jj v_j <= 0``, hence concave in each coordinate,
+so its minimum over the box is attained at a vertex. Along trajectories ``[w; v]' Pi [w; v] >= 0``
+and the bound LMI (module :mod:`.certificate` with the D/G term replaced)::
+
+    M = [[A'X + XA, X Bc], [Bc'X, 0]] + Lw' Q Lw + Lw' S Lv + Lv' S' Lw + Lv' R Lv - gamma Lu' Lu
+    F(gamma) = [[M, Ly'], [Ly, -gamma I]]  <  0
+
+certifies ``||y|| <= gamma ||u||`` for every ``delta(t)`` in the box (Scherer's full-block
+S-procedure with a constant ``X``). D/G multipliers are the special case ``Q = -D``, ``S = G``,
+``R = D`` (block diagonal, ``V = (1 - delta_j^2) D_j``), so the full-block bound is never higher.
+
+Verification (:func:`verify_full_block`): ``X`` positive definite with the margin; the multiplier
+conditions hold up to a tolerance relative to ``||Pi||``; the remaining (rounding-size) violations
+are removed exactly by ``Q_jj -> Q_jj - t_j I, R_jj -> R_jj + t_j I`` (which leaves ``V`` unchanged
+at every vertex) and ``R -> R + s I``, and the LMI of the repaired multiplier is bisected in gamma
+with the margin like every other certificate (:func:`.certificate.bisect_gamma`). The certificate
+returned is the repaired one.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ModelValidationError, VerificationError
+from ..lft import LFTSystem
+from ..linalg import psd_sqrt, sym
+import scipy.linalg as sla
+
+from .certificate import VERIFY_MARGIN, L2Bound, Scaling, SolverStats, apply_scaling, bisect_gamma, lmi_parts
+
+__all__ = ["FullBlockCertificate", "COUPLINGS", "MAX_FULL_BLOCK_VERTICES", "MULTIPLIER_REPAIR_TOL", "box_vertices",
+           "full_block_lmi_parts", "verify_full_block",
+           "balancing", "scale_certificate", "dg_as_full_block", "full_block_bound_from_certificate", "vertex_eigenvalues"]
+
+#: ``coupling="full"`` checks every vertex of the box: at most this many (``n_rho <= 10``).
+MAX_FULL_BLOCK_VERTICES = 1024
+#: Violations of the multiplier conditions up to this fraction of ``||Pi||_2`` are repaired
+#: exactly (solver tolerance); larger ones fail the verification.
+MULTIPLIER_REPAIR_TOL = 1e-7
+#: ``"full"``: Q, S, R full (couplings between parameters; 2^n_rho vertex conditions).
+#: ``"block-diagonal"``: one full block per parameter (2 n_rho vertex conditions).
+COUPLINGS = ("full", "block-diagonal")
+
+
+@dataclass(frozen=True, eq=False)
+class FullBlockCertificate:
+    """A full-block certificate ``(X, Q, S, R)`` for the merged-block system (blocks in parameter order).
+
+    ``repair`` records the exact repair applied by the verification (``t`` per parameter, ``s``);
+    ``source`` says where the multiplier came from (the full-block SDP or a D/G certificate).
+    """
+
+    X: np.ndarray
+    Q: np.ndarray
+    S: np.ndarray
+    R: np.ndarray
+    block_parameters: tuple[str, ...]
+    block_sizes: tuple[int, ...]
+    coupling: str
+    source: str = "full-block SDP"
+    repair: tuple[float, ...] = ()
+
+    def Pi(self) -> np.ndarray:
+        return np.block([[self.Q, self.S], [self.S.T, self.R]])
+
+    def summary(self) -> dict:
+        """Scalars that describe the certificate (for result files and documents)."""
+        ex = np.linalg.eigvalsh(sym(self.X))
+        off = _off_block_norm(self.Pi(), self.block_sizes)
+        return {"multipliers": "full-block", "coupling": self.coupling, "source": self.source,
+                "X_min_eig": float(ex[0]), "X_max_eig": float(ex[-1]), "X_cond": float(ex[-1] / ex[0]),
+                "blocks": list(self.block_parameters), "Pi_norm": float(np.linalg.norm(self.Pi(), 2)),
+                "Pi_between_parameters_norm": off, "repair": list(self.repair)}
+
+
+def _off_block_norm(Pi: np.ndarray, sizes: tuple[int, ...]) -> float:
+    """Frobenius norm of the entries of ``Pi`` that couple different parameters."""
+    q = sum(sizes)
+    owner = np.repeat(np.arange(len(sizes)), sizes)
+    mask = np.tile(owner[:, None] != owner[None, :], (2, 2)) if q else np.zeros((0, 0), dtype=bool)
+    return float(np.linalg.norm(Pi[mask])) if q else 0.0
+
+
+def box_vertices(k: int, *, limit: int = MAX_FULL_BLOCK_VERTICES) -> np.ndarray:
+    """The ``2^k`` vertices of ``[-1, 1]^k`` (rows); ModelValidationError above ``limit``."""
+    if 2 ** k > limit:
+        raise ModelValidationError(f"multipliers: full-block coupling needs 2^{k} = {2 ** k} vertex conditions, above the "
+                                   f"limit {limit} (n_rho <= {int(np.log2(limit))}); use 'full-block-diagonal' or 'dg'")
+    return np.array(list(itertools.product((-1.0, 1.0), repeat=k))).reshape(-1, k)
+
+
+def vertex_eigenvalues(Q: np.ndarray, S: np.ndarray, R: np.ndarray, sizes: tuple[int, ...], vertices: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of ``V(delta)`` at each row of ``vertices`` (one sign per parameter block)."""
+    out = np.empty(len(vertices))
+    for start in range(0, len(vertices), 128):
+        d = np.repeat(vertices[start:start + 128], sizes, axis=1)  # (m, q) channel signs
+        V = d[:, :, None] * d[:, None, :] * Q + d[:, :, None] * S + (d[:, :, None] * S).transpose(0, 2, 1) + R
+        out[start:start + 128] = np.linalg.eigvalsh(0.5 * (V + V.transpose(0, 2, 1)))[:, 0]
+    return out
+
+
+def full_block_lmi_parts(sys: LFTSystem, X: np.ndarray, Q: np.ndarray, S: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``F0`` and ``E`` with ``F(gamma) = F0 - gamma E`` for a full-block multiplier (module docstring)."""
+    q = sys.nw
+    F0, E = lmi_parts(sys, X, np.zeros((q, q)), np.zeros((q, q)))
+    if q:
+        nx, nu = sys.nx, sys.nu
+        Lw = np.hstack([np.zeros((q, nx)), np.eye(q), np.zeros((q, nu))])
+        Lv = np.hstack([sys.Cv, sys.Dvw, sys.Dvu])
+        T = np.vstack([Lw, Lv])
+        n = nx + q + nu
+        F0[:n, :n] += sym(T.T @ np.block([[Q, S], [S.T, R]]) @ T)
+    return F0, E
+
+
+def _check_shapes(sys: LFTSystem, cert: FullBlockCertificate) -> None:
+    names = tuple(b.parameter for b in sys.blocks)
+    sizes = tuple(b.size for b in sys.blocks)
+    q = sys.nw
+    if (cert.X.shape != (sys.nx, sys.nx) or tuple(cert.block_parameters) != names or tuple(cert.block_sizes) != sizes
+            or any(M.shape != (q, q) for M in (cert.Q, cert.S, cert.R)) or cert.coupling not in COUPLINGS):
+        raise VerificationError("certificate: its sizes, block parameters or coupling do not match the system")
+    if not all(np.all(np.isfinite(M)) for M in (cert.X, cert.Q, cert.S, cert.R)):
+        raise VerificationError("certificate: its matrices are not finite")
+
+
+def verify_full_block(sys: LFTSystem, cert: FullBlockCertificate, *, gamma_hint: float | None = None,
+                      margin: float = VERIFY_MARGIN, repair_tol: float = MULTIPLIER_REPAIR_TOL,
+                      rel_tol: float = 1e-7) -> tuple[float, float, FullBlockCertificate]:
+    """Smallest verified ``gamma`` of a full-block certificate (module docstring).
+
+    Returns ``(gamma, max_eigenvalue_at_gamma, repaired_certificate)``. ``sys`` is the merged system.
+    Raises :class:`VerificationError` if ``X`` is not positive definite with the margin, a ``Q_jj``
+    or a vertex condition is violated by more than ``repair_tol * ||Pi||``, a block-diagonal
+    certificate couples parameters, or no gamma makes the LMI negative definite with the margin.
+    """
+    _check_shapes(sys, cert)
+    X = sym(cert.X)
+    ex = np.linalg.eigvalsh(X)
+    if not ex[0] > margin * max(ex[-1], 1e-300):
+        raise VerificationError(f"certificate: X is not positive definite with margin (eigenvalues {ex[0]:.3e} .. {ex[-1]:.3e})")
+    Q, S, R = sym(cert.Q), np.array(cert.S, dtype=float), sym(cert.R)
+    sizes, q = tuple(cert.block_sizes), sys.nw
+    if cert.coupling == "block-diagonal" and _off_block_norm(np.block([[Q, S], [S.T, R]]), sizes) != 0.0:
+        raise VerificationError("certificate: a block-diagonal full-block multiplier couples different parameters")
+    scale = max(1.0, float(np.linalg.norm(np.block([[Q, S], [S.T, R]]), 2))) if q else 1.0
+    rounding = 100.0 * max(q, 1) * np.finfo(float).eps * scale
+    offsets = np.cumsum((0,) + sizes)
+    ts = []
+    for j, name in enumerate(cert.block_parameters):
+        sl = slice(offsets[j], offsets[j + 1])
+        qmax = float(np.linalg.eigvalsh(Q[sl, sl])[-1])
+        if qmax > repair_tol * scale:
+            raise VerificationError(f"certificate: partial convexity fails: Q block of parameter {name!r} has eigenvalue {qmax:.3e} > 0")
+        t = max(qmax + rounding, 0.0)
+        Q[sl, sl] -= t * np.eye(sizes[j])
+        R[sl, sl] += t * np.eye(sizes[j])
+        ts.append(t)
+    if cert.coupling == "full":
+        vertices = box_vertices(len(sizes))
+        lam = vertex_eigenvalues(Q, S, R, sizes, vertices)
+    else:  # block diagonal: V(delta) is block diagonal, its vertices are delta_j = +-1 per block
+        lam = np.array([min(float(np.linalg.eigvalsh(sym(Q[sl, sl] + d * (S[sl, sl] + S[sl, sl].T) + R[sl, sl]))[0]) for d in (-1.0, 1.0))
+                        for sl in (slice(offsets[j], offsets[j + 1]) for j in range(len(sizes)))]) if q else np.zeros(1)
+        vertices = None
+    k = int(np.argmin(lam)) if lam.size else 0
+    vmin = float(lam[k]) if lam.size else 0.0
+    if vmin < -repair_tol * scale:
+        where = (f"vertex delta = {vertices[k].astype(int).tolist()}" if vertices is not None
+                 else f"parameter {cert.block_parameters[k]!r}")
+        raise VerificationError(f"certificate: vertex condition fails at {where} (smallest eigenvalue {vmin:.3e})")
+    s = max(-vmin, 0.0) + rounding
+    R = R + s * np.eye(q)
+    F0, E = full_block_lmi_parts(sys, X, Q, S, R)
+    gamma, lam_max = bisect_gamma(F0, E, gamma_hint=gamma_hint, margin=margin, rel_tol=rel_tol)
+    repaired = FullBlockCertificate(X=X, Q=Q, S=S, R=R, block_parameters=cert.block_parameters, block_sizes=sizes,
+                                    coupling=cert.coupling, source=cert.source, repair=tuple(ts) + (s,))
+    return gamma, lam_max, repaired
+
+
+def full_block_bound_from_certificate(sys: LFTSystem, cert: FullBlockCertificate, *, margin: float = VERIFY_MARGIN) -> L2Bound:
+    """The verified bound a full-block certificate proves for ``sys`` (numpy only, no SDP).
+
+    Verified in the coordinates the certificate balances (``x -> X^{1/2} x``, ``(v, w) ->
+    P_j^{1/2} (v, w)`` with ``P_j = (R_jj - Q_jj) / 2`` when positive definite), where relative
+    margins are meaningful; the multiplier conditions and the LMI are invariant under that congruence.
+    """
+    t0 = time.perf_counter()
+    msys = sys.merged()
+    _check_shapes(msys, cert)
+    try:
+        sc = balancing(msys, cert)
+    except np.linalg.LinAlgError as exc:
+        raise VerificationError(f"certificate: cannot balance with it ({exc})") from exc
+    work = apply_scaling(msys, sc)
+    gamma, lam, repaired = verify_full_block(work, scale_certificate(cert, sc, inverse=True), margin=margin)
+    stats = SolverStats(solver="numpy (given full-block certificate)", status="optimal", iterations=0,
+                        solve_time=0.0, setup_time=0.0, objective=gamma)
+    return L2Bound(gamma=gamma, certificate=scale_certificate(repaired, sc), max_eigenvalue=lam, margin=margin,
+                   solver=stats, wall_time=time.perf_counter() - t0)
+
+
+def dg_as_full_block(X: np.ndarray, D: np.ndarray, G: np.ndarray, names: tuple[str, ...], sizes: tuple[int, ...],
+                     coupling: str) -> FullBlockCertificate:
+    """The D/G certificate as a full-block one: ``Q = -D``, ``S = G``, ``R = D``."""
+    return FullBlockCertificate(X=X, Q=-sym(D), S=0.5 * (G - G.T), R=sym(D), block_parameters=names, block_sizes=sizes,
+                                coupling=coupling, source="D/G certificate")
+
+
+def channel_scaling(cert: FullBlockCertificate) -> list[np.ndarray]:
+    """Per parameter, ``P_j^{1/2}`` with ``P_j = (R_jj - Q_jj) / 2`` (``D_j`` for a D/G multiplier)."""
+    offsets = np.cumsum((0,) + tuple(cert.block_sizes))
+    out = []
+    for j in range(len(cert.block_sizes)):
+        sl = slice(offsets[j], offsets[j + 1])
+        out.append(psd_sqrt(0.5 * (cert.R[sl, sl] - cert.Q[sl, sl]), floor_rel=1e-9))
+    return out
+
+
+def balancing(msys: LFTSystem, cert: FullBlockCertificate) -> Scaling:
+    """Coordinates in which ``cert`` has ``X = I`` and ``(R_jj - Q_jj) / 2 = I`` (``LinAlgError`` if impossible)."""
+    return Scaling(T=np.linalg.inv(psd_sqrt(cert.X, floor_rel=1e-9)), S=channel_scaling(cert))
+
+
+def scale_certificate(cert: FullBlockCertificate, sc: Scaling, *, inverse: bool = False) -> FullBlockCertificate:
+    """A certificate of the system in the coordinates ``sc`` (``x = T x~``, ``(v, w)~ = S (v, w)``) mapped back to
+    the original coordinates; ``inverse=True``: an original certificate mapped into the coordinates ``sc``."""
+    Sm = sla.block_diag(*sc.S) if sc.S else np.zeros((0, 0))
+    if inverse:
+        Tm, Sm = sc.T, (np.linalg.inv(Sm) if Sm.size else Sm)
+    else:
+        Tm = np.linalg.inv(sc.T)
+    X = sym(Tm.T @ cert.X @ Tm)
+    return FullBlockCertificate(X=X, Q=sym(Sm.T @ cert.Q @ Sm), S=Sm.T @ cert.S @ Sm, R=sym(Sm.T @ cert.R @ Sm),
+                                block_parameters=cert.block_parameters, block_sizes=cert.block_sizes,
+                                coupling=cert.coupling, source=cert.source, repair=cert.repair)
