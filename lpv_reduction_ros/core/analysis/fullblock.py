@@ -202,7 +202,7 @@ def full_block_bound(msys: LFTSystem, dg: L2Bound, *, coupling: str, solver: str
     errors: list[str] = []
     eps_pass = eps
     passes = 0
-    for _ in range(max_passes):
+    for _ in range(max_passes if msys.nw else 0):  # no parameters: the D/G certificate is all there is
         passes += 1
         work = apply_scaling(msys, sc)
         try:

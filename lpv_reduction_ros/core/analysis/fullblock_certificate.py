@@ -100,7 +100,7 @@ def box_vertices(k: int, *, limit: int = MAX_FULL_BLOCK_VERTICES) -> np.ndarray:
     if 2 ** k > limit:
         raise ModelValidationError(f"multipliers: full-block coupling needs 2^{k} = {2 ** k} vertex conditions, above the "
                                    f"limit {limit} (n_rho <= {int(np.log2(limit))}); use 'full-block-diagonal' or 'dg'")
-    return np.array(list(itertools.product((-1.0, 1.0), repeat=k))).reshape(-1, k)
+    return np.array(list(itertools.product((-1.0, 1.0), repeat=k)), dtype=float).reshape(2 ** k, k)
 
 
 def vertex_eigenvalues(Q: np.ndarray, S: np.ndarray, R: np.ndarray, sizes: tuple[int, ...], vertices: np.ndarray) -> np.ndarray:
@@ -170,12 +170,14 @@ def verify_full_block(sys: LFTSystem, cert: FullBlockCertificate, *, gamma_hint:
         Q[sl, sl] -= t * np.eye(sizes[j])
         R[sl, sl] += t * np.eye(sizes[j])
         ts.append(t)
-    if cert.coupling == "full":
+    if q == 0:  # no parameters: no multiplier, nothing to check or repair
+        vertices, lam = None, np.zeros(0)
+    elif cert.coupling == "full":
         vertices = box_vertices(len(sizes))
         lam = vertex_eigenvalues(Q, S, R, sizes, vertices)
     else:  # block diagonal: V(delta) is block diagonal, its vertices are delta_j = +-1 per block
         lam = np.array([min(float(np.linalg.eigvalsh(sym(Q[sl, sl] + d * (S[sl, sl] + S[sl, sl].T) + R[sl, sl]))[0]) for d in (-1.0, 1.0))
-                        for sl in (slice(offsets[j], offsets[j + 1]) for j in range(len(sizes)))]) if q else np.zeros(1)
+                        for sl in (slice(offsets[j], offsets[j + 1]) for j in range(len(sizes)))])
         vertices = None
     k = int(np.argmin(lam)) if lam.size else 0
     vmin = float(lam[k]) if lam.size else 0.0
@@ -183,7 +185,7 @@ def verify_full_block(sys: LFTSystem, cert: FullBlockCertificate, *, gamma_hint:
         where = (f"vertex delta = {vertices[k].astype(int).tolist()}" if vertices is not None
                  else f"parameter {cert.block_parameters[k]!r}")
         raise VerificationError(f"certificate: vertex condition fails at {where} (smallest eigenvalue {vmin:.3e})")
-    s = max(-vmin, 0.0) + rounding
+    s = max(-vmin, 0.0) + rounding if q else 0.0
     R = R + s * np.eye(q)
     F0, E = full_block_lmi_parts(sys, X, Q, S, R)
     gamma, lam_max = bisect_gamma(F0, E, gamma_hint=gamma_hint, margin=margin, rel_tol=rel_tol)
@@ -202,6 +204,9 @@ def full_block_bound_from_certificate(sys: LFTSystem, cert: FullBlockCertificate
     t0 = time.perf_counter()
     msys = sys.merged()
     _check_shapes(msys, cert)
+    ex = np.linalg.eigvalsh(sym(cert.X))
+    if not ex[0] > margin * max(ex[-1], 1e-300):  # checked here too: balancing with an indefinite X is meaningless
+        raise VerificationError(f"certificate: X is not positive definite with margin (eigenvalues {ex[0]:.3e} .. {ex[-1]:.3e})")
     try:
         sc = balancing(msys, cert)
     except np.linalg.LinAlgError as exc:

@@ -1,0 +1,128 @@
+"""Full-block S-procedure multipliers: never above D/G, never below the frozen lower bound, the
+numpy check of their certificate, LTI against slycot, typed errors for bad options."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import control
+import numpy as np
+import pytest
+
+from lpv_reduction_ros.core import Block, LFTSystem, ModelValidationError, Parameter, VerificationError, mass_spring_damper
+from lpv_reduction_ros.core.analysis import (MAX_FULL_BLOCK_VERTICES, MULTIPLIER_CLASSES, FullBlockCertificate, bound_lmi,
+                                             certified_l2_bound, frozen_hinf_grid, full_block_bound_from_certificate,
+                                             full_block_lmi_parts, verify_full_block)
+from lpv_reduction_ros.core.analysis.fullblock_certificate import dg_as_full_block
+from test_analysis import random_stable_lft, random_stable_lti
+
+
+@pytest.fixture(scope="module")
+def chain2():
+    """The benchmark chain with N = 3 masses and two parameters, its D/G and full-block bounds."""
+    G = mass_spring_damper(n_masses=3, n_rho=2)
+    return G, certified_l2_bound(G), certified_l2_bound(G, multipliers="full-block")
+
+
+def test_registry_holds_the_classes():
+    assert set(MULTIPLIER_CLASSES) == {"dg", "full-block", "full-block-diagonal"}
+    assert MAX_FULL_BLOCK_VERTICES == 1024
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_random_lft_full_block_between_frozen_and_dg(seed):
+    rng = np.random.default_rng(100 + seed)
+    G = random_stable_lft(rng)
+    dg = certified_l2_bound(G)
+    frozen = frozen_hinf_grid(G, points_per_parameter=7).max
+    for name in ("full-block", "full-block-diagonal"):
+        fb = certified_l2_bound(G, multipliers=name)
+        assert isinstance(fb.certificate, FullBlockCertificate)
+        assert fb.gamma <= dg.gamma * (1 + 1e-6), (name, fb.gamma, dg.gamma)
+        assert fb.gamma >= frozen * (1 - 1e-6), (name, fb.gamma, frozen)
+        assert fb.max_eigenvalue < 0
+
+
+def test_benchmark_full_block_is_lower_than_dg_and_certified(chain2):
+    G, dg, fb = chain2
+    frozen = frozen_hinf_grid(G, points_per_parameter=11).max
+    assert frozen * (1 - 1e-6) <= fb.gamma <= dg.gamma * (1 + 1e-6)
+    # two parameters: the couplings between them are used and lower the bound (measured: 0.06 %)
+    assert fb.gamma < dg.gamma * (1 - 1e-4)
+    assert fb.certificate.source.startswith("full-block SDP") and fb.certificate.summary()["Pi_between_parameters_norm"] > 0
+    again = full_block_bound_from_certificate(G, fb.certificate)
+    assert again.gamma <= fb.gamma * (1 + 1e-6)
+
+
+def test_certificate_conditions_hold_in_numpy(chain2):
+    G, _, fb = chain2
+    c, msys = fb.certificate, G.merged()
+    F = sum(full_block_lmi_parts(msys, c.X, c.Q, c.S, c.R)[i] * w for i, w in ((0, 1.0), (1, -fb.gamma)))
+    assert np.linalg.eigvalsh(F)[-1] < 0
+    assert np.linalg.eigvalsh(c.X)[0] > 0
+    q1 = msys.blocks[0].size
+    for d1 in (-1.0, 1.0):
+        for d2 in (-1.0, 1.0):
+            Dl = np.diag(np.r_[np.full(q1, d1), np.full(msys.nw - q1, d2)])
+            V = Dl @ c.Q @ Dl + Dl @ c.S + c.S.T @ Dl + c.R
+            assert np.linalg.eigvalsh(V)[0] >= 0.0
+    assert np.linalg.eigvalsh(c.Q[:q1, :q1])[-1] <= 0 and np.linalg.eigvalsh(c.Q[q1:, q1:])[-1] <= 0
+
+
+def test_corrupted_certificates_fail(chain2):
+    G, _, fb = chain2
+    c = fb.certificate
+    q1 = G.merged().blocks[0].size
+    Qbad = c.Q.copy()
+    Qbad[:q1, :q1] = -Qbad[:q1, :q1]
+    Sbad = c.S.copy()
+    Sbad[0, -1] += 10.0 * np.linalg.norm(c.Pi(), 2)
+    for bad, what in ((dataclasses.replace(c, Q=Qbad), "partial convexity"), (dataclasses.replace(c, S=Sbad), "vertex condition"),
+                      (dataclasses.replace(c, X=-c.X), "X is not positive definite"),
+                      (dataclasses.replace(c, coupling="block-diagonal"), "couples different parameters")):
+        with pytest.raises(VerificationError, match=what):
+            full_block_bound_from_certificate(G, bad)
+    other = mass_spring_damper(n_masses=4, n_rho=2)
+    with pytest.raises(VerificationError):
+        full_block_bound_from_certificate(other, c)
+
+
+def test_dg_certificate_is_a_full_block_certificate_with_the_same_lmi():
+    G = mass_spring_damper(n_masses=3, n_rho=2).merged()
+    b = certified_l2_bound(G)
+    cert = b.certificate
+    names, sizes = tuple(x.parameter for x in G.blocks), tuple(x.size for x in G.blocks)
+    fbc = dg_as_full_block(cert.X, cert.D_matrix(), cert.G_matrix(), names, sizes, "full")
+    F0, E = full_block_lmi_parts(G, fbc.X, fbc.Q, fbc.S, fbc.R)
+    np.testing.assert_allclose(F0 - b.gamma * E, bound_lmi(G, cert.X, cert.D_matrix(), cert.G_matrix(), b.gamma), atol=1e-10)
+    gamma, _, repaired = verify_full_block(G, fbc, gamma_hint=b.gamma)
+    assert gamma <= b.gamma * (1 + 1e-3) and max(repaired.repair) < 1e-9
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_lti_full_block_is_slycots_hinf_norm(seed):
+    rng = np.random.default_rng(seed)
+    G = random_stable_lti(rng, nx=int(rng.integers(2, 6)), nu=2, ny=1)
+    hinf, _ = control.linfnorm(control.ss(G.A, G.Bu, G.Cy, G.Dyu))  # slycot ab13dd
+    fb = certified_l2_bound(G, multipliers="full-block")
+    assert fb.gamma == pytest.approx(float(hinf), rel=1e-4)
+    assert fb.gamma >= float(hinf) * (1 - 1e-9)
+
+
+def _many_parameters(k: int, q_per: int = 1) -> LFTSystem:
+    params = tuple(Parameter(f"p{j}", -1.0, 1.0) for j in range(k))
+    q = k * q_per
+    return LFTSystem(A=-np.eye(2), Bw=0.1 * np.ones((2, q)), Bu=np.ones((2, 1)), Cv=0.1 * np.ones((q, 2)), Dvw=np.zeros((q, q)),
+                     Dvu=np.zeros((q, 1)), Cy=np.ones((1, 2)), Dyw=np.zeros((1, q)), Dyu=np.zeros((1, 1)), parameters=params,
+                     blocks=tuple(Block(p.name, q_per) for p in params))
+
+
+def test_bad_options_give_typed_errors():
+    G = mass_spring_damper(n_masses=2)
+    for bad in ("fullblock", "DG", 3, None):
+        with pytest.raises(ModelValidationError, match="multipliers"):
+            certified_l2_bound(G, multipliers=bad)
+    with pytest.raises(ModelValidationError, match=r"2\^11 = 2048 vertex conditions, above the limit 1024"):
+        certified_l2_bound(_many_parameters(11), multipliers="full-block")
+    with pytest.raises(ModelValidationError, match="unknowns, above the limit"):
+        certified_l2_bound(_many_parameters(2, q_per=30), multipliers="full-block")
