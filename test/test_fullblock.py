@@ -9,11 +9,13 @@ import control
 import numpy as np
 import pytest
 
-from lpv_reduction_ros.core import Block, LFTSystem, ModelValidationError, Parameter, VerificationError, mass_spring_damper
+from lpv_reduction_ros.core import (Block, LFTSystem, ModelValidationError, Parameter, VerificationError, difference,
+                                    mass_spring_damper)
 from lpv_reduction_ros.core.analysis import (MAX_FULL_BLOCK_VERTICES, MULTIPLIER_CLASSES, FullBlockCertificate, bound_lmi,
                                              certified_l2_bound, frozen_hinf_grid, full_block_bound_from_certificate,
                                              full_block_lmi_parts, verify_full_block)
 from lpv_reduction_ros.core.analysis.fullblock_certificate import dg_as_full_block
+from lpv_reduction_ros.core.reduction import FixedStructureReductor, ReductionSettings
 from test_analysis import random_stable_lft, random_stable_lti
 
 
@@ -126,3 +128,18 @@ def test_bad_options_give_typed_errors():
         certified_l2_bound(_many_parameters(11), multipliers="full-block")
     with pytest.raises(ModelValidationError, match="unknowns, above the limit"):
         certified_l2_bound(_many_parameters(2, q_per=30), multipliers="full-block")
+
+
+def test_reduction_reports_the_full_block_bound_beside_dg():
+    G = mass_spring_damper(n_masses=3, n_rho=2)
+    r = FixedStructureReductor(G).reduce(2, settings=ReductionSettings(maxit=4, final_multipliers="full-block"))
+    assert isinstance(r.final_bound.certificate, FullBlockCertificate) and r.final_multipliers == "full-block"
+    E = difference(G, r.reduced)
+    assert r.frozen_error.max * (1 - 1e-6) <= r.final_bound.gamma <= certified_l2_bound(E).gamma * (1 + 1e-6)
+    assert r.final_bound.gamma < r.bound.gamma  # measured: 0.229 against 0.252 (maxit 8)
+    assert full_block_bound_from_certificate(E, r.final_bound.certificate).gamma <= r.final_bound.gamma * (1 + 1e-6)
+    s = r.summary()
+    assert s["final_multipliers"] == "full-block" and s["final_certified_bound"] == r.final_bound.gamma
+    assert s["certified_bound"] == r.bound.gamma
+    with pytest.raises(ModelValidationError, match="final_multipliers"):
+        ReductionSettings(final_multipliers="full")

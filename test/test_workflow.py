@@ -26,7 +26,8 @@ from lpv_reduction_ros.core.workflow import DesignWorkflow, controller_key, eval
 #: A valid other value for the string fields (a new string field must be listed here: the test says so).
 _OTHER_STRINGS = {("ReductionSettings", "structure"): ("lft", "affine"), ("ReductionSettings", "method"): ("hybrid", "barrier"),
                   ("ReductionSettings", "steps"): ("newton", "auto"),
-                  ("ReductionSettings", "gramians"): ("riccati", "sdp"), ("SynthesisOptions", "method"): ("lmi", "riccati"),
+                  ("ReductionSettings", "gramians"): ("riccati", "sdp"), ("ReductionSettings", "final_multipliers"): ("full-block", "dg"),
+                  ("SynthesisOptions", "method"): ("lmi", "riccati"),
                   ("SolverAttempt", "solver"): ("scs", "clarabel"), ("SolverAttempt", "label"): ("other", "another")}
 
 

@@ -206,7 +206,8 @@ def _write_reduction(folder: Path, key: CacheKey, order: int, settings: Reductio
     provenance = {"producer": "lpv_reduction_ros workflow (fixed-structure reduction)", "model": plant.source.to_dict(),
                   "model_sha256": plant.sha256, "order": order, "settings": settings_data(settings),
                   "cache_key": key.sha256, "certified_bound": result.bound.gamma,
-                  "frozen_lower_bound": result.frozen_error.max, "certificate": result.bound.certificate.summary()}
+                  "frozen_lower_bound": result.frozen_error.max, "certificate": result.bound.certificate.summary(),
+                  "final_multipliers": result.final_multipliers, "final_certified_bound": result.final_bound.gamma}
     atomic_write_text(folder / "reduced_model.json", dumps_system(
         result.reduced, kind="reduced_model", name=f"order-{order} {result.structure.name}", provenance=provenance, **_JSON) + "\n")
     atomic_write_text(folder / "baseline_model.json", dumps_system(
@@ -288,7 +289,8 @@ class DesignWorkflow:
 
         with _pinned_blas():
             result = FixedStructureReductor(plant.system).reduce(order, settings=settings, progress=progress)
-        self.say(f"{name}: certified error bound {result.bound.gamma:.6g} ({result.wall_time:.1f} s)")
+        beside = (f", {result.final_multipliers} multipliers {result.final_bound.gamma:.6g}" if result.final_multipliers != "dg" else "")
+        self.say(f"{name}: certified error bound {result.bound.gamma:.6g}{beside} ({result.wall_time:.1f} s)")
         if self.cache is None:
             folder = self._scratch_folder(key)
             _write_reduction(folder, key, order, settings, plant, result)

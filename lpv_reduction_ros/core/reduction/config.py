@@ -32,6 +32,7 @@ import math
 
 import numpy as np
 
+from ..analysis import MULTIPLIER_CLASSES
 from ..config_limits import read_config_file
 from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
@@ -100,6 +101,11 @@ class ReductionSettings:
         Relative size of the perturbed starts.
     frozen_points : int
         Points per parameter of the frozen-grid lower bound of the error.
+    final_multipliers : str
+        Multiplier class of the final certificate of ``G - G_red`` reported beside the D/G bound
+        (a name of :data:`~lpv_reduction_ros.core.analysis.MULTIPLIER_CLASSES`): ``"dg"`` (the
+        default: the D/G bound itself), ``"full-block"`` or ``"full-block-diagonal"`` (full-block
+        S-procedure; one more SDP after the optimisation, never above the D/G bound).
     """
 
     structure: str | Mapping | Structure = "affine"
@@ -117,6 +123,7 @@ class ReductionSettings:
     seed: int = 0
     perturbation: float = 0.05
     frozen_points: int = 41
+    final_multipliers: str = "dg"
 
     def __post_init__(self) -> None:
         if isinstance(self.structure, str):
@@ -147,6 +154,8 @@ class ReductionSettings:
             raise ModelValidationError(f"multiplier_cap: must be a positive finite number or null (no caps), got {self.multiplier_cap!r}")
         # the frozen grid has frozen_points ** n_parameters points, at most 2000 (core.analysis.parameter_grid)
         _positive_int("frozen_points", self.frozen_points, 2)
+        if not isinstance(self.final_multipliers, str) or self.final_multipliers not in MULTIPLIER_CLASSES:
+            raise ModelValidationError(f"final_multipliers: must be one of {sorted(MULTIPLIER_CLASSES)}, got {self.final_multipliers!r}")
 
     def engine_options(self) -> dict[str, Any]:
         """The keywords of ``FixedStructureSynthesis.optimise`` (fields marked :data:`ENGINE`)."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..analysis import FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
+from ..analysis import MULTIPLIER_CLASSES, FrozenNorms, L2Bound, certified_l2_bound, frozen_hinf_grid, frozen_stability, parameter_grid
 from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem, difference
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
@@ -55,6 +55,10 @@ class ReductionResult:
     synthesis: SynthesisResult
     structure: Structure
     wall_time: float
+    #: The error bound of ``G - G_red`` with the multiplier class ``final_multipliers``
+    #: (``ReductionSettings.final_multipliers``; ``bound`` itself for ``"dg"``).
+    final_bound: L2Bound
+    final_multipliers: str
     timings: dict = field(default_factory=dict)
 
     @property
@@ -72,6 +76,8 @@ class ReductionResult:
             "method": self.synthesis.method, "n_evaluations": self.synthesis.n_evaluations, "n_sdp": self.synthesis.n_sdp,
             "wall_time": self.wall_time, "timings": dict(self.timings), "converged": self.synthesis.converged,
             "notes": list(self.synthesis.notes),
+            "final_multipliers": self.final_multipliers, "final_certified_bound": self.final_bound.gamma,
+            "final_certificate": self.final_bound.certificate.summary(),
         }
 
 
@@ -170,6 +176,8 @@ class FixedStructureReductor:
         bt_bound = certified_l2_bound(difference(G, affine_bt))
         timings["baseline_certification"] = time.perf_counter() - t
         start = start_for(affine_bt, struct)
+        # the final certificate's multiplier class must fit the error system: say so before optimising
+        MULTIPLIER_CLASSES[s.final_multipliers].check(difference(G, start).merged())
         # when the start is exactly the baseline, its certificate is reused (one SDP less)
         start_equals_bt = start.equals(affine_bt)
         engine = FixedStructureSynthesis(self.plant, struct)
@@ -203,8 +211,17 @@ class FixedStructureReductor:
         if syn.bound.gamma < frozen.max * (1 - 1e-6):
             raise VerificationError(
                 f"internal consistency: certified bound {syn.bound.gamma} is below the frozen lower bound {frozen.max}")
+        final = syn.bound
+        if s.final_multipliers != "dg":
+            t = time.perf_counter()
+            final = certified_l2_bound(difference(G, syn.controller), multipliers=s.final_multipliers)
+            timings["final_certificate"] = time.perf_counter() - t
+            if final.gamma < frozen.max * (1 - 1e-6):
+                raise VerificationError(f"internal consistency: {s.final_multipliers} bound {final.gamma} is below the frozen "
+                                        f"lower bound {frozen.max}")
         return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
-                               synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings)
+                               synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings,
+                               final_bound=final, final_multipliers=s.final_multipliers)
 
     def structure(self, order: int, settings: ReductionSettings) -> Structure:
         """The :class:`Structure` of ``settings.structure`` (a registry name, a mask mapping or a Structure)."""
