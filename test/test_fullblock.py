@@ -4,6 +4,7 @@ numpy check of their certificate, LTI against slycot, typed errors for bad optio
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import control
 import numpy as np
@@ -143,3 +144,16 @@ def test_reduction_reports_the_full_block_bound_beside_dg():
     assert s["certified_bound"] == r.bound.gamma
     with pytest.raises(ModelValidationError, match="final_multipliers"):
         ReductionSettings(final_multipliers="full")
+
+
+def test_lpv_analyse_reports_the_full_block_bound_beside_dg(capsys):
+    from lpv_reduction_ros.tools import analyse
+
+    assert analyse.main(["--json", "--n-masses", "3", "--n-rho", "2", "--no-time-varying", "--grid-points", "5",
+                         "--multipliers", "full-block"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    mb, cb = report["multiplier_bound"], report["certified_bound"]
+    assert mb["multipliers"] == "full-block" and mb["certificate"]["multipliers"] == "full-block"
+    assert report["frozen_lower_bound"]["max"] * (1 - 1e-6) <= mb["gamma"] < cb["gamma"]
+    assert analyse.main(["--n-masses", "3", "--multipliers", "fullblock"]) == 2
+    assert "--multipliers" in capsys.readouterr().err

@@ -27,7 +27,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import __version__
-from ..core.analysis import AUTO_SDP_VARIABLES, BOUND_METHODS, VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid, parameter_grid
+from ..core.analysis import (AUTO_SDP_VARIABLES, BOUND_METHODS, MULTIPLIER_CLASSES, VERIFY_MARGIN, certified_l2_bound, frozen_hinf_grid,
+                             parameter_grid)
 from ..core.document import load_system
 from ..core.sources import model_source
 from ..core.tightness import TightnessSettings, time_varying_lower_bound
@@ -56,6 +57,10 @@ def build_parser() -> ArgumentParser:
     a.add_argument("--method", choices=("auto", *sorted(BOUND_METHODS)), default="auto",
                    help="route of the certified bound: the SDP, or the Riccati route (X eliminated; for large models); "
                         f"auto: the SDP up to {AUTO_SDP_VARIABLES} unknowns (default auto; docs/analysis.md)")
+    a.add_argument("--multipliers", choices=tuple(MULTIPLIER_CLASSES), default="dg",
+                   help="multiplier class of a second certified bound reported beside the D/G one: full-block "
+                        "(full-block S-procedure, vertex conditions at all 2^n_rho vertices, n_rho <= 10) or "
+                        "full-block-diagonal (no couplings between parameters); default dg (the D/G bound only)")
     a.add_argument("--solver", choices=("clarabel", "scs"), default="clarabel",
                    help="SDP solver tried first (the other one is the fallback; default clarabel)")
     a.add_argument("--margin", type=float, default=VERIFY_MARGIN,
@@ -112,14 +117,16 @@ def frozen_grid(system: LFTSystem, *, grid_points: int, max_grid_points: int) ->
 
 def analyse_system(system: LFTSystem, *, method: str = "auto", solver: str = "clarabel", margin: float = VERIFY_MARGIN,
                    grid_points: int = 21, max_grid_points: int = 500,
-                   tightness: TightnessSettings | None = TightnessSettings()) -> dict:
+                   tightness: TightnessSettings | None = TightnessSettings(), multipliers: str = "dg") -> dict:
     """Certified bound, frozen-grid and time-varying lower bounds of ``system`` as a JSON-ready dict.
 
     Keys: ``certified_bound`` (:meth:`L2Bound.to_dict` plus the SDP size), ``frozen_lower_bound``
     (maximum, where, peak frequency, grid size), ``time_varying_lower_bound``
     (:meth:`~lpv_reduction_ros.core.tightness.TimeVaryingLowerBound.to_dict`, or ``{"skipped": true}``
     with ``tightness=None``), ``gap_ratio`` (bound / frozen maximum), ``tightness_ratio`` (bound /
-    time-varying lower bound) and ``timings`` (seconds). Errors of the core (unstable system,
+    time-varying lower bound) and ``timings`` (seconds). With ``multipliers`` other than ``"dg"``
+    also ``multiplier_bound``: that class's certified bound (:meth:`L2Bound.to_dict`, started from the
+    D/G bound, never above it) and its ratio to the time-varying lower bound. Errors of the core (unstable system,
     solver failure, ...) propagate.
     """
     if grid_points < 2:
@@ -132,7 +139,14 @@ def analyse_system(system: LFTSystem, *, method: str = "auto", solver: str = "cl
     grid, grid_kind = frozen_grid(system, grid_points=grid_points, max_grid_points=max_grid_points)
     frozen = frozen_hinf_grid(system, grid)
     t_frozen = time.perf_counter() - t0
+    if multipliers not in MULTIPLIER_CLASSES:
+        raise ConfigError(f"--multipliers must be one of {sorted(MULTIPLIER_CLASSES)}, got {multipliers!r}")
+    MULTIPLIER_CLASSES[multipliers].check(system.merged())  # limits before any computation
     bound = certified_l2_bound(system, method=method, solver=solver, margin=margin)
+    t_mult = time.perf_counter()
+    extra = (certified_l2_bound(system, solver=solver, margin=margin, multipliers=multipliers, dg_bound=bound)
+             if multipliers != "dg" else None)
+    t_mult = time.perf_counter() - t_mult
     k = int(frozen.values.argmax())
     t0 = time.perf_counter()
     if tightness is not None:
@@ -141,7 +155,12 @@ def analyse_system(system: LFTSystem, *, method: str = "auto", solver: str = "cl
     else:
         tv_dict, tv_ratio = {"skipped": True}, None
     t_tv = time.perf_counter() - t0
-    return {
+    more = {}
+    if extra is not None:
+        more["multiplier_bound"] = {"multipliers": multipliers, **extra.to_dict(),
+                                    "tightness_ratio": extra.gamma / tv.lower_bound if tightness is not None and tv.lower_bound > 0
+                                    else None}
+    return {**more,
         "certified_bound": {**bound.to_dict(), **lmi_dimensions(system)},
         "frozen_lower_bound": {
             "max": frozen.max,
@@ -155,7 +174,7 @@ def analyse_system(system: LFTSystem, *, method: str = "auto", solver: str = "cl
         "gap_ratio": bound.gamma / frozen.max if frozen.max > 0 else None,
         "tightness_ratio": tv_ratio,
         "timings": {"certified_bound": bound.wall_time, "solver": bound.solver.solve_time, "frozen_grid": t_frozen,
-                    "time_varying": t_tv},
+                    "time_varying": t_tv, "multiplier_bound": t_mult},
     }
 
 
@@ -195,6 +214,10 @@ def format_report(report: dict) -> str:
         lines.append(f"time-varying lower bound: {tv['lower_bound']:.6f} (simulated gain {tv['simulated_gain']:.6f}, "
                      f"{tv['n_switches']} switches on {tv['n_segments']} segments, horizon {tv['horizon']:.4g} s, "
                      f"step {tv['step']:.3g} s)")
+    mb = report.get("multiplier_bound")
+    if mb is not None:
+        lines.append(f"certified L2 bound ({mb['multipliers']} multipliers): {mb['gamma']:.6f} "
+                     f"(LMI max eigenvalue {mb['max_eigenvalue']:.3e}; {mb['certificate']['source']})")
     if report["gap_ratio"] is not None:
         lines.append(f"bound / frozen maximum:  {report['gap_ratio']:.4f}")
     if report["tightness_ratio"] is not None:
@@ -228,7 +251,7 @@ def _main(argv: Sequence[str] | None) -> int:
             raise ConfigError(f"--tv-max-steps must be in 8..200000, got {args.tv_max_steps}")
         tightness = TightnessSettings(max_steps=args.tv_max_steps) if args.time_varying else None
         result = analyse_system(system, method=args.method, solver=args.solver, margin=args.margin, grid_points=args.grid_points,
-                                max_grid_points=args.max_grid_points, tightness=tightness)
+                                max_grid_points=args.max_grid_points, tightness=tightness, multipliers=args.multipliers)
     result["timings"] = {"build_model": t_model, **result["timings"], "total": time.perf_counter() - t0}
     report = {"tool": PROG, "version": __version__, "model": {**model, **_describe_model(system)}, **result}
     text = dumps_json(report)

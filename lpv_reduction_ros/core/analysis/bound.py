@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import InfeasibleError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem
-from .certificate import VERIFY_MARGIN, L2Bound
+from .certificate import VERIFY_MARGIN, BoundCertificate, L2Bound
 from .frozen import frozen_stability, parameter_grid
 from .riccati import RiccatiSettings, riccati_bound
 from .fullblock import check_full_block_size, full_block_bound
@@ -99,7 +99,7 @@ def choose_method(msys: LFTSystem) -> str:
 def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "clarabel", eps: float = 1e-9,
                        margin: float = VERIFY_MARGIN, max_passes: int = 3, fallback: bool = True,
                        solver_options: dict | None = None, riccati: RiccatiSettings | None = None,
-                       progress: Callable | None = None, multipliers: str = "dg") -> L2Bound:
+                       progress: Callable | None = None, multipliers: str = "dg", dg_bound: L2Bound | None = None) -> L2Bound:
     """Certified induced-L2 bound of an LFT system under arbitrarily fast parameter variation.
 
     Parameters
@@ -134,6 +134,9 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
         ``max_passes``); their certificate is a :class:`~.fullblock_certificate.FullBlockCertificate`
         and their bound is never above the D/G bound. ModelValidationError when the full-block SDP
         is beyond its limits (vertex count, unknowns).
+    dg_bound : L2Bound, optional
+        Full-block classes: the D/G bound of the same system, when the caller already has it (it is
+        not computed again; its certificate is re-verified as a full-block one before it counts).
 
     Returns
     -------
@@ -171,6 +174,11 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
     opts = {"solver": solver, "eps": eps, "margin": margin, "max_passes": max_passes, "fallback": fallback,
             "solver_options": solver_options, "riccati": riccati if riccati is not None else RiccatiSettings(),
             "progress": progress}
+    if dg_bound is not None:
+        c = getattr(dg_bound, "certificate", None)
+        if not isinstance(c, BoundCertificate) or c.X.shape != (msys.nx, msys.nx) or sum(d.shape[0] for d in c.D) != msys.nw:
+            raise ModelValidationError("dg_bound: must be the D/G L2Bound of the same system")
+        return MULTIPLIER_CLASSES[multipliers].bound(msys, dg_bound, opts, t0)
     dg = _dg_bound(msys, method, route, opts, t0)
     return MULTIPLIER_CLASSES[multipliers].bound(msys, dg, opts, t0)
 
