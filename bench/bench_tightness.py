@@ -7,19 +7,25 @@ For each committed order-4 model ``bench/results/models/N10_nrho*_order4_*.json`
   parameter, at most 500 points, plus the diagonal);
 - time-varying lower bound: ``core.tightness.time_varying_lower_bound`` with default settings
   (switching rho(t) and input found by search, exact simulated gain);
-- D/G certified bound: ``core.analysis.certified_l2_bound``.
+- D/G certified bound: ``core.analysis.certified_l2_bound``;
+- full-block certified bound: ``certified_l2_bound(..., multipliers="full-block")`` (full-block
+  S-procedure, vertex conditions at all 2^n_rho vertices) where its SDP is within the limits
+  (``MAX_FULL_BLOCK_UNKNOWNS``), and ``multipliers="full-block-diagonal"`` (no couplings between
+  parameters, 2 n_rho vertex conditions) for every case; both start from the D/G bound.
 
-The full-block multiplier column of the issue is not here: that multiplier class is not
-implemented (it belongs to the analysis package). Prints a table, writes
+``--max-full-block-unknowns M`` raises the SDP size limit of the coupled class for this run (for
+the n_rho = 10 error system, 4957 unknowns). Cases: the committed order-4 models
+``bench/results/models/N10_nrho*_order4_*.json`` that exist. Prints a table, writes
 ``bench/results/tightness.json`` and ``bench/results/tightness.md`` (with the load average).
 
 Usage::
 
-    nice -n 10 .venv/bin/python bench/bench_tightness.py
+    nice -n 10 .venv/bin/python bench/bench_tightness.py [--cases NAME ...] [--max-full-block-unknowns M]
 """
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
 import json
 import os
@@ -33,7 +39,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from lpv_reduction_ros.core import difference, load_system, mass_spring_damper  # noqa: E402
-from lpv_reduction_ros.core.analysis import certified_l2_bound, frozen_hinf_grid  # noqa: E402
+from lpv_reduction_ros.core.analysis import MULTIPLIER_CLASSES, certified_l2_bound, frozen_hinf_grid  # noqa: E402
+from lpv_reduction_ros.core.analysis import fullblock as fullblock_route  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
 from lpv_reduction_ros.core.tightness import TightnessSettings, time_varying_lower_bound  # noqa: E402
 from lpv_reduction_ros.tools.analyse import frozen_grid  # noqa: E402
@@ -41,7 +48,27 @@ from lpv_reduction_ros.tools.analyse import frozen_grid  # noqa: E402
 MODELS = REPO / "bench" / "results" / "models"
 RESULTS = REPO / "bench" / "results"
 CASES = ["N10_nrho1_order4_affine_barrier", "N10_nrho1_order4_modal_barrier", "N10_nrho1_order4_affine_hybrid",
-         "N10_nrho2_order4_affine_barrier", "N10_nrho5_order4_affine_barrier", "N10_nrho10_order4_affine_barrier"]
+         "N10_nrho2_order4_affine_barrier", "N10_nrho5_order4_affine_barrier", "N10_nrho10_order4_affine_barrier",
+         "N10_nrho10_order4_affine_riccati"]
+
+
+def full_block(E, dg) -> dict:
+    """Both full-block classes from the D/G bound ``dg``: bound, source, CPU and wall time, or why not."""
+    out = {}
+    for name in ("full-block", "full-block-diagonal"):
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            MULTIPLIER_CLASSES[name].check(E.merged())
+        except Exception as exc:  # noqa: BLE001 - the limit's message is the result
+            out[name] = {"gamma": None, "skipped": str(exc)}
+            continue
+        b = certified_l2_bound(E, multipliers=name, dg_bound=dg)
+        out[name] = {"gamma": b.gamma, "max_eigenvalue": b.max_eigenvalue, "source": b.certificate.source,
+                     "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                     "pi_between_parameters_norm": b.certificate.summary()["Pi_between_parameters_norm"]}
+        print(f"  {name}: {b.gamma:.6g} ({b.certificate.source}; {out[name]['wall_s']:.1f} s wall, "
+              f"{out[name]['cpu_s']:.1f} s CPU)", flush=True)
+    return out
 
 
 def run_case(name: str, settings: TightnessSettings) -> dict:
@@ -57,9 +84,13 @@ def run_case(name: str, settings: TightnessSettings) -> dict:
     t0 = time.perf_counter()
     bound = certified_l2_bound(E)
     t_bound = time.perf_counter() - t0
+    load_fb = os.getloadavg()[0]
+    fb = full_block(E, bound)
     return {
+        "full_block": fb, "load_full_block": [round(load_fb, 2), round(os.getloadavg()[0], 2)],
+        "dg_source": row.get("method"),
         "model": name, "N": row["N"], "n_rho": row["n_rho"], "structure": row["structure"], "method": row["method"],
-        "nx": E.nx, "q": E.nw,
+        "nx": E.nx, "q": E.nw, "full_block_unknowns": fullblock_route.full_block_unknowns(E.merged(), "full"),
         "frozen_lower": frozen.max, "time_varying_lower": tv.lower_bound, "simulated_gain": tv.gamma,
         "dg_certified": bound.gamma, "ratio_certified_to_tv": bound.gamma / tv.lower_bound,
         "ratio_tv_to_frozen": tv.lower_bound / frozen.max,
@@ -76,32 +107,57 @@ def markdown(rows: list[dict], meta: dict) -> str:
         "The time-varying lower bound is the exact induced-gain ratio of a simulated input and switching rho(t) "
         "found by search (core/tightness.py); the true worst-case gain under arbitrarily fast rho(t) lies between it "
         "and the D/G certificate. It is the larger of the simulated gain of the best witness and the frozen maximum "
-        "(both valid lower bounds). Full-block multipliers: not implemented (analysis package), no column.",
+        "(both valid lower bounds). Full-block: full-block S-procedure multipliers with vertex conditions at all 2^n_rho "
+        "vertices (couplings between parameters); full-block diag.: one full block per parameter; both certified "
+        "(numpy check of the LMI, every vertex condition and Q_jj <= 0) and started from the D/G bound. "
+        "'-': the coupled SDP is above the size limit (the reason in tightness.json). "
+        f"Full-block size limit of this run: {meta['max_full_block_unknowns']} unknowns.",
         "",
-        "| model | n_rho | nx | frozen lower | simulated gain | time-varying lower | D/G certified | certified / tv lower "
-        "| tv / frozen | switches | tv time [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| model | n_rho | nx | q | frozen lower | time-varying lower | D/G certified | full-block certified | full-block diag. "
+        "| full-block / D/G | full-block / tv lower | D/G / tv lower | full-block time [s] (CPU) | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['n_rho']} | {r['nx']} | {r['frozen_lower']:.6g} | {r['simulated_gain']:.6g} | "
-                     f"{r['time_varying_lower']:.6g} | "
-                     f"{r['dg_certified']:.6g} | {r['ratio_certified_to_tv']:.4f} | {r['ratio_tv_to_frozen']:.4f} | "
-                     f"{r['tv']['n_switches']} | {r['times_s']['time_varying']:.1f} |")
+        fb, fd = r["full_block"]["full-block"], r["full_block"]["full-block-diagonal"]
+        g = fb["gamma"]
+        lines.append(f"| {r['model']} | {r['n_rho']} | {r['nx']} | {r['q']} | {r['frozen_lower']:.6g} | "
+                     f"{r['time_varying_lower']:.6g} | {r['dg_certified']:.6g} | {_num(g)} | {_num(fd['gamma'])} | "
+                     f"{_num(g / r['dg_certified'] if g else None, '.4f')} | "
+                     f"{_num(g / r['time_varying_lower'] if g else None, '.4f')} | {r['ratio_certified_to_tv']:.4f} | "
+                     f"{_num(fb.get('wall_s'), '.1f')} ({_num(fb.get('cpu_s'), '.1f')}) | "
+                     f"{r['load_full_block'][0]}/{r['load_full_block'][1]} |")
+    lines += ["", "Time-varying search (unchanged columns of the earlier table):", "",
+              "| model | simulated gain | tv / frozen | switches | tv time [s] |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['model']} | {r['simulated_gain']:.6g} | {r['ratio_tv_to_frozen']:.4f} | {r['tv']['n_switches']} | "
+                     f"{r['times_s']['time_varying']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
+def _num(x, fmt: str = ".6g") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
 def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="*", default=None, help="model names (default: every case whose model file exists)")
+    ap.add_argument("--max-full-block-unknowns", type=int, default=fullblock_route.MAX_FULL_BLOCK_UNKNOWNS)
+    args = ap.parse_args()
+    # the bench's own run may go beyond the library's default size limit of the coupled full-block SDP
+    fullblock_route.MAX_FULL_BLOCK_UNKNOWNS = args.max_full_block_unknowns
     settings = TightnessSettings()
     load_start = os.getloadavg()
     rows = []
-    for name in CASES:
+    for name in args.cases or [c for c in CASES if (MODELS / f"{c}.json").is_file()]:
         r = run_case(name, settings)
         rows.append(r)
-        print(f"{name}: frozen {r['frozen_lower']:.6g}, tv {r['time_varying_lower']:.6g}, D/G {r['dg_certified']:.6g} "
+        print(f"{name}: frozen {r['frozen_lower']:.6g}, tv {r['time_varying_lower']:.6g}, D/G {r['dg_certified']:.6g}, "
+              f"full-block {r['full_block']['full-block']['gamma']}, diag {r['full_block']['full-block-diagonal']['gamma']} "
               f"(ratio {r['ratio_certified_to_tv']:.4f}; tv {r['times_s']['time_varying']:.1f} s)", flush=True)
     meta = {"utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "platform": platform.platform(),
             "cores": os.cpu_count(), "load_start": [round(x, 2) for x in load_start],
-            "load_end": [round(x, 2) for x in os.getloadavg()], "settings": settings.to_dict()}
+            "load_end": [round(x, 2) for x in os.getloadavg()], "settings": settings.to_dict(),
+            "max_full_block_unknowns": args.max_full_block_unknowns}
     atomic_write_text(RESULTS / "tightness.json", json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
     text = markdown(rows, meta)
     atomic_write_text(RESULTS / "tightness.md", text)
