@@ -120,6 +120,22 @@ def _many_parameters(k: int, q_per: int = 1) -> LFTSystem:
                      blocks=tuple(Block(p.name, q_per) for p in params))
 
 
+def test_many_parameters_go_through_vertex_cutting_planes():
+    rng = np.random.default_rng(7)
+    k = 7  # 128 vertices: above ALL_VERTICES_IN_SDP, so the SDP gets them as cuts; all are checked in numpy
+    params = tuple(Parameter(f"p{j}", -1.0, 1.0) for j in range(k))
+    G = LFTSystem(A=np.array([[-1.0, 2.0], [-2.0, -1.5]]), Bw=0.3 * rng.standard_normal((2, k)), Bu=np.ones((2, 1)),
+                  Cv=0.3 * rng.standard_normal((k, 2)), Dvw=np.zeros((k, k)), Dvu=0.2 * rng.standard_normal((k, 1)),
+                  Cy=np.array([[1.0, 0.5]]), Dyw=0.2 * rng.standard_normal((1, k)), Dyu=np.zeros((1, 1)), parameters=params,
+                  blocks=tuple(Block(p.name, 1) for p in params))
+    dg = certified_l2_bound(G)
+    fb = certified_l2_bound(G, multipliers="full-block", dg_bound=dg)
+    assert fb.gamma <= dg.gamma * (1 + 1e-6)
+    assert fb.gamma >= frozen_hinf_grid(G, points_per_parameter=2).max * (1 - 1e-6)  # the 128 vertices
+    assert "of 128 vertices" in fb.certificate.source or fb.certificate.source == "D/G certificate"
+    assert full_block_bound_from_certificate(G, fb.certificate).gamma <= fb.gamma * (1 + 1e-6)
+
+
 def test_bad_options_give_typed_errors():
     G = mass_spring_damper(n_masses=2)
     for bad in ("fullblock", "DG", 3, None):

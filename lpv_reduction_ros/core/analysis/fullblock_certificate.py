@@ -197,9 +197,11 @@ def verify_full_block(sys: LFTSystem, cert: FullBlockCertificate, *, gamma_hint:
 def full_block_bound_from_certificate(sys: LFTSystem, cert: FullBlockCertificate, *, margin: float = VERIFY_MARGIN) -> L2Bound:
     """The verified bound a full-block certificate proves for ``sys`` (numpy only, no SDP).
 
-    Verified in the coordinates the certificate balances (``x -> X^{1/2} x``, ``(v, w) ->
-    P_j^{1/2} (v, w)`` with ``P_j = (R_jj - Q_jj) / 2`` when positive definite), where relative
-    margins are meaningful; the multiplier conditions and the LMI are invariant under that congruence.
+    Verified (:func:`verify_full_block`) in the coordinates the certificate balances (``x -> X^{1/2} x``,
+    ``(v, w) -> P_j^{1/2} (v, w)`` with ``P_j = (R_jj - Q_jj) / 2``), where relative margins are
+    meaningful, and, when that fails (``P_j`` can be ill-conditioned for a full-block multiplier),
+    with ``X`` balanced only or in the given coordinates; the multiplier conditions and the LMI are
+    invariant under these congruences, so each passing check proves its bound (the lowest is returned).
     """
     t0 = time.perf_counter()
     msys = sys.merged()
@@ -207,15 +209,33 @@ def full_block_bound_from_certificate(sys: LFTSystem, cert: FullBlockCertificate
     ex = np.linalg.eigvalsh(sym(cert.X))
     if not ex[0] > margin * max(ex[-1], 1e-300):  # checked here too: balancing with an indefinite X is meaningless
         raise VerificationError(f"certificate: X is not positive definite with margin (eigenvalues {ex[0]:.3e} .. {ex[-1]:.3e})")
-    try:
-        sc = balancing(msys, cert)
-    except np.linalg.LinAlgError as exc:
-        raise VerificationError(f"certificate: cannot balance with it ({exc})") from exc
-    work = apply_scaling(msys, sc)
-    gamma, lam, repaired = verify_full_block(work, scale_certificate(cert, sc, inverse=True), margin=margin)
+    # Candidate coordinates (the congruences leave the conditions invariant; relative margins are
+    # meaningful only where the certificate is balanced): X and the channels balanced, X only, none.
+    # Any candidate that verifies proves its bound; the lowest is reported.
+    candidates = []
+    for make in (lambda: balancing(msys, cert), lambda: Scaling(T=np.linalg.inv(psd_sqrt(cert.X, floor_rel=1e-9)),
+                                                                S=[np.eye(r) for r in cert.block_sizes]),
+                 lambda: Scaling(T=np.eye(msys.nx), S=[np.eye(r) for r in cert.block_sizes])):
+        try:
+            candidates.append(make())
+        except np.linalg.LinAlgError:
+            continue
+    best, first_error = None, None
+    for sc in candidates:
+        try:
+            gamma, lam, repaired = verify_full_block(apply_scaling(msys, sc), scale_certificate(cert, sc, inverse=True),
+                                                     margin=margin)
+        except (VerificationError, np.linalg.LinAlgError) as exc:
+            first_error = first_error or exc
+            continue
+        if best is None or gamma < best[0]:
+            best = (gamma, lam, scale_certificate(repaired, sc))
+    if best is None:
+        raise VerificationError(str(first_error)) from first_error
+    gamma, lam, repaired = best
     stats = SolverStats(solver="numpy (given full-block certificate)", status="optimal", iterations=0,
                         solve_time=0.0, setup_time=0.0, objective=gamma)
-    return L2Bound(gamma=gamma, certificate=scale_certificate(repaired, sc), max_eigenvalue=lam, margin=margin,
+    return L2Bound(gamma=gamma, certificate=repaired, max_eigenvalue=lam, margin=margin,
                    solver=stats, wall_time=time.perf_counter() - t0)
 
 
