@@ -28,7 +28,7 @@ def chain2():
 
 
 def test_registry_holds_the_classes():
-    assert set(MULTIPLIER_CLASSES) == {"dg", "full-block", "full-block-diagonal"}
+    assert set(MULTIPLIER_CLASSES) == {"dg", "full-block", "full-block-banded", "full-block-diagonal"}
     assert MAX_FULL_BLOCK_VERTICES == 1024
 
 
@@ -38,8 +38,8 @@ def test_random_lft_full_block_between_frozen_and_dg(seed):
     G = random_stable_lft(rng)
     dg = certified_l2_bound(G)
     frozen = frozen_hinf_grid(G, points_per_parameter=7).max
-    for name in ("full-block", "full-block-diagonal"):
-        fb = certified_l2_bound(G, multipliers=name)
+    for name in ("full-block", "full-block-banded", "full-block-diagonal"):
+        fb = certified_l2_bound(G, multipliers=name, dg_bound=dg)
         assert isinstance(fb.certificate, FullBlockCertificate)
         assert fb.gamma <= dg.gamma * (1 + 1e-6), (name, fb.gamma, dg.gamma)
         assert fb.gamma >= frozen * (1 - 1e-6), (name, fb.gamma, frozen)
@@ -134,6 +134,20 @@ def test_many_parameters_go_through_vertex_cutting_planes():
     assert fb.gamma >= frozen_hinf_grid(G, points_per_parameter=2).max * (1 - 1e-6)  # the 128 vertices
     assert "of 128 vertices" in fb.certificate.source or fb.certificate.source == "D/G certificate"
     assert full_block_bound_from_certificate(G, fb.certificate).gamma <= fb.gamma * (1 + 1e-6)
+
+
+def test_banded_coupling_lies_between_full_and_diagonal():
+    G = mass_spring_damper(n_masses=3, n_rho=3)
+    dg = certified_l2_bound(G)
+    full, banded, diag = (certified_l2_bound(G, multipliers=m, dg_bound=dg) for m in ("full-block", "full-block-banded",
+                                                                                        "full-block-diagonal"))
+    assert full.gamma <= banded.gamma * (1 + 1e-6) and banded.gamma <= diag.gamma * (1 + 1e-6) <= dg.gamma * (1 + 2e-6)
+    c = banded.certificate
+    r = G.merged().blocks[0].size
+    assert np.all(c.Q[:r, -r:] == 0) and np.all(c.S[:r, -r:] == 0) and np.all(c.S[-r:, :r] == 0)  # p1 and p3 not coupled
+    bad = dataclasses.replace(c, S=c.S + np.pad(np.eye(r), ((0, c.S.shape[0] - r), (c.S.shape[0] - r, 0))) * 1e-3)
+    with pytest.raises(VerificationError, match="outside its pattern"):
+        full_block_bound_from_certificate(G, bad)
 
 
 def test_bad_options_give_typed_errors():

@@ -77,6 +77,9 @@ MULTIPLIER_CLASSES: dict[str, MultiplierClass] = {
     "full-block": MultiplierClass("full-block", "full-block S-procedure, Q, S, R full: vertex conditions at all 2^n_rho "
                                   "vertices and Q_jj <= 0 (an SDP; n_rho <= 10)", _full_block("full"),
                                   lambda msys: check_full_block_size(msys, "full")),
+    "full-block-banded": MultiplierClass("full-block-banded", "full-block S-procedure with couplings between neighbouring "
+                                         "parameters only (|i - j| <= 1): all 2^n_rho vertex conditions, fewer unknowns",
+                                         _full_block("banded"), lambda msys: check_full_block_size(msys, "banded")),
     "full-block-diagonal": MultiplierClass("full-block-diagonal", "full-block S-procedure without couplings between "
                                            "parameters: 2 n_rho vertex conditions (an SDP)", _full_block("block-diagonal"),
                                            lambda msys: check_full_block_size(msys, "block-diagonal")),
@@ -129,6 +132,7 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
     multipliers : str
         A name of :data:`MULTIPLIER_CLASSES`: ``"dg"`` (D/G scalings, the default), ``"full-block"``
         (full-block S-procedure, vertex conditions at all ``2^n_rho`` vertices) or
+        ``"full-block-banded"`` (couplings between neighbouring parameters only) or
         ``"full-block-diagonal"`` (one full block per parameter). The full-block classes start from
         the D/G bound computed by ``method`` and solve one more SDP (``solver``, ``eps``,
         ``max_passes``); their certificate is a :class:`~.fullblock_certificate.FullBlockCertificate`

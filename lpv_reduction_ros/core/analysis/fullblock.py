@@ -5,7 +5,7 @@ Conditions and verification: :mod:`.fullblock_certificate`. The route
 1. computes the D/G bound first (the SDP route of :mod:`.sdp`); its certificate is a full-block
    certificate (``Q = -D, S = G, R = D``), so the result is never above it;
 2. solves the full-block SDP in the coordinates that certificate balances (``X = I``, ``D = I``);
-   with ``coupling="full"`` the vertex conditions enter the SDP as cutting planes: a starting set
+   with ``coupling="full"`` or ``"banded"`` the vertex conditions enter the SDP as cutting planes: a starting set
    (all vertices when there are at most :data:`ALL_VERTICES_IN_SDP`), then after each solve the
    vertices that the numpy check finds violated, until none is (every vertex is checked in numpy
    each round, and again by the verification);
@@ -25,7 +25,7 @@ from ..errors import InfeasibleError, ModelValidationError, SolverError, Verific
 from ..lft import LFTSystem
 from ..linalg import sym
 from .certificate import L2Bound, Scaling, SolverStats, apply_scaling
-from .fullblock_certificate import (COUPLINGS, FullBlockCertificate, balancing, box_vertices, dg_as_full_block,
+from .fullblock_certificate import (COUPLINGS, FullBlockCertificate, balancing, box_vertices, coupling_mask, dg_as_full_block,
                                     scale_certificate, verify_full_block, vertex_eigenvalues)
 
 __all__ = ["full_block_bound", "ALL_VERTICES_IN_SDP", "MAX_FULL_BLOCK_UNKNOWNS", "MAX_CUT_ROUNDS"]
@@ -46,11 +46,10 @@ MAX_FULL_BLOCK_UNKNOWNS = 4000
 def full_block_unknowns(msys: LFTSystem, coupling: str) -> int:
     """Scalar unknowns of the full-block SDP: ``X``, ``Q``, ``R`` (symmetric) and ``S`` (full)."""
     sizes = [b.size for b in msys.blocks]
-    if coupling == "full":
-        q = sum(sizes)
-        pi = q * (q + 1) + q * q
-    else:
-        pi = sum(r * (r + 1) + r * r for r in sizes)
+    mask = coupling_mask(coupling, len(sizes))
+    k = len(sizes)
+    # Q_ii, R_ii symmetric and S_ii per parameter; Q_ij, R_ij, S_ij, S_ji per coupled pair i < j
+    pi = sum(2 * r * r + r for r in sizes) + sum(4 * sizes[i] * sizes[j] for i in range(k) for j in range(i + 1, k) if mask[i, j])
     return msys.nx * (msys.nx + 1) // 2 + pi + 1
 
 
@@ -58,19 +57,33 @@ def check_full_block_size(msys: LFTSystem, coupling: str) -> None:
     """ModelValidationError (naming ``multipliers``) when the full-block SDP is beyond the limits."""
     if coupling not in COUPLINGS:
         raise ModelValidationError(f"multipliers: coupling must be one of {COUPLINGS}, got {coupling!r}")
-    if coupling == "full":
+    if coupling != "block-diagonal":
         box_vertices(len(msys.blocks))  # raises above MAX_FULL_BLOCK_VERTICES
     n = full_block_unknowns(msys, coupling)
     if n > MAX_FULL_BLOCK_UNKNOWNS:
         raise ModelValidationError(f"multipliers: the full-block SDP ({coupling} coupling) has {n} unknowns, above the limit "
-                                   f"{MAX_FULL_BLOCK_UNKNOWNS}; use 'full-block-diagonal' or 'dg'")
+                                   f"{MAX_FULL_BLOCK_UNKNOWNS}; use 'full-block-banded', 'full-block-diagonal' or 'dg'")
 
 
-def _block_diag_var(cp, sizes, symmetric: bool):
-    vs = [cp.Variable((r, r), symmetric=symmetric) for r in sizes]
-    if len(vs) == 1:
-        return vs[0]
-    return cp.bmat([[vs[i] if i == j else np.zeros((sizes[i], sizes[j])) for j in range(len(sizes))] for i in range(len(sizes))])
+def _patterned(cp, sizes, mask: np.ndarray, symmetric: bool):
+    """A ``q x q`` matrix variable with parameter blocks ``(i, j)`` only where ``mask`` allows (symmetric or not)."""
+    k = len(sizes)
+    if k == 1:
+        return cp.Variable((sizes[0], sizes[0]), symmetric=symmetric)
+    blocks = [[None] * k for _ in range(k)]
+    for i in range(k):
+        for j in range(k):
+            if not mask[i, j]:
+                blocks[i][j] = np.zeros((sizes[i], sizes[j]))
+            elif i == j:
+                blocks[i][j] = cp.Variable((sizes[i], sizes[i]), symmetric=symmetric)
+            elif not symmetric or i < j:
+                blocks[i][j] = cp.Variable((sizes[i], sizes[j]))
+    for i in range(k):
+        for j in range(i):
+            if symmetric and mask[i, j]:
+                blocks[i][j] = blocks[j][i].T
+    return cp.bmat(blocks)
 
 
 def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, solver: str, pi_cap: float | None,
@@ -84,7 +97,8 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     if coupling == "full":
         Q, R, S = cp.Variable((q, q), symmetric=True), cp.Variable((q, q), symmetric=True), cp.Variable((q, q))
     else:
-        Q, R, S = _block_diag_var(cp, sizes, True), _block_diag_var(cp, sizes, True), _block_diag_var(cp, sizes, False)
+        mask = coupling_mask(coupling, len(sizes))
+        Q, R, S = _patterned(cp, sizes, mask, True), _patterned(cp, sizes, mask, True), _patterned(cp, sizes, mask, False)
     Bc = np.hstack([work.Bw, work.Bu])
     Lv = np.hstack([work.Cv, work.Dvw, work.Dvu])
     Lw = np.hstack([np.zeros((q, nx)), np.eye(q), np.zeros((q, nu))])
@@ -99,7 +113,7 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     for j, r in enumerate(sizes):
         sl = slice(offsets[j], offsets[j + 1])
         cons.append(0.5 * (Q[sl, sl] + Q[sl, sl].T) << -eps * np.eye(r))
-    if coupling == "full":
+    if coupling != "block-diagonal":
         for v in vertices:
             d = np.repeat(v, sizes)
             Sd = cp.multiply(d[:, None], S)
@@ -155,7 +169,7 @@ def _start_vertices(k: int) -> np.ndarray:
 def _cutting_planes(work: LFTSystem, coupling: str, *, eps: float, solver: str, solver_options: dict | None):
     """Solve with vertex cuts until every vertex holds (to the SDP's own strictness)."""
     k = len(work.blocks)
-    if coupling != "full":
+    if coupling == "block-diagonal":
         return _solve(work, coupling, np.zeros((0, k)), eps=eps, solver=solver, pi_cap=None, solver_options=solver_options)
     allv = box_vertices(k)
     active = _start_vertices(k)

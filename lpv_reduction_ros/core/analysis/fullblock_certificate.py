@@ -43,7 +43,7 @@ import scipy.linalg as sla
 from .certificate import VERIFY_MARGIN, L2Bound, Scaling, SolverStats, apply_scaling, bisect_gamma, lmi_parts
 
 __all__ = ["FullBlockCertificate", "COUPLINGS", "MAX_FULL_BLOCK_VERTICES", "MULTIPLIER_REPAIR_TOL", "box_vertices",
-           "full_block_lmi_parts", "verify_full_block",
+           "full_block_lmi_parts", "verify_full_block", "coupling_mask",
            "balancing", "scale_certificate", "dg_as_full_block", "full_block_bound_from_certificate", "vertex_eigenvalues"]
 
 #: ``coupling="full"`` checks every vertex of the box: at most this many (``n_rho <= 10``).
@@ -51,9 +51,17 @@ MAX_FULL_BLOCK_VERTICES = 1024
 #: Violations of the multiplier conditions up to this fraction of ``||Pi||_2`` are repaired
 #: exactly (solver tolerance); larger ones fail the verification.
 MULTIPLIER_REPAIR_TOL = 1e-7
-#: ``"full"``: Q, S, R full (couplings between parameters; 2^n_rho vertex conditions).
-#: ``"block-diagonal"``: one full block per parameter (2 n_rho vertex conditions).
-COUPLINGS = ("full", "block-diagonal")
+#: ``"full"``: Q, S, R full (couplings between all parameters; 2^n_rho vertex conditions).
+#: ``"banded"``: couplings only between neighbouring parameters (``|i - j| <= 1`` in parameter
+#: order; 2^n_rho vertex conditions, fewer unknowns). ``"block-diagonal"``: one full block per
+#: parameter (2 n_rho vertex conditions).
+COUPLINGS = ("full", "banded", "block-diagonal")
+
+
+def coupling_mask(coupling: str, k: int) -> np.ndarray:
+    """``k x k`` booleans: which parameter pairs ``(i, j)`` the multiplier may couple."""
+    i, j = np.indices((k, k))
+    return {"full": np.ones((k, k), dtype=bool), "banded": np.abs(i - j) <= 1, "block-diagonal": i == j}[coupling]
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,12 +95,16 @@ class FullBlockCertificate:
                 "Pi_between_parameters_norm": off, "repair": list(self.repair)}
 
 
-def _off_block_norm(Pi: np.ndarray, sizes: tuple[int, ...]) -> float:
-    """Frobenius norm of the entries of ``Pi`` that couple different parameters."""
+def _off_block_norm(Pi: np.ndarray, sizes: tuple[int, ...], allowed: np.ndarray | None = None) -> float:
+    """Frobenius norm of the entries of ``Pi`` that couple different parameters (``allowed``: the
+    parameter pairs not counted, default the diagonal)."""
     q = sum(sizes)
+    if not q:
+        return 0.0
+    allowed = np.eye(len(sizes), dtype=bool) if allowed is None else allowed
     owner = np.repeat(np.arange(len(sizes)), sizes)
-    mask = np.tile(owner[:, None] != owner[None, :], (2, 2)) if q else np.zeros((0, 0), dtype=bool)
-    return float(np.linalg.norm(Pi[mask])) if q else 0.0
+    mask = np.tile(~allowed[np.ix_(owner, owner)], (2, 2))
+    return float(np.linalg.norm(Pi[mask]))
 
 
 def box_vertices(k: int, *, limit: int = MAX_FULL_BLOCK_VERTICES) -> np.ndarray:
@@ -155,8 +167,8 @@ def verify_full_block(sys: LFTSystem, cert: FullBlockCertificate, *, gamma_hint:
         raise VerificationError(f"certificate: X is not positive definite with margin (eigenvalues {ex[0]:.3e} .. {ex[-1]:.3e})")
     Q, S, R = sym(cert.Q), np.array(cert.S, dtype=float), sym(cert.R)
     sizes, q = tuple(cert.block_sizes), sys.nw
-    if cert.coupling == "block-diagonal" and _off_block_norm(np.block([[Q, S], [S.T, R]]), sizes) != 0.0:
-        raise VerificationError("certificate: a block-diagonal full-block multiplier couples different parameters")
+    if cert.coupling != "full" and _off_block_norm(np.block([[Q, S], [S.T, R]]), sizes, coupling_mask(cert.coupling, len(sizes))) != 0.0:
+        raise VerificationError(f"certificate: a {cert.coupling} full-block multiplier couples different parameters outside its pattern")
     scale = max(1.0, float(np.linalg.norm(np.block([[Q, S], [S.T, R]]), 2))) if q else 1.0
     rounding = 100.0 * max(q, 1) * np.finfo(float).eps * scale
     offsets = np.cumsum((0,) + sizes)
@@ -172,7 +184,7 @@ def verify_full_block(sys: LFTSystem, cert: FullBlockCertificate, *, gamma_hint:
         ts.append(t)
     if q == 0:  # no parameters: no multiplier, nothing to check or repair
         vertices, lam = None, np.zeros(0)
-    elif cert.coupling == "full":
+    elif cert.coupling != "block-diagonal":
         vertices = box_vertices(len(sizes))
         lam = vertex_eigenvalues(Q, S, R, sizes, vertices)
     else:  # block diagonal: V(delta) is block diagonal, its vertices are delta_j = +-1 per block
