@@ -8,19 +8,20 @@ For each committed order-4 model ``bench/results/models/N10_nrho*_order4_*.json`
 - time-varying lower bound: ``core.tightness.time_varying_lower_bound`` with default settings
   (switching rho(t) and input found by search, exact simulated gain);
 - D/G certified bound: ``core.analysis.certified_l2_bound``;
-- full-block certified bound: ``certified_l2_bound(..., multipliers="full-block")`` (full-block
-  S-procedure, vertex conditions at all 2^n_rho vertices) where its SDP is within the limits
-  (``MAX_FULL_BLOCK_UNKNOWNS``), and ``multipliers="full-block-diagonal"`` (no couplings between
-  parameters, 2 n_rho vertex conditions) for every case; both start from the D/G bound.
+- full-block certified bound: ``certified_l2_bound(..., multipliers=...)`` with the least
+  conservative class whose SDP is within the limits (``MAX_FULL_BLOCK_UNKNOWNS``): ``"full-block"``
+  (all couplings), else ``"full-block-banded"``, else ``"full-block-diagonal"``; started from the
+  D/G bound.
 
-``--max-full-block-unknowns M`` raises the SDP size limit of the coupled class for this run (for
-the n_rho = 10 error system, 4957 unknowns). Cases: the committed order-4 models
+``--max-full-block-unknowns M`` changes the SDP size limit for this run (the coupled class of the
+n_rho = 10 error system has 4957 unknowns). ``--merge`` keeps the rows of other models from an
+earlier run (cases can run in separate processes). Cases: the committed order-4 models
 ``bench/results/models/N10_nrho*_order4_*.json`` that exist. Prints a table, writes
 ``bench/results/tightness.json`` and ``bench/results/tightness.md`` (with the load average).
 
 Usage::
 
-    nice -n 10 .venv/bin/python bench/bench_tightness.py [--cases NAME ...] [--max-full-block-unknowns M]
+    nice -n 10 .venv/bin/python bench/bench_tightness.py [--cases NAME ...] [--max-full-block-unknowns M] [--merge]
 """
 
 from __future__ import annotations
@@ -52,23 +53,28 @@ CASES = ["N10_nrho1_order4_affine_barrier", "N10_nrho1_order4_modal_barrier", "N
          "N10_nrho10_order4_affine_riccati"]
 
 
+#: The full-block classes in order of preference: the first whose SDP is within the limits is run.
+FULL_BLOCK_CLASSES = ("full-block", "full-block-banded", "full-block-diagonal")
+
+
 def full_block(E, dg) -> dict:
-    """Both full-block classes from the D/G bound ``dg``: bound, source, CPU and wall time, or why not."""
-    out = {}
-    for name in ("full-block", "full-block-diagonal"):
+    """The least conservative affordable full-block class from the D/G bound ``dg``: its bound, source,
+    CPU and wall time; the classes above the size limits with the reason."""
+    out = {"skipped": {}}
+    for name in FULL_BLOCK_CLASSES:
         t0, c0 = time.perf_counter(), time.process_time()
         try:
             MULTIPLIER_CLASSES[name].check(E.merged())
         except Exception as exc:  # noqa: BLE001 - the limit's message is the result
-            out[name] = {"gamma": None, "skipped": str(exc)}
+            out["skipped"][name] = str(exc)
             continue
         b = certified_l2_bound(E, multipliers=name, dg_bound=dg)
-        out[name] = {"gamma": b.gamma, "max_eigenvalue": b.max_eigenvalue, "source": b.certificate.source,
-                     "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-                     "pi_between_parameters_norm": b.certificate.summary()["Pi_between_parameters_norm"]}
-        print(f"  {name}: {b.gamma:.6g} ({b.certificate.source}; {out[name]['wall_s']:.1f} s wall, "
-              f"{out[name]['cpu_s']:.1f} s CPU)", flush=True)
-    return out
+        out.update({"class": name, "gamma": b.gamma, "max_eigenvalue": b.max_eigenvalue, "source": b.certificate.source,
+                    "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                    "pi_between_parameters_norm": b.certificate.summary()["Pi_between_parameters_norm"]})
+        print(f"  {name}: {b.gamma:.6g} ({b.certificate.source}; {out['wall_s']:.1f} s wall, {out['cpu_s']:.1f} s CPU)", flush=True)
+        return out
+    raise RuntimeError(f"no full-block class within the limits: {out['skipped']}")
 
 
 def run_case(name: str, settings: TightnessSettings) -> dict:
@@ -107,25 +113,24 @@ def markdown(rows: list[dict], meta: dict) -> str:
         "The time-varying lower bound is the exact induced-gain ratio of a simulated input and switching rho(t) "
         "found by search (core/tightness.py); the true worst-case gain under arbitrarily fast rho(t) lies between it "
         "and the D/G certificate. It is the larger of the simulated gain of the best witness and the frozen maximum "
-        "(both valid lower bounds). Full-block: full-block S-procedure multipliers with vertex conditions at all 2^n_rho "
-        "vertices (couplings between parameters); full-block diag.: one full block per parameter; both certified "
-        "(numpy check of the LMI, every vertex condition and Q_jj <= 0) and started from the D/G bound. "
-        "'-': the coupled SDP is above the size limit (the reason in tightness.json). "
-        f"Full-block size limit of this run: {meta['max_full_block_unknowns']} unknowns.",
+        "(both valid lower bounds). Full-block certified: full-block S-procedure multipliers (vertex conditions, "
+        "Q_jj <= 0), certified like every bound (numpy check of the LMI, of every vertex condition and of Q_jj <= 0) and "
+        "started from the D/G bound; the class is the least conservative one whose SDP is within the size limit "
+        f"({meta['max_full_block_unknowns']} unknowns in this run): full-block (all couplings), else full-block-banded "
+        "(couplings between neighbouring parameters), else full-block-diagonal (the reasons in tightness.json). "
+        "Rows may come from separate runs (`--merge`): the load is per row (1-min load average before/after the full-block step).",
         "",
-        "| model | n_rho | nx | q | frozen lower | time-varying lower | D/G certified | full-block certified | full-block diag. "
+        "| model | n_rho | nx | q | frozen lower | time-varying lower | D/G certified | full-block certified | class "
         "| full-block / D/G | full-block / tv lower | D/G / tv lower | full-block time [s] (CPU) | load |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        fb, fd = r["full_block"]["full-block"], r["full_block"]["full-block-diagonal"]
+        fb = r["full_block"]
         g = fb["gamma"]
         lines.append(f"| {r['model']} | {r['n_rho']} | {r['nx']} | {r['q']} | {r['frozen_lower']:.6g} | "
-                     f"{r['time_varying_lower']:.6g} | {r['dg_certified']:.6g} | {_num(g)} | {_num(fd['gamma'])} | "
-                     f"{_num(g / r['dg_certified'] if g else None, '.4f')} | "
-                     f"{_num(g / r['time_varying_lower'] if g else None, '.4f')} | {r['ratio_certified_to_tv']:.4f} | "
-                     f"{_num(fb.get('wall_s'), '.1f')} ({_num(fb.get('cpu_s'), '.1f')}) | "
-                     f"{r['load_full_block'][0]}/{r['load_full_block'][1]} |")
+                     f"{r['time_varying_lower']:.6g} | {r['dg_certified']:.6g} | {g:.6g} | {fb['class']} | "
+                     f"{g / r['dg_certified']:.4f} | {g / r['time_varying_lower']:.4f} | {r['ratio_certified_to_tv']:.4f} | "
+                     f"{fb['wall_s']:.1f} ({fb['cpu_s']:.1f}) | {r['load_full_block'][0]}/{r['load_full_block'][1]} |")
     lines += ["", "Time-varying search (unchanged columns of the earlier table):", "",
               "| model | simulated gain | tv / frozen | switches | tv time [s] |", "|---|---|---|---|---|"]
     for r in rows:
@@ -134,14 +139,12 @@ def markdown(rows: list[dict], meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _num(x, fmt: str = ".6g") -> str:
-    return "-" if x is None else format(x, fmt)
-
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="*", default=None, help="model names (default: every case whose model file exists)")
     ap.add_argument("--max-full-block-unknowns", type=int, default=fullblock_route.MAX_FULL_BLOCK_UNKNOWNS)
+    ap.add_argument("--merge", action="store_true", help="keep the rows of other models already in tightness.json")
     args = ap.parse_args()
     # the bench's own run may go beyond the library's default size limit of the coupled full-block SDP
     fullblock_route.MAX_FULL_BLOCK_UNKNOWNS = args.max_full_block_unknowns
@@ -152,12 +155,17 @@ def main() -> int:
         r = run_case(name, settings)
         rows.append(r)
         print(f"{name}: frozen {r['frozen_lower']:.6g}, tv {r['time_varying_lower']:.6g}, D/G {r['dg_certified']:.6g}, "
-              f"full-block {r['full_block']['full-block']['gamma']}, diag {r['full_block']['full-block-diagonal']['gamma']} "
+              f"{r['full_block']['class']} {r['full_block']['gamma']:.6g} "
               f"(ratio {r['ratio_certified_to_tv']:.4f}; tv {r['times_s']['time_varying']:.1f} s)", flush=True)
     meta = {"utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "platform": platform.platform(),
             "cores": os.cpu_count(), "load_start": [round(x, 2) for x in load_start],
             "load_end": [round(x, 2) for x in os.getloadavg()], "settings": settings.to_dict(),
             "max_full_block_unknowns": args.max_full_block_unknowns}
+    if args.merge and (RESULTS / "tightness.json").is_file():
+        done = {r["model"] for r in rows}
+        old = [r for r in json.loads((RESULTS / "tightness.json").read_text())["rows"] if r["model"] not in done and "full_block" in r]
+        order = {c: i for i, c in enumerate(CASES)}
+        rows = sorted(old + rows, key=lambda r: order.get(r["model"], len(order)))
     atomic_write_text(RESULTS / "tightness.json", json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
     text = markdown(rows, meta)
     atomic_write_text(RESULTS / "tightness.md", text)
