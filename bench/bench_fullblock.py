@@ -4,13 +4,14 @@ For each G: the D/G certified bound (``certified_l2_bound``, SDP route), the ful
 (``multipliers="full-block"``: vertex conditions at all 2^n_rho vertices, cutting planes above 64
 vertices) and the full-block bound without couplings between parameters
 (``multipliers="full-block-diagonal"``), both started from the D/G bound; the frozen-grid lower
-bound as in lpv-analyse (21 points per parameter, at most 500, plus the diagonal). The order-4
+bound as in lpv-analyse (21 points per parameter, at most 500, plus the diagonal); and
+``multipliers="full-block-banded"`` (couplings between neighbouring parameters only). The order-4
 error systems are in ``bench/bench_tightness.py`` (its full-block columns). Writes
 ``bench/results/fullblock.json`` and ``bench/results/fullblock.md`` with the load average.
 
 Usage::
 
-    nice -n 10 .venv/bin/python bench/bench_fullblock.py [--n-rho 1 2 10]
+    nice -n 10 .venv/bin/python bench/bench_fullblock.py [--n-rho 1 2 10] [--max-unknowns M]
 """
 
 from __future__ import annotations
@@ -30,11 +31,12 @@ if str(REPO) not in sys.path:
 
 from lpv_reduction_ros.core import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.analysis import certified_l2_bound, frozen_hinf_grid  # noqa: E402
-from lpv_reduction_ros.core.analysis.fullblock import full_block_unknowns  # noqa: E402
+from lpv_reduction_ros.core.analysis.fullblock import MAX_FULL_BLOCK_UNKNOWNS, full_block_unknowns  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
 from lpv_reduction_ros.tools.analyse import frozen_grid  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
+COUPLING = {"full-block": "full", "full-block-banded": "banded", "full-block-diagonal": "block-diagonal"}
 
 
 def _timed(fn):
@@ -44,18 +46,25 @@ def _timed(fn):
                  "load": [round(l0, 2), round(os.getloadavg()[0], 2)]}
 
 
-def run_case(n_rho: int) -> dict:
+CLASSES = ("full-block", "full-block-banded", "full-block-diagonal")
+
+
+def run_case(n_rho: int, max_unknowns: int) -> dict:
     G = mass_spring_damper(n_masses=10, n_rho=n_rho)
     m = G.merged()
     grid, _ = frozen_grid(G, grid_points=21, max_grid_points=500)
     frozen = frozen_hinf_grid(G, grid)
     dg, t_dg = _timed(lambda: certified_l2_bound(G, method="sdp"))
     row = {"N": 10, "n_rho": n_rho, "nx": m.nx, "q": m.nw, "frozen_lower": frozen.max, "dg": dg.gamma, "dg_time": t_dg}
-    for name in ("full-block", "full-block-diagonal"):
+    for name in CLASSES:
+        unknowns = full_block_unknowns(m, COUPLING[name])
+        if unknowns > max_unknowns:
+            row[name] = {"gamma": None, "unknowns": unknowns, "skipped": f"{unknowns} unknowns above this run's limit {max_unknowns}"}
+            print(f"n_rho {n_rho} {name}: skipped ({row[name]['skipped']})", flush=True)
+            continue
         b, t = _timed(lambda: certified_l2_bound(G, multipliers=name, dg_bound=dg))
         row[name] = {"gamma": b.gamma, "max_eigenvalue": b.max_eigenvalue, "source": b.certificate.source, **t,
-                     "unknowns": full_block_unknowns(m, "full" if name == "full-block" else "block-diagonal"),
-                     "pi_between_parameters_norm": b.certificate.summary()["Pi_between_parameters_norm"]}
+                     "unknowns": unknowns, "pi_between_parameters_norm": b.certificate.summary()["Pi_between_parameters_norm"]}
         print(f"n_rho {n_rho} {name}: {b.gamma:.7g} (D/G {dg.gamma:.7g}; {b.certificate.source}; {t['wall_s']:.1f} s wall, "
               f"{t['cpu_s']:.1f} s CPU, load {t['load']})", flush=True)
     return row
@@ -67,30 +76,41 @@ def markdown(rows: list[dict], meta: dict) -> str:
              f"average at the start {meta['load_start']}, at the end {meta['load_end']}). Times: wall (CPU of this process) "
              "of the full-block step alone, after the D/G bound (whose time is its own column). The order-4 error systems: "
              "bench/results/tightness.md.", "",
-             "| n_rho | nx | q | frozen lower | D/G certified | full-block | full-block / D/G | full-block diag. "
-             "| unknowns (full / diag.) | D/G time [s] | full-block time [s] | diag. time [s] | vertices in the SDP | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"Classes above this run's SDP size limit ({meta['max_unknowns']} unknowns) are skipped ('-').", "",
+             "| n_rho | nx | q | frozen lower | D/G certified | D/G time [s] | class | unknowns | certified | / D/G "
+             "| time [s] (CPU) | source | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        f, d = r["full-block"], r["full-block-diagonal"]
-        lines.append(f"| {r['n_rho']} | {r['nx']} | {r['q']} | {r['frozen_lower']:.7g} | {r['dg']:.7g} | {f['gamma']:.7g} | "
-                     f"{f['gamma'] / r['dg']:.6f} | {d['gamma']:.7g} | {f['unknowns']} / {d['unknowns']} | "
-                     f"{r['dg_time']['wall_s']:.1f} ({r['dg_time']['cpu_s']:.1f}) | {f['wall_s']:.1f} ({f['cpu_s']:.1f}) | "
-                     f"{d['wall_s']:.1f} ({d['cpu_s']:.1f}) | {f['source']} | {f['load'][0]}/{f['load'][1]} |")
+        for name in CLASSES:
+            f = r[name]
+            if f["gamma"] is None:
+                lines.append(f"| {r['n_rho']} | {r['nx']} | {r['q']} | {r['frozen_lower']:.7g} | {r['dg']:.7g} | "
+                             f"{r['dg_time']['wall_s']:.1f} ({r['dg_time']['cpu_s']:.1f}) | {name} | {f['unknowns']} | - | - | - | "
+                             f"skipped | - |")
+                continue
+            lines.append(f"| {r['n_rho']} | {r['nx']} | {r['q']} | {r['frozen_lower']:.7g} | {r['dg']:.7g} | "
+                         f"{r['dg_time']['wall_s']:.1f} ({r['dg_time']['cpu_s']:.1f}) | {name} | {f['unknowns']} | "
+                         f"{f['gamma']:.7g} | {f['gamma'] / r['dg']:.6f} | {f['wall_s']:.1f} ({f['cpu_s']:.1f}) | {f['source']} | "
+                         f"{f['load'][0]}/{f['load'][1]} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-rho", type=int, nargs="*", default=[1, 2, 10])
+    ap.add_argument("--max-unknowns", type=int, default=MAX_FULL_BLOCK_UNKNOWNS,
+                    help="skip the classes whose SDP has more unknowns (default: the library's limit)")
     args = ap.parse_args()
     load_start = os.getloadavg()
-    rows = [run_case(k) for k in args.n_rho]
-    meta = {"utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "platform": platform.platform(),
-            "cores": os.cpu_count(), "load_start": [round(x, 2) for x in load_start],
-            "load_end": [round(x, 2) for x in os.getloadavg()]}
-    atomic_write_text(RESULTS / "fullblock.json", json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
-    text = markdown(rows, meta)
-    atomic_write_text(RESULTS / "fullblock.md", text)
+    rows = []
+    for k in args.n_rho:
+        rows.append(run_case(k, args.max_unknowns))
+        meta = {"utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "platform": platform.platform(),
+                "cores": os.cpu_count(), "load_start": [round(x, 2) for x in load_start],
+                "load_end": [round(x, 2) for x in os.getloadavg()], "max_unknowns": args.max_unknowns}
+        atomic_write_text(RESULTS / "fullblock.json", json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
+        text = markdown(rows, meta)
+        atomic_write_text(RESULTS / "fullblock.md", text)  # after every case: a long run keeps what it has
     print(text)
     return 0
 

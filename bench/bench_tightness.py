@@ -154,9 +154,16 @@ def main() -> int:
     for name in args.cases or [c for c in CASES if (MODELS / f"{c}.json").is_file()]:
         r = run_case(name, settings)
         rows.append(r)
+        write(rows, load_start, settings, args)  # after every case: a long run keeps what it has
         print(f"{name}: frozen {r['frozen_lower']:.6g}, tv {r['time_varying_lower']:.6g}, D/G {r['dg_certified']:.6g}, "
               f"{r['full_block']['class']} {r['full_block']['gamma']:.6g} "
               f"(ratio {r['ratio_certified_to_tv']:.4f}; tv {r['times_s']['time_varying']:.1f} s)", flush=True)
+    print(write(rows, load_start, settings, args))
+    return 0
+
+
+def write(rows: list[dict], load_start, settings: TightnessSettings, args) -> str:
+    """Write tightness.json and tightness.md (merged with earlier rows under ``--merge``); the markdown."""
     meta = {"utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "platform": platform.platform(),
             "cores": os.cpu_count(), "load_start": [round(x, 2) for x in load_start],
             "load_end": [round(x, 2) for x in os.getloadavg()], "settings": settings.to_dict(),
@@ -169,8 +176,7 @@ def main() -> int:
     atomic_write_text(RESULTS / "tightness.json", json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
     text = markdown(rows, meta)
     atomic_write_text(RESULTS / "tightness.md", text)
-    print(text)
-    return 0
+    return text
 
 
 if __name__ == "__main__":
