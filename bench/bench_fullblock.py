@@ -11,7 +11,7 @@ error systems are in ``bench/bench_tightness.py`` (its full-block columns). Writ
 
 Usage::
 
-    nice -n 10 .venv/bin/python bench/bench_fullblock.py [--n-rho 1 2 10] [--max-unknowns M]
+    nice -n 10 .venv/bin/python bench/bench_fullblock.py [--n-rho 1 2 10] [--max-unknowns M] [--merge]
 """
 
 from __future__ import annotations
@@ -76,7 +76,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
              f"average at the start {meta['load_start']}, at the end {meta['load_end']}). Times: wall (CPU of this process) "
              "of the full-block step alone, after the D/G bound (whose time is its own column). The order-4 error systems: "
              "bench/results/tightness.md.", "",
-             f"Classes above this run's SDP size limit ({meta['max_unknowns']} unknowns) are skipped ('-').", "",
+             f"Classes above the run's SDP size limit ({meta['max_unknowns']} unknowns in the last run) are skipped ('-'); "
+             "rows and classes can come from separate runs (`--merge`): time and load are per entry.", "",
              "| n_rho | nx | q | frozen lower | D/G certified | D/G time [s] | class | unknowns | certified | / D/G "
              "| time [s] (CPU) | source | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -100,11 +101,20 @@ def main() -> int:
     ap.add_argument("--n-rho", type=int, nargs="*", default=[1, 2, 10])
     ap.add_argument("--max-unknowns", type=int, default=MAX_FULL_BLOCK_UNKNOWNS,
                     help="skip the classes whose SDP has more unknowns (default: the library's limit)")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the rows and classes of an earlier run that this run does not compute (or skips)")
     args = ap.parse_args()
     load_start = os.getloadavg()
-    rows = []
+    earlier = (json.loads((RESULTS / "fullblock.json").read_text())["rows"] if args.merge and (RESULTS / "fullblock.json").is_file()
+               else [])
+    rows = [r for r in earlier if r["n_rho"] not in args.n_rho]
     for k in args.n_rho:
-        rows.append(run_case(k, args.max_unknowns))
+        row = run_case(k, args.max_unknowns)
+        for old in (r for r in earlier if r["n_rho"] == k):
+            for name in CLASSES:
+                if row[name]["gamma"] is None and old.get(name, {}).get("gamma") is not None:
+                    row[name] = old[name]  # computed by the earlier run (its own time and load)
+        rows = sorted(rows + [row], key=lambda r: r["n_rho"])
         meta = {"utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "platform": platform.platform(),
                 "cores": os.cpu_count(), "load_start": [round(x, 2) for x in load_start],
                 "load_end": [round(x, 2) for x in os.getloadavg()], "max_unknowns": args.max_unknowns}
