@@ -12,8 +12,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..analysis import (BoundCertificate, FrozenNorms, L2Bound, bound_from_certificate, frozen_hinf_grid, frozen_stability,
-                        parameter_grid)
+from ..analysis import (MULTIPLIER_CLASSES, BoundCertificate, FrozenNorms, L2Bound, bound_from_certificate, certified_l2_bound,
+                        frozen_hinf_grid, frozen_stability, parameter_grid)
 from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import Block, LFTSystem, difference
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
@@ -104,6 +104,10 @@ class ReductionResult:
     synthesis: SynthesisResult
     structure: Structure
     wall_time: float
+    #: The error bound of ``G - G_red`` with the multiplier class ``final_multipliers``
+    #: (``ReductionSettings.final_multipliers``; ``bound`` itself for ``"dg"``).
+    final_bound: L2Bound
+    final_multipliers: str
     timings: dict = field(default_factory=dict)
     #: largest eigenvalue of the certificate's (w, w) block (negative: the reduced LFT is certified
     #: well posed on the whole parameter box, :func:`.rational.well_posedness_margin`); None without channels
@@ -124,6 +128,8 @@ class ReductionResult:
             "method": self.synthesis.method, "n_evaluations": self.synthesis.n_evaluations, "n_sdp": self.synthesis.n_sdp,
             "wall_time": self.wall_time, "timings": dict(self.timings), "converged": self.synthesis.converged,
             "notes": list(self.synthesis.notes), "well_posedness_margin": self.well_posedness_margin,
+            "final_multipliers": self.final_multipliers, "final_certified_bound": self.final_bound.gamma,
+            "final_certificate": self.final_bound.certificate.summary(),
         }
 
 
@@ -228,6 +234,8 @@ class FixedStructureReductor:
         bt_bound = certified_bound_scaled(difference(G, certified_bt))
         timings["baseline_certification"] = time.perf_counter() - t
         start = start_for(source, struct)
+        # the final certificate's multiplier class must fit the error system: say so before optimising
+        MULTIPLIER_CLASSES[s.final_multipliers].check(difference(G, start).merged())
         # when the start is the baseline (or, for the Riccati method's adaptive schedule, the baseline
         # with unused channels), its certificate is reused (one SDP less)
         engine = FixedStructureSynthesis(self.plant, struct)
@@ -271,9 +279,17 @@ class FixedStructureReductor:
             wp_margin = well_posedness_margin(syn.closed_loop, syn.bound.certificate)
         else:
             wp_margin = None
+        final = syn.bound
+        if s.final_multipliers != "dg":
+            t = time.perf_counter()
+            final = certified_l2_bound(difference(G, syn.controller), multipliers=s.final_multipliers)
+            timings["final_certificate"] = time.perf_counter() - t
+            if final.gamma < frozen.max * (1 - 1e-6):
+                raise VerificationError(f"internal consistency: {s.final_multipliers} bound {final.gamma} is below the frozen "
+                                        f"lower bound {frozen.max}")
         return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
                                synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings,
-                               well_posedness_margin=wp_margin)
+                               final_bound=final, final_multipliers=s.final_multipliers, well_posedness_margin=wp_margin)
 
     def structure(self, order: int, settings: ReductionSettings) -> Structure:
         """The :class:`Structure` of ``settings.structure`` (a registry name, a mask mapping or a Structure)."""
