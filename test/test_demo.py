@@ -57,6 +57,9 @@ def test_quick_demo_writes_complete_report(quick_report):
         # a certified bound of the LPV system can never be below the frozen-parameter lower bound
         assert r["certified_bound"] >= r["frozen_lower_bound"] > 0, r
         assert r["consistent"] is True
+    for name in ("G - G_red", "G - G_red_modal"):  # issue 15 item 4: the time-varying lower bound of each reduction error
+        r = rows[name]
+        assert r["frozen_lower_bound"] <= r["time_varying_lower_bound"] <= r["certified_bound"], r
     assert rows["G - G_red"]["paper_table_I"] == 0.3056 and rows["G - G_red_modal"]["paper_table_I"] == 7.6012
     assert rows["G - G_red"]["order"] == 2 and rows["G - G_red_modal"]["structure"] == "modal"
     # the table is generated from the reduction result folders, not typed
@@ -72,6 +75,7 @@ def test_quick_demo_writes_complete_report(quick_report):
     report = (out / "report.md").read_text()
     assert "0.3056" in report and "7.6012" in report
     assert f"{rows['G - G_red']['certified_bound']:.6g}" in report
+    assert "| time-varying lower |" in report
     for stage, st in summary["stages"].items():
         assert f"| {stage} | {st['status']} |" in report
     # every figure has its caption under it; paths point into the final folder (relative), files are group-readable

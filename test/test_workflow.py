@@ -222,6 +222,48 @@ def test_second_run_hits_the_cache_with_the_same_matrices(tmp_path, small):
     assert np.array_equal(ev1.time_varying[0].trace.y, ev2.time_varying[0].trace.y)
 
 
+def test_reduction_reports_its_time_varying_lower_bound(tmp_path, small):
+    """Issue 15 item 4: every reduction result has the time-varying lower bound of G - G_red, between the
+    frozen and the certified bounds, in the summary, the provenance, result.json and the cache; 0 switches it off."""
+    import json
+
+    source, reduction, _ = small
+    cache = ResultCache(tmp_path / "cache")
+    with DesignWorkflow(cache=cache) as wf:
+        plant = wf.plant(source)
+        red = wf.reduce(plant, reduction.order, reduction.settings)
+        back = wf.reduce(plant, reduction.order, reduction.settings)
+    s = red.summary
+    assert s["frozen_lower_bound"] <= s["time_varying_lower_bound"] <= s["certified_bound"]
+    assert back.cached and back.summary["time_varying_lower_bound"] == s["time_varying_lower_bound"]
+    data = json.loads((back.folder / "result.json").read_text())
+    assert data["time_varying"]["lower_bound"] == s["time_varying_lower_bound"]
+    assert data["time_varying"]["settings"]["max_steps"] == reduction.settings.tv_max_steps
+    assert back.document.provenance["time_varying_lower_bound"] == s["time_varying_lower_bound"]
+    off = dataclasses.replace(reduction.settings, tv_max_steps=0)
+    with DesignWorkflow(cache=None) as wf:
+        red_off = wf.reduce(plant, reduction.order, off)
+        assert red_off.summary["time_varying_lower_bound"] is None
+        assert json.loads((red_off.folder / "result.json").read_text())["time_varying"] == {"skipped": True}
+    assert red_off.key.sha256 != red.key.sha256
+    assert red_off.document.system.equals(red.document.system)  # only the report differs
+    with pytest.raises(ModelValidationError, match="tv_max_steps"):
+        ReductionSettings(tv_max_steps=4)
+
+
+def test_time_varying_bound_above_a_certificate_is_a_verification_error():
+    from lpv_reduction_ros.core.errors import VerificationError
+    from lpv_reduction_ros.core.reduction.reductor import error_time_varying_bound
+
+    G = mass_spring_damper(n_masses=2)
+    result = FixedStructureReductor(G).reduce(2, settings=ReductionSettings(maxit=2, frozen_points=5))
+    tv = error_time_varying_bound(G, result, max_steps=256)
+    assert result.frozen_error.max <= tv.lower_bound <= result.bound.gamma
+    wrong = dataclasses.replace(result.bound, gamma=0.5 * tv.lower_bound)
+    with pytest.raises(VerificationError, match="time-varying lower bound"):
+        error_time_varying_bound(G, dataclasses.replace(result, bound=wrong, final_bound=wrong), max_steps=256)
+
+
 def test_designs_on_each_design_model(small):
     source, reduction, synthesis = small
     modal = dataclasses.replace(reduction, settings=dataclasses.replace(reduction.settings, structure="modal"))
@@ -294,7 +336,10 @@ def test_lpv_reduce_after_the_workflow_hits_the_cache(tmp_path, capsys):
         stored = wf.reduce(wf.plant(cfg.model), cfg.order, cfg.settings)
     out = tmp_path / "out"
     assert lpv_reduce.main([str(path), "--out", str(out), "--cache-dir", str(cache.root), "--quiet"]) == 0
-    assert "(cached)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "(cached)" in printed
+    assert f"time-varying lower bound {stored.summary['time_varying_lower_bound']:.6g}" in printed
+    assert stored.summary["frozen_lower_bound"] <= stored.summary["time_varying_lower_bound"] <= stored.summary["certified_bound"]
     from lpv_reduction_ros.core.document import load_system
 
     assert load_system(out / "reduced_model.json").system.equals(stored.document.system)

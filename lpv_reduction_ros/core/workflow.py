@@ -55,6 +55,8 @@ from .document import SystemDocument, atomic_write_text, dumps_system, load_syst
 from .errors import ConfigError, LPVError, SolverError
 from .lft import LFTSystem
 from .reduction import ENGINE_REVISION, FixedStructureReductor, ReductionConfig, ReductionResult, ReductionSettings
+from .reduction.reductor import error_time_varying_bound
+from .tightness import TimeVaryingLowerBound
 from .settings import settings_data
 from .sources import ModelSource, model_document_text, model_sha256
 
@@ -159,7 +161,7 @@ class ControllerDesign:
         if self.reduction is not None:
             s = self.reduction.summary
             out["reduction"] = {"certified_bound": s["certified_bound"], "frozen_lower_bound": s["frozen_lower_bound"],
-                                "baseline_bound": s["baseline_bound"]}
+                                "time_varying_lower_bound": s["time_varying_lower_bound"], "baseline_bound": s["baseline_bound"]}
         c = self.controller.summary
         out["synthesis"] = {"certified_bound_on_design_model": c["certified_bound"]["gamma"], "gamma_opt": c["gamma_opt"]}
         return out
@@ -199,14 +201,17 @@ def _history_csv(result: ReductionResult) -> str:
 
 
 def _write_reduction(folder: Path, key: CacheKey, order: int, settings: ReductionSettings, plant: PlantModel,
-                     result: ReductionResult) -> None:
+                     result: ReductionResult, tv: TimeVaryingLowerBound | None) -> None:
     import json
 
-    summary = result.summary()
+    # the time-varying lower bound of G - G_red: null when switched off (tv_max_steps 0)
+    summary = {**result.summary(), "time_varying_lower_bound": tv.lower_bound if tv is not None else None}
+    tv_data = tv.to_dict() if tv is not None else {"skipped": True}
     provenance = {"producer": "lpv_reduction_ros workflow (fixed-structure reduction)", "model": plant.source.to_dict(),
                   "model_sha256": plant.sha256, "order": order, "settings": settings_data(settings),
                   "cache_key": key.sha256, "certified_bound": result.bound.gamma,
-                  "frozen_lower_bound": result.frozen_error.max, "certificate": result.bound.certificate.summary(),
+                  "frozen_lower_bound": result.frozen_error.max, "time_varying_lower_bound": summary["time_varying_lower_bound"],
+                  "certificate": result.bound.certificate.summary(),
                   "final_multipliers": result.final_multipliers, "final_certified_bound": result.final_bound.gamma}
     atomic_write_text(folder / "reduced_model.json", dumps_system(
         result.reduced, kind="reduced_model", name=f"order-{order} {result.structure.name}", provenance=provenance, **_JSON) + "\n")
@@ -217,7 +222,8 @@ def _write_reduction(folder: Path, key: CacheKey, order: int, settings: Reductio
     atomic_write_text(folder / "result.json", json.dumps(
         {"model": plant.source.to_dict(), "model_sha256": plant.sha256, "order": order, "settings": settings_data(settings),
          "cache_key": key.sha256, "summary": summary, "bound": result.bound.to_dict(), "baseline": result.baseline.to_dict(),
-         "baseline_bound": result.baseline_bound.to_dict(), "frozen_error": result.frozen_error.to_dict()},
+         "baseline_bound": result.baseline_bound.to_dict(), "frozen_error": result.frozen_error.to_dict(),
+         "time_varying": tv_data},
         indent=2, allow_nan=False) + "\n")
     atomic_write_text(folder / "history.csv", _history_csv(result))
 
@@ -289,13 +295,16 @@ class DesignWorkflow:
 
         with _pinned_blas():
             result = FixedStructureReductor(plant.system).reduce(order, settings=settings, progress=progress)
+            tv = error_time_varying_bound(plant.system, result, max_steps=settings.tv_max_steps) if settings.tv_max_steps else None
+        if tv is not None:
+            self.say(f"{name}: time-varying lower bound of the error {tv.lower_bound:.6g} ({tv.wall_time:.1f} s)")
         beside = (f", {result.final_multipliers} multipliers {result.final_bound.gamma:.6g}" if result.final_multipliers != "dg" else "")
         self.say(f"{name}: certified error bound {result.bound.gamma:.6g}{beside} ({result.wall_time:.1f} s)")
         if self.cache is None:
             folder = self._scratch_folder(key)
-            _write_reduction(folder, key, order, settings, plant, result)
+            _write_reduction(folder, key, order, settings, plant, result, tv)
         else:
-            folder = self.cache.store(key, lambda tmp: _write_reduction(tmp, key, order, settings, plant, result))
+            folder = self.cache.store(key, lambda tmp: _write_reduction(tmp, key, order, settings, plant, result, tv))
         return _read_reduction(folder, key, cached=False)
 
     def synthesise(self, design_model_text: str, settings: SynthesisSettings | GeneralizedPlantSettings, *,

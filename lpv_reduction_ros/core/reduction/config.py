@@ -52,7 +52,7 @@ ENGINE = MappingProxyType({"engine": True})
 #: Upper limits of the settings (docs/configuration.md): beyond them a run is a mistake, not a wish
 #: (``frozen_points: 100000000`` was silently capped to a 2000-point grid).
 SETTINGS_LIMITS = MappingProxyType({"order": 1000, "channels": 1000, "maxit": 10_000, "starts": 100, "seed": 2 ** 32 - 1,
-                                    "frozen_points": 2000, "perturbation": 10.0, "first_stage_factor": 1000})
+                                    "frozen_points": 2000, "tv_max_steps": 200_000, "perturbation": 10.0, "first_stage_factor": 1000})
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> None:
@@ -118,6 +118,11 @@ class ReductionSettings:
         (a name of :data:`~lpv_reduction_ros.core.analysis.MULTIPLIER_CLASSES`): ``"dg"`` (the
         default: the D/G bound itself), ``"full-block"`` or ``"full-block-diagonal"`` (full-block
         S-procedure; one more SDP after the optimisation, never above the D/G bound).
+    tv_max_steps : int
+        The worst-case time-varying lower bound of ``G - G_red`` computed by the workflow after the
+        reduction (:func:`~lpv_reduction_ros.core.tightness.time_varying_lower_bound`, default
+        settings with this ``max_steps``: at most this many simulation steps); ``0`` switches it off.
+        Default 2048: the setting of the quarter-car demo, about 1-3 s per order-4 error system.
     """
 
     structure: str | Mapping | Structure = "affine"
@@ -138,6 +143,7 @@ class ReductionSettings:
     perturbation: float = 0.05
     frozen_points: int = 41
     final_multipliers: str = "dg"
+    tv_max_steps: int = 2048
 
     def __post_init__(self) -> None:
         if isinstance(self.structure, str):
@@ -174,6 +180,8 @@ class ReductionSettings:
         _positive_int("frozen_points", self.frozen_points, 2)
         if not isinstance(self.final_multipliers, str) or self.final_multipliers not in MULTIPLIER_CLASSES:
             raise ModelValidationError(f"final_multipliers: must be one of {sorted(MULTIPLIER_CLASSES)}, got {self.final_multipliers!r}")
+        if self.tv_max_steps != 0:
+            _positive_int("tv_max_steps", self.tv_max_steps, 8)
 
     def engine_options(self) -> dict[str, Any]:
         """The keywords of ``FixedStructureSynthesis.optimise`` (fields marked :data:`ENGINE`)."""

@@ -26,8 +26,10 @@ from .scaling import certified_bound_scaled
 from .rational import affine_fit, check_structure_applies, is_rational, needs_rational_start, well_posedness_margin
 from .starts import frozen_projection_starts, modal_start, refactor_affine
 from .structure import Structure, structure_from_mapping
+from ..tightness import TightnessSettings, TimeVaryingLowerBound, time_varying_lower_bound
 
-__all__ = ["reduction_generalized_plant", "FixedStructureReductor", "ReductionResult", "STRUCTURES", "to_structure"]
+__all__ = ["reduction_generalized_plant", "FixedStructureReductor", "ReductionResult", "STRUCTURES", "to_structure",
+           "error_time_varying_bound"]
 
 # the starts' former private names, used by the engine's benches and tests
 _refactor_affine = refactor_affine
@@ -90,6 +92,23 @@ def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_erro
         except VerificationError:
             pass
     return certified_bound_scaled(cl)
+
+
+def error_time_varying_bound(G: LFTSystem, result: ReductionResult, *, max_steps: int) -> TimeVaryingLowerBound:
+    """The worst-case time-varying lower bound of ``G - G_red`` (:mod:`..tightness`), checked.
+
+    The search starts from the result's frozen grid of the error. Checked: frozen lower bound <=
+    time-varying lower bound <= every certified bound of the result (D/G and final), else a
+    :class:`~lpv_reduction_ros.core.errors.VerificationError` (one of them would be wrong).
+    """
+    tv = time_varying_lower_bound(difference(G, result.reduced), settings=TightnessSettings(max_steps=int(max_steps)),
+                                  frozen=result.frozen_error)
+    certified = min(result.bound.gamma, result.final_bound.gamma)
+    frozen = result.frozen_error.max
+    if not frozen * (1 - 1e-9) <= tv.lower_bound <= certified * (1 + 1e-6):
+        raise VerificationError(f"internal consistency: time-varying lower bound {tv.lower_bound} of the reduction error is not "
+                                f"between the frozen lower bound {frozen} and the certified bound {certified}")
+    return tv
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,7 +32,7 @@ from ...core.reduction.config import load_reduction_config
 from ...core.scheduling import profile_spec_from_mapping, reference_from_spec, scheduling_from_spec
 from ...core.simulation import LoopTrace, simulate_sampled_loop
 from ...core.sources import DocumentSource
-from ...core.tightness import TightnessSettings, time_varying_lower_bound
+from ...core.tightness import TightnessSettings
 from ...core.workflow import check_reduction_model
 from ..analyse import analyse_system, frozen_grid
 from ..cli_common import copy_result_files
@@ -173,10 +173,10 @@ def reduction_stage(cfg: ModelDemoSettings, wf, plant, report_dir: Path) -> tupl
     E = difference(plant.system, red.document.system)
     grid, _ = frozen_grid(E, grid_points=cfg.frozen_points, max_grid_points=500)
     frozen = frozen_hinf_grid(E, grid)
-    tv = time_varying_lower_bound(E, settings=TightnessSettings(max_steps=cfg.tv_max_steps), frozen=frozen)
-    s = red.summary
+    s = red.summary  # its time-varying lower bound of E: computed by the workflow (reduction setting tv_max_steps)
     row = {"order": s["order"], "structure": s["structure"], "certified_bound": s["certified_bound"],
-           "baseline_bound": s["baseline_bound"], "frozen_lower_bound": frozen.max, "time_varying_lower_bound": tv.lower_bound,
+           "baseline_bound": s["baseline_bound"], "frozen_lower_bound": frozen.max,
+           "time_varying_lower_bound": s["time_varying_lower_bound"],
            "wall_time": s["wall_time"], "cached": red.cached, "figure": caption}
     return red, row
 

@@ -32,13 +32,15 @@ def bound_table(cfg: DemoSettings, bench, reductions: dict | None) -> list[dict]
     rows = []
     if bench is not None:
         rows.append({"system": "G", "certified_bound": bench.certified_bound, "frozen_lower_bound": bench.frozen_max,
-                     "paper_table_I": None, "consistent": bench.certified_bound >= bench.frozen_max})
+                     "time_varying_lower_bound": None, "paper_table_I": None, "consistent": bench.certified_bound >= bench.frozen_max})
     for name, red in (reductions or {}).items():
         s = red.summary
+        tv = s["time_varying_lower_bound"]  # null: switched off (tv_max_steps 0)
         rows.append({"system": f"G - {cfg.designs[name].label}", "design_model": name, "order": s["order"],
                      "structure": s["structure"], "certified_bound": s["certified_bound"],
-                     "frozen_lower_bound": s["frozen_lower_bound"], "baseline_bound": s["baseline_bound"],
-                     "paper_table_I": PAPER_TABLE_I.get(name), "consistent": s["certified_bound"] >= s["frozen_lower_bound"],
+                     "frozen_lower_bound": s["frozen_lower_bound"], "time_varying_lower_bound": tv, "baseline_bound": s["baseline_bound"],
+                     "paper_table_I": PAPER_TABLE_I.get(name),
+                     "consistent": s["certified_bound"] >= (tv if tv is not None else s["frozen_lower_bound"]) >= s["frozen_lower_bound"],
                      "cached": red.cached, "cache_key": red.key.sha256})
     return rows
 
@@ -120,13 +122,16 @@ def report_md(cfg: DemoSettings, stages: StageLog, table: list[dict], figures: l
         lines.append(f"| {name} | {st['status']} | {stages.timings.get(name, 0.0):.1f} | {st['reason']} |")
     lines += ["", "## Certified bounds (beside the paper's Table I)", "",
               "Certified induced-L2 bound (arbitrarily fast rho) and the frozen-parameter H-infinity maximum on the rho grid "
-              "(a lower bound); the paper's Table I column is the published reference for the N = 10, order-4 case.", "",
-              "| system | order | structure | certified bound | frozen lower bound | balanced-truncation bound | paper Table I "
-              "| bound >= lower bound | cached |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "(a lower bound), and for the reduction errors the worst-case time-varying lower bound (a switching rho(t) and an input "
+              "found by search, exact simulated gain; docs/tightness.md; n/a: not computed); the paper's Table I column is the "
+              "published reference for the N = 10, order-4 case.", "",
+              "| system | order | structure | certified bound | frozen lower bound | time-varying lower | balanced-truncation bound "
+              "| paper Table I | bound >= lower bounds | cached |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in table:
         lines.append(f"| {r['system']} | {r.get('order', '')} | {r.get('structure', '')} | {_fmt(r['certified_bound'])} | "
-                     f"{_fmt(r['frozen_lower_bound'])} | {_fmt(r.get('baseline_bound'))} | {_fmt(r['paper_table_I'], 5)} | "
+                     f"{_fmt(r['frozen_lower_bound'])} | {_fmt(r.get('time_varying_lower_bound'))} | {_fmt(r.get('baseline_bound'))} | "
+                     f"{_fmt(r['paper_table_I'], 5)} | "
                      f"{'yes' if r['consistent'] else 'NO'} | {'yes' if r.get('cached') else ('no' if 'cached' in r else '')} |")
     if synthesis is not None:
         lines += synthesis_md(synthesis)
