@@ -11,7 +11,7 @@ default:
   kind: generalized_plant
   model: {file: quarter_car.json}
   frozen_points: 9           # grid points per parameter for the frozen lower bounds
-  tv_max_steps: 2048         # horizon limit of the time-varying lower-bound search
+  tv_max_steps: 2048         # horizon limit of the time-varying lower-bound search of G (G - G_red: reduction.yaml tv_max_steps)
   reduction: reduction.yaml  # lpv-reduce's config
   synthesis: synthesis.yaml  # lpv-synthesise's config (generalized_plant route)
   ros_loop: {n_steps: 3000, plant: plant.yaml, scheduling: scheduling.yaml, controller: controller.yaml, timeout: 120}

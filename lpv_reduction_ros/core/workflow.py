@@ -296,10 +296,10 @@ class DesignWorkflow:
         with _pinned_blas():
             result = FixedStructureReductor(plant.system).reduce(order, settings=settings, progress=progress)
             tv = error_time_varying_bound(plant.system, result, max_steps=settings.tv_max_steps) if settings.tv_max_steps else None
-        if tv is not None:
-            self.say(f"{name}: time-varying lower bound of the error {tv.lower_bound:.6g} ({tv.wall_time:.1f} s)")
         beside = (f", {result.final_multipliers} multipliers {result.final_bound.gamma:.6g}" if result.final_multipliers != "dg" else "")
         self.say(f"{name}: certified error bound {result.bound.gamma:.6g}{beside} ({result.wall_time:.1f} s)")
+        if tv is not None:
+            self.say(f"{name}: time-varying lower bound of the error {tv.lower_bound:.6g} ({tv.wall_time:.1f} s)")
         if self.cache is None:
             folder = self._scratch_folder(key)
             _write_reduction(folder, key, order, settings, plant, result, tv)
