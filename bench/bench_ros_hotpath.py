@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n-uncached", type=int, default=2000, help="calls per new discretisation")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_hotpath.json"))
     a = ap.parse_args(argv)
-    threadpool_limits(limits=1, user_api="blas")  # as in every node (common.run_node)
+    threadpool_limits(limits=1, user_api="blas")  # as in every node (runner.run_node)
     n, nu = a.n, a.n_uncached
     G = mass_spring_damper()
     K = pid(G.parameters[0])

@@ -161,7 +161,7 @@ def demo_target(text):
 
 
 def node_parameters_target(text):
-    from lpv_reduction_ros.nodes.common import check_parameter_files
+    from lpv_reduction_ros.nodes.runner import check_parameter_files
     from lpv_reduction_ros.tools.demo.settings import node_parameters
 
     path = _file(text, "params.yaml")

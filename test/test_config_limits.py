@@ -65,7 +65,7 @@ def test_every_config_loader_rejects_duplicate_keys(tmp_path):
     """Each loader of the package reads strictly (PyYAML kept the last of two keys everywhere)."""
     from lpv_reduction_ros.core.control_design import load_synthesis_settings
     from lpv_reduction_ros.core.reduction.config import load_reduction_config
-    from lpv_reduction_ros.nodes.common import check_parameter_files
+    from lpv_reduction_ros.nodes.runner import check_parameter_files
     from lpv_reduction_ros.tools.demo.settings import load_demo_settings, node_parameters
 
     red = _dup(tmp_path, "red.yaml", "reduction: {order: 2}\nreduction: {order: 3}\n")

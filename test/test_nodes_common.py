@@ -49,7 +49,7 @@ def test_teardown_watchdog_exits_with_the_decided_code_when_teardown_hangs():
     # it to be killed); a quick teardown leaves no trace.
     code = (
         "import time\n"
-        "from lpv_reduction_ros.nodes.common import teardown_watchdog\n"
+        "from lpv_reduction_ros.nodes.runner import teardown_watchdog\n"
         "with teardown_watchdog('demo_node', 0, 5.0):\n"
         "    pass\n"
         "with teardown_watchdog('demo_node', 3, 0.3):\n"

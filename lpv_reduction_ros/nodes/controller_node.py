@@ -48,10 +48,10 @@ from ..core.document_limits import printable
 from ..core.errors import DocumentError, LPVError
 from ..core.integrity import read_key_file
 from ..core.scheduling import sample_time_ns
-from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT,
-                     TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError,
-                     declare, declare_loop_channels, declare_plant_source, declare_string_array, load_plant, loop_channels,
-                     read_loop_sample, run_node, warn_unknown_parameters)
+from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT, TOPIC_REFERENCE, TOPIC_SCHEDULING,
+                     JointStateWriter, LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError, declare, declare_loop_channels,
+                     declare_plant_source, declare_string_array, load_plant, loop_channels, read_loop_sample, warn_unknown_parameters)
+from .runner import run_node
 from ..core.loop_signals import CONTROLLER_INPUTS
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
                                restore_document, validate_controller_text)

@@ -9,7 +9,7 @@ whose publisher is not in the process (a node replaced by a separate process) is
 DDS as usual. So topics, messages and QoS stay those of docs/topics.md for every other process.
 
 Delivery is queued (first in, first out) and the queue is drained by the thread that spins the
-executor (:func:`.common.run_nodes`), between executor events: a callback never runs inside another
+executor (:func:`.runner.run_nodes`), between executor events: a callback never runs inside another
 node's ``publish``. What is delivered is a snapshot (:class:`LocalJointState`, :class:`LocalClock`)
 with the attributes the nodes read (stamp, frame_id, names, the float64 arrays), so a publisher may
 reuse its message object at once; the float64 values are the ones DDS would carry, bit for bit.

@@ -34,8 +34,8 @@ from ..core.errors import LPVError
 # Imported here, not when the loop is built: every numerical library (scipy's own OpenBLAS too) must
 # be loaded before run_nodes limits BLAS to one thread (a library loaded later ignores the limit:
 # one 21 x 21 expm then took 11 ms instead of 0.2 ms on the loaded 2-core machine).
-from .common import (TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_REFERENCE, TOPIC_SCHEDULING, TOPIC_STATE,
-                     NodeConfigError, run_nodes)
+from .common import (TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_REFERENCE, TOPIC_SCHEDULING, TOPIC_STATE, NodeConfigError)
+from .runner import run_nodes
 from .controller_node import ControllerNode
 from .local_bus import LocalBus
 from .node_help import help_text, wants_help
@@ -97,7 +97,7 @@ def _report_unknown(nodes: Sequence[Node]) -> None:
 
 
 def build_loop(context, nodes: list, *, bus: LocalBus) -> None:
-    """Create the loop's nodes in ``context`` (appending each to ``nodes``; :func:`.common.run_nodes`).
+    """Create the loop's nodes in ``context`` (appending each to ``nodes``; :func:`.runner.run_nodes`).
 
     ``bus`` is configured with the loop topics of the chosen nodes first (nodes/local_bus.py).
     """

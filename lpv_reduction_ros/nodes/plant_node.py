@@ -44,10 +44,10 @@ from ..core.errors import LPVError
 from ..core.sources import ModelSource
 from ..core.scheduling import sample_time_ns
 from ..core.simulation import PlantStepper
-from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING,
-                     TOPIC_STATE, JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array,
-                     declare_loop_channels, declare_plant_source, load_plant, loop_channels, read_loop_sample, run_node,
-                     warn_unknown_parameters)
+from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING, TOPIC_STATE,
+                     JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array, declare_loop_channels,
+                     declare_plant_source, load_plant, loop_channels, read_loop_sample, warn_unknown_parameters)
+from .runner import run_node
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 from .diagnostics import OK, WARN, Health, NodeDiagnostics
 from .realtime import FreeRunStats, RealtimeSettings, Ticker, declare_realtime

@@ -47,7 +47,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..core.bags import DOCUMENT_TOPICS, JOINT_STATE, LOOP_TOPICS, STRING
 from ..core.errors import ConfigError
-from .common import declare, run_node, warn_unknown_parameters
+from .common import declare, warn_unknown_parameters
+from .runner import run_node
 from .diagnostics import ERROR, OK, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_subscription
 
@@ -353,7 +354,7 @@ class RecorderNode(Node):
     """rclpy node: raw deep-queue subscriptions feeding a :class:`BagWriterThread`."""
 
     #: In a composed loop (loop_node) the process keeps spinning this long after the plant has
-    #: finished, so that the last messages reach the bag (:func:`.common.run_nodes`).
+    #: finished, so that the last messages reach the bag (:func:`.runner.run_nodes`).
     linger_after_done = 0.5
 
     @staticmethod
@@ -449,7 +450,7 @@ def main(args=None) -> int:
     """Entry point (``recorder_node``); returns the process exit code.
 
     0 after SIGINT/SIGTERM with the bag closed, 1 on a write error, 2 on a configuration error
-    (one line on stderr, no traceback). Run by the nodes' one runner (:func:`.common.run_node`):
+    (one line on stderr, no traceback). Run by the nodes' one runner (:func:`.runner.run_node`):
     signals only set a flag, so nothing interrupts the draining of the queue and the closing of
     the bag (``on_exit``), and a hanging DDS teardown afterwards is cut short by its watchdog.
     """

@@ -62,8 +62,9 @@ from ..core.results import check_writable_folder
 from ..core.sources import ModelSource
 from ..core.workflow import DESIGN_MODELS, DesignProcess
 from ..resources import find_config
-from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare,
-                     declare_plant_source, run_node, warn_unknown_parameters)
+from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare, declare_plant_source,
+                     warn_unknown_parameters)
+from .runner import run_node
 from .diagnostics import ERROR, OK, Health, NodeDiagnostics
 from .local_bus import LocalBus
 

@@ -28,9 +28,10 @@ from ..core.sources import ModelSource
 from ..core.errors import ConfigError
 from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, reference_from_spec, sample_time_ns,
                                scheduling_from_spec)
-from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter,
-                     NodeConfigError, declare, declare_float_array, declare_loop_channels, declare_plant_source, load_plant,
-                     loop_channels, ns_from_stamp, run_node, warn_unknown_parameters)
+from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare,
+                     declare_float_array, declare_loop_channels, declare_plant_source, load_plant, loop_channels, ns_from_stamp,
+                     warn_unknown_parameters)
+from .runner import run_node
 from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
 from .realtime import RealtimeSettings, Ticker, declare_realtime
