@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lpv_reduction_ros.core.bags import (DOCUMENT_TOPICS, LOOP_TOPICS, PartialBagWarning, load_loop_run,
-                                         loop_run_from_trace, read_bag)
+from lpv_reduction_ros.core.bags import DOCUMENT_TOPICS, LOOP_TOPICS, PartialBagWarning, read_bag
+from lpv_reduction_ros.core.loop_runs import load_loop_run, loop_run_from_trace
 from lpv_reduction_ros.core.errors import BagError, LPVError
 
 TS = 0.01

@@ -274,7 +274,7 @@ def test_mimo_bags_with_different_names_are_refused_with_one_line(tmp_path):
     code, _, stderr = run_cli(good, siso, "--out", tmp_path / "cmp")
     assert code == 2 and "measurement names" in stderr and not (tmp_path / "cmp").exists(), stderr
     from lpv_reduction_ros.core.errors import ChannelNamesError
-    from lpv_reduction_ros.core.loop_vectors import channel_differences, load_loop_vectors
+    from lpv_reduction_ros.core.loop_runs import channel_differences, load_loop_vectors
 
     with pytest.raises(ChannelNamesError, match="control names"):
         channel_differences(load_loop_vectors(good), load_loop_vectors(other))

@@ -129,7 +129,8 @@ def test_quick_demo_controllers_stabilise_full_plant(quick_report):
 def test_quick_demo_ros_loops_match_offline(quick_report):
     proc, out, _ = quick_report
     _ok(proc)
-    from lpv_reduction_ros.core.bags import load_loop_run, read_bag
+    from lpv_reduction_ros.core.bags import read_bag
+    from lpv_reduction_ros.core.loop_runs import load_loop_run
     from lpv_reduction_ros.core.document import load_system, loads_system
 
     summary = json.loads((out / "summary.json").read_text())

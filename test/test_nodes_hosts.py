@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from lpv_reduction_ros import ros_processes as rosproc
-from lpv_reduction_ros.core.bags import load_loop_run
+from lpv_reduction_ros.core.loop_runs import load_loop_run
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
 from nodes_helpers import CONFIG, controller_text, loop_reference, node_module, test_controllers
 

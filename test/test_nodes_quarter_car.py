@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from lpv_reduction_ros import ros_processes as rosproc
-from lpv_reduction_ros.core.bags import load_loop_run, read_bag
+from lpv_reduction_ros.core.bags import read_bag
+from lpv_reduction_ros.core.loop_runs import load_loop_run
 from lpv_reduction_ros.core.document import load_system
 from lpv_reduction_ros.tools.demo.model_demo import offline_loop
 from nodes_helpers import CONFIG, node_module

@@ -19,7 +19,8 @@ import pytest
 import yaml
 
 from lpv_reduction_ros import ros_processes as rosproc
-from lpv_reduction_ros.core.bags import load_loop_run, read_bag
+from lpv_reduction_ros.core.bags import read_bag
+from lpv_reduction_ros.core.loop_runs import load_loop_run
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 

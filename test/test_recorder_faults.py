@@ -18,7 +18,8 @@ import warnings
 import pytest
 
 from lpv_reduction_ros import ros_processes as rosproc
-from lpv_reduction_ros.core.bags import load_loop_run, read_bag
+from lpv_reduction_ros.core.bags import read_bag
+from lpv_reduction_ros.core.loop_runs import load_loop_run
 from test_recorder import LOOP, Publisher, check_loop_messages, sample, start_recorder, wait_received
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]

@@ -9,7 +9,7 @@ whose file ends early (a killed recorder, a full disk) is read up to its last co
 :class:`~lpv_reduction_ros.core.bag_salvage.PartialBagWarning` instead (``BagInfo.partial``).
 
 All loop signals are sensor_msgs/JointState stamped with the sample time ``t_k`` (see
-docs/architecture.md); :func:`load_loop_run` pairs measurement, control, reference and scheduling
+docs/architecture.md); :mod:`.loop_runs` pairs measurement, control, reference and scheduling
 samples by that stamp.
 """
 
@@ -32,10 +32,7 @@ __all__ = [
     "JointStateSeries",
     "BagInfo",
     "BagContents",
-    "LoopRun",
     "read_bag",
-    "load_loop_run",
-    "loop_run_from_trace",
     "PartialBagWarning",
 ]
 
@@ -164,49 +161,6 @@ class BagContents:
     info: BagInfo
     joint_states: dict = field(default_factory=dict)
     strings: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True, eq=False)
-class LoopRun:
-    """One closed-loop run on common sample stamps.
-
-    Attributes
-    ----------
-    label : str
-        Name of the run in tables and plots.
-    source : str
-        Where it came from (bag path or trace file).
-    t : ndarray, shape (N,)
-        Sample times in seconds.
-    y, u, r : ndarray, shape (N,)
-        Output, control and reference at those times.
-    rho : ndarray, shape (N, p)
-        Scheduling parameters (p = 0 when the run has none recorded).
-    rho_names : tuple of str
-        Names of the columns of ``rho``.
-    """
-
-    label: str
-    source: str
-    t: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    r: np.ndarray
-    rho: np.ndarray
-    rho_names: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        n = self.t.shape[0]
-        for name in ("y", "u", "r"):
-            if getattr(self, name).shape != (n,):
-                raise BagError(f"run {self.label!r}: {name} has shape {getattr(self, name).shape}, expected ({n},)")
-        if self.rho.ndim != 2 or self.rho.shape[0] != n or self.rho.shape[1] != len(self.rho_names):
-            raise BagError(f"run {self.label!r}: rho has shape {self.rho.shape}, expected ({n}, {len(self.rho_names)})")
-
-    @property
-    def e(self) -> np.ndarray:
-        """Tracking error ``r - y``."""
-        return self.r - self.y
 
 
 # ------------------------------------------------------------------------------------------------
@@ -395,153 +349,3 @@ def read_bag(path, *, topics: Sequence[str] | None = None, require: Sequence[str
                    start_ns=start_ns, end_ns=end_ns, partial=partial)
     series = {topic: _series(topic, topic_rows) for topic, topic_rows in rows.items()}
     return BagContents(info=info, joint_states=series, strings={k: tuple(v) for k, v in strings.items()})
-
-
-# ------------------------------------------------------------------------------------------------
-# Loop runs
-
-
-def load_loop_run(path, *, label: str | None = None, topics: Mapping[str, str] | None = None,
-                  output_name: str = "y", control_name: str = "F_u", reference_name: str = "r") -> LoopRun:
-    """A closed-loop run from a bag: y, u, r (and rho if recorded) on their common stamps.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The bag.
-    label : str, optional
-        Name of the run (default: the bag's file name).
-    topics : mapping, optional
-        Overrides of :data:`LOOP_TOPICS` by role ("measurement", "control", "reference",
-        "scheduling").
-    output_name, control_name, reference_name : str
-        Joint names of y (measurement position), u (control effort) and r (reference position).
-
-    Returns
-    -------
-    LoopRun
-
-    Raises
-    ------
-    BagError
-        If the bag cannot be read, lacks measurement, control or reference, or the three share no
-        stamp.
-    """
-    roles = dict(LOOP_TOPICS)
-    if topics:
-        unknown = set(topics) - set(roles)
-        if unknown:
-            raise BagError(f"topics: unknown role(s) {sorted(unknown)}; roles are {sorted(roles)}")
-        roles.update(topics)
-    need = [roles["measurement"], roles["control"], roles["reference"]]
-    contents = read_bag(path, topics=[*need, roles["scheduling"]], require=need)
-    for topic in need:
-        if topic not in contents.joint_states:
-            raise BagError(f"{path}: {topic} is of type {contents.info.types.get(topic)}, expected {JOINT_STATE}")
-    meas = contents.joint_states[roles["measurement"]]
-    ctrl = contents.joint_states[roles["control"]]
-    ref = contents.joint_states[roles["reference"]]
-    sched = contents.joint_states.get(roles["scheduling"])
-    y_all = meas.column("position", output_name)
-    u_all = ctrl.column("effort", control_name)
-    r_all = ref.column("position", reference_name)
-
-    # Samples are paired by exact stamp: every node stamps sample k with the same t_k.
-    common = np.intersect1d(np.intersect1d(meas.stamps_ns, ctrl.stamps_ns), ref.stamps_ns)
-    if sched is not None and len(sched):
-        with_rho = np.intersect1d(common, sched.stamps_ns)
-        # A scheduling topic that shares no stamp is ignored rather than emptying the run.
-        if with_rho.size:
-            common = with_rho
-        else:
-            sched = None
-    if common.size == 0:
-        raise BagError(f"{path}: measurement, control and reference share no stamp")
-
-    def pick(series: JointStateSeries, values: np.ndarray) -> np.ndarray:
-        return values[np.searchsorted(series.stamps_ns, common)]
-
-    if sched is not None and len(sched) and sched.position.shape[1]:
-        rho = pick(sched, sched.position)
-        rho_names = sched.names
-    else:
-        rho = np.zeros((common.size, 0))
-        rho_names = ()
-    run = LoopRun(label=label if label is not None else Path(path).name, source=str(path),
-                  t=_readonly(common / 1e9), y=_readonly(pick(meas, y_all)), u=_readonly(pick(ctrl, u_all)),
-                  r=_readonly(pick(ref, r_all)), rho=_readonly(np.ascontiguousarray(rho)), rho_names=tuple(rho_names))
-    for name in ("y", "u", "r"):
-        values = getattr(run, name)
-        if not np.all(np.isfinite(values)):
-            k = int(np.flatnonzero(~np.isfinite(values))[0])
-            raise BagError(f"{path}: {name} is not finite at t = {run.t[k]!r} s")
-    return run
-
-
-def _trace_array(data: Mapping, key: str, source: str) -> np.ndarray:
-    if key not in data:
-        raise BagError(f"{source}: trace has no {key!r} (keys: {sorted(data)})")
-    try:
-        arr = np.asarray(data[key], dtype=float)
-    except (TypeError, ValueError) as err:
-        raise BagError(f"{source}: trace {key!r} is not numeric ({err})") from None
-    if not np.all(np.isfinite(arr)):
-        raise BagError(f"{source}: trace {key!r} has non-finite values")
-    return arr
-
-
-def loop_run_from_trace(data: Mapping, *, label: str, source: str) -> LoopRun:
-    """A run from an offline simulation trace (``LoopTrace.to_dict()`` of core/simulation.py).
-
-    Parameters
-    ----------
-    data : mapping
-        Holds ``t`` (N,), ``y`` and ``u`` (N,) or (N, 1), ``r`` (N,) or (N, 1), and optionally
-        ``rho`` (N, p) or (N,), and ``names`` or ``parameter_names`` (p scheduling names). A mapping with the trace under
-        the key ``"trace"`` is accepted too.
-    label, source : str
-        Name of the run and where it came from (for messages).
-
-    Returns
-    -------
-    LoopRun
-
-    Raises
-    ------
-    BagError
-        If a signal is missing, non-numeric, non-finite or of the wrong length.
-    """
-    if not isinstance(data, Mapping):
-        raise BagError(f"{source}: a simulation trace must be a JSON object")
-    if "t" not in data and isinstance(data.get("trace"), Mapping):
-        data = data["trace"]
-    t = _trace_array(data, "t", source).reshape(-1)
-    n = t.shape[0]
-    if n == 0 or np.any(np.diff(t) <= 0.0):
-        raise BagError(f"{source}: trace 't' must be non-empty and strictly increasing")
-
-    def signal(key: str) -> np.ndarray:
-        arr = _trace_array(data, key, source)
-        if arr.ndim == 2 and arr.shape[0] == n and arr.shape[1] >= 1:
-            arr = arr[:, 0]  # the paper loop is SISO: first (only) channel
-        if arr.shape != (n,):
-            raise BagError(f"{source}: trace {key!r} has shape {arr.shape}, expected ({n},) like 't'")
-        return arr
-
-    y, u, r = signal("y"), signal("u"), signal("r")
-    if "rho" in data:
-        rho = _trace_array(data, "rho", source)
-        rho = rho.reshape(n, 1) if rho.ndim == 1 and rho.shape[0] == n else rho
-        if rho.ndim != 2 or rho.shape[0] != n:
-            raise BagError(f"{source}: trace 'rho' has shape {rho.shape}, expected ({n}, p)")
-    else:
-        rho = np.zeros((n, 0))
-    # LoopTrace.to_dict() calls the scheduling names "names"; "parameter_names" is accepted too.
-    names = data.get("parameter_names", data.get("names"))
-    if names is None:
-        names = [f"rho_{i + 1}" for i in range(rho.shape[1])]
-    if not (isinstance(names, Sequence) and len(names) == rho.shape[1] and all(isinstance(x, str) for x in names)):
-        raise BagError(f"{source}: 'parameter_names' must be {rho.shape[1]} strings")
-    return LoopRun(label=label, source=source, t=_readonly(t.copy()), y=_readonly(y.copy()), u=_readonly(u.copy()),
-                   r=_readonly(r.copy()), rho=_readonly(np.ascontiguousarray(rho, dtype=float)), rho_names=tuple(names))
-

@@ -5,7 +5,7 @@ Usage::
     lpv-compare-bags BAG [BAG ...] --out DIR [--labels L ...] [--reference-sim SIM.json]
 
 Each bag (ours, or any rosbag2 bag with sensor_msgs/JointState loop topics named as in
-docs/architecture.md) is read with every channel (:func:`lpv_reduction_ros.core.loop_vectors.load_loop_vectors`,
+docs/architecture.md) is read with every channel (:func:`lpv_reduction_ros.core.loop_runs.load_loop_vectors`,
 or :func:`lpv_reduction_ros.core.bags.load_loop_run` for a bag only it reads); y, u, r and rho are
 paired by their sample stamp. When any bag has several channels on a loop topic (or with
 ``--channels``), the loops are compared channel by channel under their names, which must be the same
@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.bags import LoopRun, PartialBagWarning, load_loop_run, loop_run_from_trace
-from ..core.loop_vectors import LoopVectors, load_loop_vectors
+from ..core.bags import PartialBagWarning
+from ..core.loop_runs import LoopRun, LoopVectors, load_loop_run, load_loop_vectors, loop_run_from_trace
 from ..core.document import atomic_write_text
 from ..core.errors import BagError, ConfigError, LPVError, MetricsError
 from ..core.results import atomic_result_folder

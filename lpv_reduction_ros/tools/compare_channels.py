@@ -1,7 +1,7 @@
 """``lpv-compare-bags`` for MIMO loops: every channel under the document's names, per-channel differences.
 
 A loop whose measurement, control or reference topic carries several joints (a model document's
-loop, docs/topics.md) is compared channel by channel (:mod:`lpv_reduction_ros.core.loop_vectors`):
+loop, docs/topics.md) is compared channel by channel (:mod:`lpv_reduction_ros.core.loop_runs`):
 the names of every topic must be the same in every run (else
 :class:`~lpv_reduction_ros.core.errors.ChannelNamesError`, exit 2 with one line); for every pair of
 runs the RMS and maximum of the difference of every output and control channel on their common
@@ -21,10 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.bags import _trace_array
 from ..core.document import atomic_write_text
 from ..core.errors import BagError, ConfigError, MetricsError
-from ..core.loop_vectors import ChannelDifference, LoopVectors, channel_differences, check_same_channels
+from ..core.loop_runs import ChannelDifference, LoopVectors, channel_differences, check_same_channels, trace_array
 from ..core.results import atomic_result_folder
 
 __all__ = ["ChannelComparison", "compare_channels", "vectors_from_trace", "write_channel_results"]
@@ -78,20 +77,20 @@ def vectors_from_trace(data, *, like: LoopVectors, label: str, source: str) -> L
         data = data["trace"]
     if not isinstance(data, dict):
         raise BagError(f"{source}: a simulation trace must be a JSON object")
-    t = _trace_array(data, "t", source).reshape(-1)
+    t = trace_array(data, "t", source).reshape(-1)
     n = t.shape[0]
     if n == 0 or np.any(np.diff(t) <= 0.0):
         raise BagError(f"{source}: trace 't' must be non-empty and strictly increasing")
     arrays = {}
     for role in ("y", "u", "r"):
-        arr = _trace_array(data, role, source)
+        arr = trace_array(data, role, source)
         arr = arr.reshape(n, 1) if arr.ndim == 1 else arr
         want = len(like.names[role])
         if arr.shape != (n, want):
             raise BagError(f"{source}: trace {role!r} has shape {arr.shape}, expected ({n}, {want}) like the bags' "
                            f"{list(like.names[role])}")
         arrays[role] = arr
-    rho = _trace_array(data, "rho", source) if "rho" in data else np.zeros((n, 0))
+    rho = trace_array(data, "rho", source) if "rho" in data else np.zeros((n, 0))
     rho = rho.reshape(n, 1) if rho.ndim == 1 else rho
     names = data.get("names") or [f"rho_{i + 1}" for i in range(rho.shape[1] if rho.ndim == 2 else 0)]
     if rho.ndim != 2 or rho.shape[0] != n or len(names) != rho.shape[1] or not all(isinstance(x, str) for x in names):

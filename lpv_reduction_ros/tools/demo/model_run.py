@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...core.bags import load_loop_run
+from ...core.loop_runs import load_loop_run
 from ...core.document import atomic_write_text, load_system
 from ...core.errors import BagError
 from ...core.metrics import run_difference

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ...core.bags import load_loop_run, read_bag
+from ...core.bags import read_bag
+from ...core.loop_runs import load_loop_run
 from ...core.document import loads_system
 from ...core.errors import BagError, ConfigError, LPVError
 from ...core.metrics import run_difference
