@@ -41,8 +41,8 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _check_rows(label: str, n: int, arrays: Mapping[str, tuple[np.ndarray, tuple]]) -> None:
-    """Raise BagError unless every ``arrays[name] = (array, expected shape)`` has its shape (``n`` rows)."""
+def _check_rows(label: str, arrays: Mapping[str, tuple[np.ndarray, tuple]]) -> None:
+    """Raise BagError unless every ``arrays[name] = (array, expected shape)`` has its shape."""
     for name, (arr, shape) in arrays.items():
         if arr.shape != shape:
             raise BagError(f"run {label!r}: {name} has shape {arr.shape}, expected {shape}")
@@ -64,7 +64,27 @@ def loop_roles(topics: Mapping[str, str] | None) -> dict:
 
 
 @dataclass(frozen=True, eq=False)
-class LoopRun:
+class _SampledRun:
+    """The arrays every recorded run has on its common stamps; subclasses give the expected shapes."""
+
+    label: str
+    source: str
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    r: np.ndarray
+    rho: np.ndarray
+
+    def _shapes(self, n: int) -> dict:
+        raise NotImplementedError
+
+    def __post_init__(self) -> None:
+        n = self.t.shape[0]
+        _check_rows(self.label, {role: (getattr(self, role), shape) for role, shape in self._shapes(n).items()})
+
+
+@dataclass(frozen=True, eq=False)
+class LoopRun(_SampledRun):
     """One closed-loop run on common sample stamps.
 
     Attributes
@@ -83,19 +103,10 @@ class LoopRun:
         Names of the columns of ``rho``.
     """
 
-    label: str
-    source: str
-    t: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    r: np.ndarray
-    rho: np.ndarray
     rho_names: tuple[str, ...] = ()
 
-    def __post_init__(self) -> None:
-        n = self.t.shape[0]
-        _check_rows(self.label, n, {"y": (self.y, (n,)), "u": (self.u, (n,)), "r": (self.r, (n,)),
-                                    "rho": (self.rho, (n, len(self.rho_names)))})
+    def _shapes(self, n: int) -> dict:
+        return {"y": (n,), "u": (n,), "r": (n,), "rho": (n, len(self.rho_names))}
 
     @property
     def e(self) -> np.ndarray:
@@ -248,23 +259,14 @@ def loop_run_from_trace(data: Mapping, *, label: str, source: str) -> LoopRun:
 
 
 @dataclass(frozen=True, eq=False)
-class LoopVectors:
+class LoopVectors(_SampledRun):
     """One recorded loop with every channel: ``t`` (N,), ``y`` (N, ny), ``u`` (N, nu), ``r`` (N, nr),
     ``rho`` (N, p) and the names of every column (``names[role]``, role in y, u, r, rho)."""
 
-    label: str
-    source: str
-    t: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    r: np.ndarray
-    rho: np.ndarray
     names: Mapping[str, tuple[str, ...]]
 
-    def __post_init__(self) -> None:
-        n = self.t.shape[0]
-        _check_rows(self.label, n, {role: (getattr(self, role), (n, len(self.names.get(role, ()))))
-                                    for role in ("y", "u", "r", "rho")})
+    def _shapes(self, n: int) -> dict:
+        return {role: (n, len(self.names.get(role, ()))) for role in ("y", "u", "r", "rho")}
 
 
 def is_paper_loop(run: LoopVectors) -> bool:
