@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from .document_limits import bounded_text
 from .errors import ConfigError
 
 __all__ = ["ConfigLimits", "DEFAULT_CONFIG_LIMITS", "parse_config_text", "read_config_file", "check_output_name"]
@@ -145,17 +146,7 @@ def parse_config_text(text: str | bytes, *, what: str = "config", limits: Config
         Too large, not UTF-8, not YAML, a duplicate key, an alias, too deep, or a value out of range;
         the message starts with ``what``.
     """
-    if isinstance(text, (bytes, bytearray)):
-        if len(text) > limits.max_bytes:
-            raise ConfigError(f"{what}: {len(text)} bytes exceed the limit of {limits.max_bytes} bytes")
-        try:
-            text = bytes(text).decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise ConfigError(f"{what}: not UTF-8 text (invalid byte at offset {exc.start})") from None
-    if not isinstance(text, str):
-        raise ConfigError(f"{what}: expected text, got {type(text).__name__}")
-    if len(text) > limits.max_bytes:
-        raise ConfigError(f"{what}: {len(text)} characters exceed the limit of {limits.max_bytes}")
+    text = bounded_text(text, max_bytes=limits.max_bytes, what=what, error=ConfigError)
     loader = None
     try:
         loader = _StrictLoader(text)  # its reader rejects control characters here already

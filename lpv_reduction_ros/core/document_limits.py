@@ -32,7 +32,27 @@ from typing import Any
 from .errors import DocumentError
 
 __all__ = ["DocumentLimits", "DEFAULT_LIMITS", "OutOfRangeNumber", "parse_strict_json", "check_text",
-           "nesting_depth"]
+           "nesting_depth", "bounded_text"]
+
+
+def bounded_text(text, *, max_bytes: int, what: str, error: type[Exception]) -> str:
+    """``text`` (str, or UTF-8 bytes) as a str of at most ``max_bytes``, checked before it is decoded.
+
+    The one size-and-encoding gate of the strict JSON documents and the strict YAML configs
+    (core/config_limits.py); ``error`` is the caller's typed error, its message starting with ``what``.
+    """
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        if len(text) > max_bytes:
+            raise error(f"{what}: {len(text)} bytes exceed the limit of {max_bytes} bytes")
+        try:
+            text = bytes(text).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise error(f"{what}: not UTF-8 text (invalid byte at offset {exc.start})") from None
+    if not isinstance(text, str):
+        raise error(f"{what}: expected text, got {type(text).__name__}")
+    if len(text) > max_bytes:
+        raise error(f"{what}: {len(text)} characters exceed the limit of {max_bytes}")
+    return text
 
 
 @dataclass(frozen=True)
@@ -189,17 +209,7 @@ def parse_strict_json(text: str | bytes, *, limits: DocumentLimits = DEFAULT_LIM
         Too large, too deep, not UTF-8, not JSON, a duplicate key, invalid text, an out-of-range
         integer or a non-finite number.
     """
-    if isinstance(text, (bytes, bytearray, memoryview)):
-        if len(text) > limits.max_bytes:
-            raise DocumentError(f"{what}: {len(text)} bytes exceed the limit of {limits.max_bytes} bytes")
-        try:
-            text = bytes(text).decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise DocumentError(f"{what}: not UTF-8 text (invalid byte at offset {exc.start})") from None
-    if not isinstance(text, str):
-        raise DocumentError(f"{what}: expected text, got {type(text).__name__}")
-    if len(text) > limits.max_bytes:
-        raise DocumentError(f"{what}: {len(text)} characters exceed the limit of {limits.max_bytes}")
+    text = bounded_text(text, max_bytes=limits.max_bytes, what=what, error=DocumentError)
     depth = nesting_depth(text, limits.max_depth)
     if depth > limits.max_depth:
         raise DocumentError(f"{what}: nested deeper than the limit of {limits.max_depth} levels")
