@@ -100,6 +100,14 @@ class SolverSettings:
         """The attempts of the first solver only (no fallback to another solver)."""
         return replace(self, chain=tuple(a for a in self.chain if a.solver == self.first_solver))
 
+    def only(self, solver: str) -> SolverSettings:
+        """The attempts of ``solver`` only (a caller that chooses its solver and falls back itself)."""
+        chain = tuple(a for a in self.chain if a.solver == solver)
+        if not chain:
+            raise ModelValidationError(f"solver: {solver!r} is not in the chain "
+                                       f"({[a.solver for a in self.chain]})")
+        return replace(self, chain=chain)
+
     def with_options(self, solver: str, **options) -> SolverSettings:
         """The same chain with ``options`` added to (overriding) every attempt of ``solver``."""
         return replace(self, chain=tuple(replace(a, options={**a.options, **options}) if a.solver == solver else a

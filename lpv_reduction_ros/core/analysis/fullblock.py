@@ -16,7 +16,6 @@ Conditions and verification: :mod:`.fullblock_certificate`. The route
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -128,32 +127,19 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     if pi_cap is not None:  # a trust region while only some vertices bound the multiplier
         cons.append(cp.norm(cp.hstack([cp.vec(Q, order="F"), cp.vec(S, order="F"), cp.vec(R, order="F")]), 2) <= pi_cap)
     prob = cp.Problem(cp.Minimize(gam), cons)
-    opts = dict(solver_options or {})
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            if solver == "clarabel":
-                for k, v in (("tol_gap_abs", 1e-9), ("tol_gap_rel", 1e-9), ("tol_feas", 1e-9), ("max_iter", 200)):
-                    opts.setdefault(k, v)
-                prob.solve(solver=cp.CLARABEL, **opts)
-            else:
-                opts.setdefault("eps", 1e-8)
-                opts.setdefault("max_iters", 100000)
-                prob.solve(solver=cp.SCS, **opts)
-        except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
-            raise SolverError(f"full-block bound: solver {solver} failed ({exc})") from exc
-    if prob.status in ("infeasible", "infeasible_inaccurate"):
-        raise InfeasibleError("full-block bound: the SDP is infeasible")
+    from ..solvers import BOUND_SOLVERS, solve_sdp  # here: core.solvers imports this package's SolverStats
+
+    try:
+        result = solve_sdp(prob, BOUND_SOLVERS.only(solver).with_options(solver, **dict(solver_options or {})),
+                           what="full-block bound")
+    except InfeasibleError as exc:
+        raise InfeasibleError("full-block bound: the SDP is infeasible") from exc
     if X.value is None or Q.value is None:
-        raise SolverError(f"full-block bound: solver {solver} returned status {prob.status!r} without a solution")
+        raise SolverError(f"full-block bound: solver {solver} returned status {result.status!r} without a solution")
     cert = FullBlockCertificate(X=sym(np.array(X.value)), Q=sym(np.array(Q.value)), S=np.array(S.value), R=sym(np.array(R.value)),
                                 block_parameters=tuple(b.parameter for b in work.blocks), block_sizes=tuple(sizes),
                                 coupling=coupling)
-    st = prob.solver_stats
-    stats = SolverStats(solver=solver, status=str(prob.status), iterations=int(st.num_iters or 0),
-                        solve_time=float(st.solve_time or 0.0), setup_time=float(st.setup_time or 0.0),
-                        objective=float(prob.value) if prob.value is not None else float("nan"))
-    return cert, stats
+    return cert, result.stats
 
 
 def _start_vertices(k: int) -> np.ndarray:

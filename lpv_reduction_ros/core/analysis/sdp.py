@@ -7,7 +7,6 @@ certificate goes through :func:`.certificate.verify_certificate`.
 from __future__ import annotations
 
 import time
-import warnings
 
 import numpy as np
 
@@ -61,27 +60,14 @@ def _solve_sdp(sys: LFTSystem, *, solver: str, eps: float, solver_options: dict 
     opts = dict(solver_options or {})
     if solver not in SDP_SOLVERS:
         raise ModelValidationError(f"solver: unknown solver {solver!r} (use 'clarabel' or 'scs')")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            if solver == "clarabel":
-                opts.setdefault("tol_gap_abs", 1e-9)
-                opts.setdefault("tol_gap_rel", 1e-9)
-                opts.setdefault("tol_feas", 1e-9)
-                opts.setdefault("max_iter", 200)
-                prob.solve(solver=cp.CLARABEL, **opts)
-            else:
-                opts.setdefault("eps", 1e-8)
-                opts.setdefault("max_iters", 100000)
-                prob.solve(solver=cp.SCS, **opts)
-        except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
-            # cvxpy reports a solver crash as cvxpy.error.SolverError; SCS raises a bare ValueError
-            # when it cannot even set the problem up. Both mean "no solution", not bad input.
-            raise SolverError(f"certified bound: solver {solver} failed ({exc})") from exc
-    stats = prob.solver_stats
-    status = prob.status
-    if status in ("infeasible", "infeasible_inaccurate"):
-        raise InfeasibleError("certified bound: the SDP is infeasible (no constant Lyapunov matrix with D/G multipliers exists)")
+    from ..solvers import BOUND_SOLVERS, solve_sdp  # here: core.solvers imports this package's SolverStats
+
+    try:
+        result = solve_sdp(prob, BOUND_SOLVERS.only(solver).with_options(solver, **opts), what="certified bound")
+    except InfeasibleError as exc:
+        raise InfeasibleError("certified bound: the SDP is infeasible (no constant Lyapunov matrix with D/G multipliers "
+                              "exists)") from exc
+    status = result.status
     if X.value is None:
         raise SolverError(f"certified bound: solver {solver} returned status {status!r} without a solution")
     cert = BoundCertificate(
@@ -89,10 +75,7 @@ def _solve_sdp(sys: LFTSystem, *, solver: str, eps: float, solver_options: dict 
         G=tuple(np.array(Gj.value) if Gj is not None else np.zeros((1, 1)) for Gj in Gs),
         block_parameters=tuple(b.parameter for b in sys.blocks),
     )
-    sstats = SolverStats(solver=solver, status=str(status), iterations=int(stats.num_iters or 0),
-                         solve_time=float(stats.solve_time or 0.0), setup_time=float(stats.setup_time or 0.0),
-                         objective=float(prob.value) if prob.value is not None else float("nan"))
-    return cert, sstats
+    return cert, result.stats
 
 
 
