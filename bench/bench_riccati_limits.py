@@ -30,7 +30,7 @@ from lpv_reduction_ros.core import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.analysis import certified_l2_bound  # noqa: E402
 from lpv_reduction_ros.core.analysis.riccati import RiccatiSettings  # noqa: E402
 from lpv_reduction_ros.core.errors import LPVError  # noqa: E402
-from lpv_reduction_ros.core.lft import difference  # noqa: E402
+from lpv_reduction_ros.core.interconnections import difference  # noqa: E402
 from lpv_reduction_ros.core.reduction import balanced_truncation  # noqa: E402
 from lpv_reduction_ros.core.reduction.starts import refactor_affine  # noqa: E402
 

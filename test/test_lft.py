@@ -8,7 +8,7 @@ import pytest
 
 from lpv_reduction_ros.core import (Block, IllPosedError, LFTSystem, ModelValidationError, Parameter, difference,
                                     lower_lft, series)
-from lpv_reduction_ros.core.lft import unite_parameters
+from lpv_reduction_ros.core.interconnections import unite_parameters
 
 PARAMS = (Parameter("a", -1.0, 1.0), Parameter("b", 0.5, 2.0), Parameter("c", -3.0, -1.0))
 

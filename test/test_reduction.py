@@ -14,7 +14,7 @@ import scipy.linalg as sla
 from lpv_reduction_ros.core import LFTSystem, mass_spring_damper
 from lpv_reduction_ros.core.analysis import certified_l2_bound
 from lpv_reduction_ros.core.errors import ConfigError, ModelValidationError, UnstableSystemError
-from lpv_reduction_ros.core.lft import difference, lower_lft
+from lpv_reduction_ros.core.interconnections import difference, lower_lft
 from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, reduction_generalized_plant,
                                               structure_from_mapping, to_structure, unstructured)
 from lpv_reduction_ros.core.linalg import psd_sqrt

@@ -14,7 +14,8 @@ import pytest
 
 from lpv_reduction_ros.core.analysis import bound_from_certificate, certified_l2_bound
 from lpv_reduction_ros.core.errors import IllPosedError
-from lpv_reduction_ros.core.lft import Block, LFTSystem, Parameter, difference
+from lpv_reduction_ros.core.lft import Block, LFTSystem, Parameter
+from lpv_reduction_ros.core.interconnections import difference
 from lpv_reduction_ros.core.reduction import FixedStructureReductor
 from lpv_reduction_ros.core.reduction.config import ReductionSettings
 from lpv_reduction_ros.core.reduction.balanced import balanced_truncation, structured_gramians

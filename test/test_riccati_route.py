@@ -16,7 +16,7 @@ from lpv_reduction_ros.core import (Block, IllPosedError, InfeasibleError, LFTSy
                                     UnstableSystemError, mass_spring_damper)
 from lpv_reduction_ros.core.analysis import certified_l2_bound, frozen_hinf_grid, verify_certificate
 from lpv_reduction_ros.core.kyp import GapBarrier, LMIFamily
-from lpv_reduction_ros.core.lft import difference
+from lpv_reduction_ros.core.interconnections import difference
 from lpv_reduction_ros.core.reduction import (FixedStructureReductor, FixedStructureSynthesis, ReductionSettings,
                                               balanced_truncation, reduction_generalized_plant, riccati_gramians,
                                               structured_gramians, to_structure)

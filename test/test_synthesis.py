@@ -10,7 +10,7 @@ from lpv_reduction_ros.core import LFTSystem, mass_spring_damper
 from lpv_reduction_ros.core.control_design import (SynthesisOptions, mixed_sensitivity_plant, remove_feedthrough,
                                                    synthesise_lpv, weight_from_spec, weights_from_config)
 from lpv_reduction_ros.core.errors import ConfigError, InfeasibleError, ModelValidationError, UnstabilisableError
-from lpv_reduction_ros.core.lft import lower_lft
+from lpv_reduction_ros.core.interconnections import lower_lft
 
 WEIGHTS = {"W_S": {"num": [0.5, 0.3], "den": [1.0, 1e-3]}, "W_KS": {"gain": 0.1}}
 

@@ -7,7 +7,8 @@ from .benchmark import COUPLINGS, MassSpringDamperSpec, mass_spring_damper
 from .document import SystemDocument, dumps_system, load_system, loads_system, save_system
 from .errors import (ConfigError, DocumentError, IllPosedError, InfeasibleError, LPVError, ModelValidationError,
                      SolverError, UnstableSystemError, VerificationError)
-from .lft import Block, LFTSystem, Parameter, difference, lower_lft, series
+from .lft import Block, LFTSystem, Parameter
+from .interconnections import difference, lower_lft, series
 
 __all__ = [
     "Block", "LFTSystem", "Parameter", "difference", "lower_lft", "series",

@@ -82,7 +82,7 @@ def paper_figures(folder: Path, G, models: dict, *, rho_normalised, omega, t) ->
     itself is left out of Fig. 4.
     """
     from ..core.analysis import frozen_sigma, frozen_step
-    from ..core.lft import difference
+    from ..core.interconnections import difference
 
     plt = _plt()
     rho = rho_grid(G, rho_normalised)
@@ -164,7 +164,7 @@ def reduction_error_figure(path: Path, G, reduction, *, omega=(1e-2, 1e1)) -> st
     """
     from ..core.analysis import frozen_sigma
     from ..core.document import load_system
-    from ..core.lft import difference
+    from ..core.interconnections import difference
 
     plt = _plt()
     red = reduction.document.system

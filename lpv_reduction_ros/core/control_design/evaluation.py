@@ -32,7 +32,8 @@ import numpy as np
 from ..analysis import (BoundCertificate, L2Bound, bound_from_certificate, certified_l2_bound, frozen_sigma, frozen_stability,
                         frozen_step, parameter_grid)
 from ..errors import ModelValidationError, UnstableSystemError, VerificationError
-from ..lft import LFTSystem, lower_lft
+from ..lft import LFTSystem
+from ..interconnections import lower_lft
 from ..metrics import StepMetrics, step_metrics
 from ..scheduling import ProfileSpec, StepProfile, scheduling_from_spec
 from ..simulation import LoopTrace, simulate_sampled_loop

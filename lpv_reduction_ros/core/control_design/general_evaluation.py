@@ -26,7 +26,8 @@ import numpy as np
 from ..analysis import (BoundCertificate, FrozenNorms, L2Bound, bound_from_certificate, certified_l2_bound, frozen_hinf_grid,
                         frozen_sigma, frozen_stability, frozen_step, parameter_grid)
 from ..errors import ConfigError, ModelValidationError, UnstableSystemError, VerificationError
-from ..lft import LFTSystem, lower_lft
+from ..lft import LFTSystem
+from ..interconnections import lower_lft
 from ..settings import settings_data, settings_from_mapping
 from ..tightness import TightnessSettings, TimeVaryingLowerBound, time_varying_lower_bound
 

@@ -16,7 +16,8 @@ import scipy.linalg as sla
 
 from ..analysis import L2Bound, certified_l2_bound
 from ..errors import InfeasibleError, SolverError, UnstableSystemError, VerificationError
-from ..lft import Block, LFTSystem, lower_lft
+from ..lft import Block, LFTSystem
+from ..interconnections import lower_lft
 from .synthesis_steps import _Parts, _step_one, _step_two, _step_two_riccati, balanced_plant, balancing, completion
 
 if TYPE_CHECKING:

@@ -26,7 +26,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import ModelValidationError
-from ..lft import Block, LFTSystem, Parameter, unite_parameters
+from ..lft import Block, LFTSystem, Parameter
+from ..interconnections import unite_parameters
 
 __all__ = ["ControllerShape", "ClosedLoopMap", "theta_from_system", "system_from_theta"]
 

@@ -15,7 +15,8 @@ import numpy as np
 from ..analysis import (MULTIPLIER_CLASSES, BoundCertificate, FrozenNorms, L2Bound, bound_from_certificate, certified_l2_bound,
                         frozen_hinf_grid, frozen_stability, parameter_grid)
 from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
-from ..lft import Block, LFTSystem, difference
+from ..lft import Block, LFTSystem
+from ..interconnections import difference
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
 from .gramians_riccati import GRAMIAN_METHODS, resolve_gramian_method
 from .closed_loop import system_from_theta

@@ -26,7 +26,8 @@ from ...core.analysis import frozen_hinf_grid
 from ...core.config_limits import read_config_file
 from ...core.document import load_system
 from ...core.errors import ConfigError, LPVError
-from ...core.lft import LFTSystem, difference
+from ...core.lft import LFTSystem
+from ...core.interconnections import difference
 from ...core.loop_signals import LoopChannels, source_signal_names
 from ...core.reduction.config import load_reduction_config
 from ...core.scheduling import profile_spec_from_mapping, reference_from_spec, scheduling_from_spec
