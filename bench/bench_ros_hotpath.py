@@ -34,7 +34,7 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 from bench_ros_loop import pid  # noqa: E402
 from lpv_reduction_ros.core.benchmark import mass_spring_damper  # noqa: E402
 from lpv_reduction_ros.core.document import atomic_write_text  # noqa: E402
-from lpv_reduction_ros.core.simulation import ControllerStepper, PlantStepper  # noqa: E402
+from lpv_reduction_ros.core.steppers import ControllerStepper, PlantStepper  # noqa: E402
 from lpv_reduction_ros.core.scheduling import ProfileSpec, scheduling_from_spec  # noqa: E402
 from lpv_reduction_ros.nodes.common import LOOP_QOS, JointStateWriter, read_joint_field, read_loop_sample  # noqa: E402
 from lpv_reduction_ros.nodes.local_bus import LocalJointState  # noqa: E402

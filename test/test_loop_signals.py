@@ -14,7 +14,8 @@ from lpv_reduction_ros.core.errors import ConfigError, DocumentError
 from lpv_reduction_ros.core.lft import LFTSystem, Parameter
 from lpv_reduction_ros.core.loop_signals import LoopChannels, source_signal_names
 from lpv_reduction_ros.core.scheduling import ProfileSpec, reference_from_spec, scheduling_from_spec
-from lpv_reduction_ros.core.simulation import ControllerStepper, PlantStepper, simulate_sampled_loop
+from lpv_reduction_ros.core.simulation import simulate_sampled_loop
+from lpv_reduction_ros.core.steppers import ControllerStepper, PlantStepper
 from lpv_reduction_ros.core.sources import BenchmarkSource, DocumentSource
 from lpv_reduction_ros.nodes.controller_guard import ControllerContract, validate_controller_text
 

@@ -14,7 +14,8 @@ import pytest
 from lpv_reduction_ros import ros_processes as rosproc
 from lpv_reduction_ros.core.bags import read_bag
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
-from lpv_reduction_ros.core.simulation import ControllerStepper, bumpless_state, simulate_switched_loop
+from lpv_reduction_ros.core.simulation import simulate_switched_loop
+from lpv_reduction_ros.core.steppers import ControllerStepper, bumpless_state
 from nodes_helpers import (CONFIG, Probe, controller_text, loop_reference, node_module, profiles_from_config,
                            test_controllers)
 

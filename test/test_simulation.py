@@ -16,8 +16,8 @@ from lpv_reduction_ros.core.scheduling import (ConstantProfile, ProfileSpec, Ram
                                                SchedulingProfile, SineProfile, StepProfile, profile_from_spec,
                                                profile_spec_from_mapping, sample_time_ns, sample_times,
                                                scheduling_from_spec)
-from lpv_reduction_ros.core.simulation import (ControllerStepper, PlantStepper, simulate_open_loop,
-                                               simulate_sampled_loop)
+from lpv_reduction_ros.core.simulation import simulate_open_loop, simulate_sampled_loop
+from lpv_reduction_ros.core.steppers import ControllerStepper, PlantStepper
 
 from nodes_helpers import pid_controller, test_controllers
 

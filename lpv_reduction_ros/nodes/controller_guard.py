@@ -31,7 +31,7 @@ from ..core.document import SystemDocument, atomic_write_text, system_from_dict
 from ..core.document_limits import DocumentLimits, parse_strict_json
 from ..core.errors import DocumentError, LPVError
 from ..core.integrity import check_integrity
-from ..core.simulation import ControllerStepper
+from ..core.steppers import ControllerStepper
 
 __all__ = ["ControllerContract", "validate_controller_text", "scheduling_grid", "OutputGuard",
            "persist_document", "restore_document", "AcceptedController"]

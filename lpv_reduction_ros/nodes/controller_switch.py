@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.simulation import bumpless_state
+from ..core.steppers import bumpless_state
 from .controller_guard import AcceptedController
 
 __all__ = ["TOPIC_SWITCH", "SWITCH_QOS", "controller_key", "ControllerLibrary", "Switch"]

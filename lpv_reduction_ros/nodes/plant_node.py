@@ -43,7 +43,7 @@ from ..core.document import atomic_write_text
 from ..core.errors import LPVError
 from ..core.sources import ModelSource
 from ..core.scheduling import sample_time_ns
-from ..core.simulation import PlantStepper
+from ..core.steppers import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING, TOPIC_STATE,
                      JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array, declare_loop_channels,
                      declare_plant_source, load_plant, loop_channels, read_loop_sample, warn_unknown_parameters)
