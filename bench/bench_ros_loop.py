@@ -29,10 +29,10 @@
    <commit> lpv_reduction_ros config | tar -x -C DIR``) runs the same rows with ``PYTHONPATH=DIR`` and that
    tree's parameter files, interleaved with this tree's, and prints the ratios after / before.
 
-CPU per step of the plant's process (the composed loop's one process) is the plant's own figure
-(``cpu_us_per_step`` of its summary: process CPU time, all threads, first to last sample) where the
-code reports it, otherwise the long-minus-short difference above (which varies by about +-30 us
-per step with the start-up CPU on a loaded machine).
+CPU per step of each node process (the composed loop's one process) is the node's own figure where the
+code reports it (``cpu_us_per_step``: process CPU time, all threads, first to last sample; the plant's in its
+``stats_file``, the controller's and the scheduling node's in their summary lines), otherwise the long-minus-short
+difference above (which varies by +-30 us per step and more with the start-up CPU on a loaded machine).
 
 Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60]
 [--domain 77] [--only all|lockstep|composed|separate|free] [--rhos constant,sine] [--forms composed,separate]
@@ -46,6 +46,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import signal
 import subprocess
 import sys
@@ -168,6 +169,12 @@ def node(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"lpv_reduction_ros.nodes.{name}", "--ros-args", *args]
 
 
+def own_cpu_per_step(log_path: str) -> float | None:
+    """The ``cpu_us_per_step=`` of a node's summary line (controller, scheduling: CPU first to last sample), if any."""
+    found = re.findall(r"cpu_us_per_step=([0-9.]+)", Path(log_path).read_text(errors="replace"))
+    return float(found[-1]) if found else None
+
+
 def _start(workdir: Path, env: dict, procs: list, logs: list, args: list[str]) -> subprocess.Popen:
     log = open(workdir / f"{args[2].rsplit('.', 1)[-1]}-{len(procs)}-{time.monotonic_ns()}.log", "wb")
     logs.append(log)
@@ -222,9 +229,13 @@ def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: fl
             cpu = {"plant": plant_cpu, "controller": cpu_seconds(c.pid), "scheduling": cpu_seconds(sch.pid)}
         if rc != 0:
             raise RuntimeError(f"the plant exited with {rc}; logs in {workdir}")
-        return {**json.loads(stats.read_text()), "cpu": cpu}
+        out = {**json.loads(stats.read_text()), "cpu": cpu}
     finally:
         _stop(procs, logs)
+    if not composed:  # the nodes' own figures, from their summary lines (written at SIGINT)
+        own = {name: own_cpu_per_step(log.name) for name, log in (("controller", logs[0]), ("scheduling", logs[1]))}
+        out["own_cpu_us_per_step"] = {k: v for k, v in own.items() if v is not None}
+    return out
 
 
 def uptime() -> str:
@@ -241,6 +252,7 @@ def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], 
         # the plant's own figure: its process's CPU time from the first to the last sample (no start-up in it;
         # the difference of two runs varies by +-30 us per step with the start-up CPU under load)
         cpu["loop" if composed else "plant"] = s["cpu_us_per_step"]
+    cpu.update(s.get("own_cpu_us_per_step", {}))  # the same figure of the controller and scheduling nodes
     row = {"form": "composed" if composed else "separate", "executor": executor, "rho": label, "steps": s["samples"],
            "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"], "retransmits": s["retransmits"],
            "cpu_us_per_step": cpu, "load_average_1min": os.getloadavg()[0]}

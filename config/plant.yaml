@@ -19,6 +19,7 @@ plant_node:
     rate: 0.0                 # free running: wall-clock rate [Hz]; 0 = 1/sample_time
     n_steps: 0                # 0: run until stopped
     publish_clock: true
+    clock_every_sample: false # lockstep: /clock at every sample (sim-time users); false: once per scheduling batch
     retransmit_period: 0.5    # lockstep: re-send a pending request after this long [s]
     stats_file: ""            # write the run summary (JSON) here at exit
     wait_for_subscribers: 0   # start sample 0 once /lpv/measurement has this many subscribers

@@ -64,30 +64,3 @@ def test_composed_loop_names_bad_node_names_and_the_node_of_a_configuration_erro
     assert proc.wait(timeout=30) == 2
     assert "loop_node: configuration error: plant_node: parameter mode:" in proc.output()
 
-
-def test_in_process_recorder_bytes_decode_to_the_published_message():
-    """The composed recorder gets ``serialize_message`` cut to the CDR length (rclpy's buffer has garbage
-    after the message, which rosbags rejects): every field decodes back exactly."""
-    import array
-
-    from rclpy.serialization import serialize_message
-    from rosbags.typesys import Stores, get_typestore
-    from sensor_msgs.msg import JointState
-
-    from lpv_reduction_ros.nodes.local_bus import joint_state_cdr_length
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    for n in range(4):
-        for frame_id in ("", "a", "run/abcdef012345", "\u00e4\u00f6"):
-            for nv in (0, 1, 3):
-                msg = JointState()
-                msg.header.stamp.sec, msg.header.stamp.nanosec = 7, 10_000_000
-                msg.header.frame_id = frame_id
-                msg.name = ["x" * (i + 1) for i in range(n)]
-                msg.position = array.array("d", [0.1 * i - 1.0 for i in range(n)])
-                msg.velocity = array.array("d", [1.5] * nv)
-                data = serialize_message(msg)
-                out = store.deserialize_cdr(data[:joint_state_cdr_length(msg)], "sensor_msgs/msg/JointState")
-                assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (7, 10_000_000, frame_id)
-                assert list(out.name) == msg.name and out.position.tolist() == msg.position.tolist()
-                assert out.velocity.tolist() == msg.velocity.tolist() and out.effort.size == 0

@@ -59,7 +59,7 @@ from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
 from .controller_switch import SWITCH_QOS, TOPIC_SWITCH, ControllerLibrary, SwitchingMixin, controller_key
 from .diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
 from .local_bus import LocalBus, loop_publisher, loop_subscription
-from .realtime import declare_realtime
+from .realtime import SampleCpu, declare_realtime
 
 NODE_NAME = "controller_node"
 
@@ -196,6 +196,7 @@ class ControllerNode(SwitchingMixin, Node):
         self.run: str | None = None
         self.counts = {"samples": 0, "saturated": 0, "malformed": 0, "stale": 0, "rejected_documents": 0,
                        "accepted_documents": 0, "repeats": 0, "safe_outputs": 0, "new_runs": 0}
+        self.cpu = SampleCpu()
         self.measurement_names = list(ch.measurements)
         self.reference_names = list(ch.references)
         self.write_u = JointStateWriter(ch.controls)
@@ -422,6 +423,7 @@ class ControllerNode(SwitchingMixin, Node):
         self.last_u = u
         self.counts["samples"] += 1
         self.counts["saturated"] += int(saturated)
+        self.cpu.mark()
         return True
 
     # ------------------------------------------------------------------ health
@@ -460,7 +462,7 @@ class ControllerNode(SwitchingMixin, Node):
     def on_exit(self) -> None:
         text = ", ".join(f"{k}={v}" for k, v in self.counts.items())
         self.get_logger().info(f"summary: {text}, publishers_seen_on_{TOPIC_CONTROLLER.strip('/').replace('/', '_')}="
-                               f"{self.doc_watch.max_seen}")
+                               f"{self.doc_watch.max_seen}, cpu_us_per_step={self.cpu.us_per_sample():.1f}")
 
 
 def main(args=None) -> int:

@@ -22,30 +22,14 @@ from collections import deque
 from collections.abc import Callable, Iterable
 
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
+from .wire import DECODERS, ENCODERS, Header, Stamp, WireError
 
-__all__ = ["LocalBus", "LocalPublisher", "LocalJointState", "LocalClock", "joint_state_cdr_length", "loop_publisher",
+__all__ = ["LocalBus", "LocalPublisher", "WirePublisher", "LocalJointState", "LocalClock", "loop_publisher",
            "loop_subscription"]
 
 
 #: How long a publisher trusts its last count of matched DDS subscriptions [s].
 DDS_COUNT_PERIOD_S = 0.02
-
-
-class _Stamp:
-    __slots__ = ("sec", "nanosec")
-
-    def __init__(self, sec: int, nanosec: int) -> None:
-        self.sec = sec
-        self.nanosec = nanosec
-
-
-class _Header:
-    __slots__ = ("stamp", "frame_id")
-
-    def __init__(self, stamp: _Stamp, frame_id: str) -> None:
-        self.stamp = stamp
-        self.frame_id = frame_id
 
 
 class LocalJointState:
@@ -58,7 +42,7 @@ class LocalJointState:
         # read directly, a snapshot costs a third of the same through the Python properties.
         h = msg._header
         stamp = h._stamp
-        self.header = _Header(_Stamp(stamp._sec, stamp._nanosec), h._frame_id)
+        self.header = Header(Stamp(stamp._sec, stamp._nanosec), h._frame_id)
         self.name = msg._name
         # The writers assign a new array per sample (nodes/common.py JointStateWriter): kept, not copied.
         self.position = msg._position
@@ -73,45 +57,10 @@ class LocalClock:
 
     def __init__(self, msg) -> None:
         clock = msg._clock
-        self.clock = _Stamp(clock._sec, clock._nanosec)
+        self.clock = Stamp(clock._sec, clock._nanosec)
 
 
 _SNAPSHOTS = {"JointState": LocalJointState, "Clock": LocalClock}
-
-
-def _cdr_string(off: int, text: str) -> int:
-    off += -off % 4
-    return off + 4 + len(text.encode("utf-8")) + 1
-
-
-def _cdr_doubles(off: int, n: int) -> int:
-    off += -off % 4
-    off += 4
-    if n:
-        off += -off % 8
-        off += 8 * n
-    return off
-
-
-def joint_state_cdr_length(msg) -> int:
-    """Length of the CDR encoding (with its 4-byte encapsulation header) of a JointState.
-
-    ``rclpy.serialization.serialize_message`` returns a buffer with a few bytes of garbage after
-    the message (measured: 8 bytes for a one-joint JointState, varying with the content); DDS
-    carries the exact length, and rosbags refuses any other. XCDR1 layout: primitives aligned to
-    their size, relative to the end of the encapsulation header.
-    """
-    off = _cdr_string(8, msg.header.frame_id)  # stamp: sec, nanosec
-    off += -off % 4
-    off += 4
-    for name in msg.name:
-        off = _cdr_string(off, name)
-    for values in (msg.position, msg.velocity, msg.effort):
-        off = _cdr_doubles(off, len(values))
-    return 4 + off
-
-
-_CDR_LENGTHS = {"JointState": joint_state_cdr_length, "Clock": lambda msg: 12}
 
 
 class LocalBus:
@@ -166,12 +115,12 @@ class LocalBus:
 class LocalPublisher:
     """A loop topic's publisher in a composed process: in-process delivery, DDS when matched."""
 
-    def __init__(self, publisher, bus: LocalBus, topic: str, snapshot: Callable, cdr_length: Callable) -> None:
+    def __init__(self, publisher, bus: LocalBus, topic: str, snapshot: Callable, encode: Callable) -> None:
         self.publisher = publisher
         self.bus = bus
         self.topic = topic
         self._snapshot = snapshot
-        self._cdr_length = cdr_length
+        self._encode = encode
         self._local = bus.subscribers[topic]
         self._raw = bus.raw_subscribers[topic]
         self._dds = 0
@@ -192,11 +141,14 @@ class LocalPublisher:
             queue = self.bus.queue
             for callback in self._local:
                 queue.append((callback, snapshot))
-        if self._raw:
-            # the CDR bytes DDS would carry (what a raw subscription receives): the recorder's input
-            self.bus.post_raw(self.topic, serialize_message(msg)[:self._cdr_length(msg)])
-        if self._dds_subscribers():
-            self.publisher.publish(msg)
+        dds = self._dds_subscribers()
+        if self._raw or dds:
+            # the CDR bytes DDS carries (nodes/wire.py): the in-process recorder's input, and what goes on DDS
+            data = self._encode(msg)
+            if self._raw:
+                self.bus.post_raw(self.topic, data)
+            if dds:
+                self.publisher.publish(data)
 
     def get_subscription_count(self) -> int:
         """Matched DDS subscriptions (as of at most :data:`DDS_COUNT_PERIOD_S` ago) plus the in-process subscribers.
@@ -211,21 +163,73 @@ class LocalPublisher:
         return self.publisher.topic_name
 
 
+class WirePublisher:
+    """A loop topic's publisher between processes: publishes the message's CDR bytes (nodes/wire.py).
+
+    rclpy then copies the bytes to DDS instead of converting the Python message to C and
+    serialising it. The matched-subscription count is cached like :class:`LocalPublisher`'s (the
+    plant asks it every sample for ``/lpv/state``).
+    """
+
+    def __init__(self, publisher, encode: Callable) -> None:
+        self.publisher = publisher
+        self._encode = encode
+        self._dds = 0
+        self._dds_checked = -1.0
+
+    def publish(self, msg) -> None:
+        self.publisher.publish(self._encode(msg))
+
+    def get_subscription_count(self) -> int:
+        """Matched DDS subscriptions, as of at most :data:`DDS_COUNT_PERIOD_S` ago."""
+        now = time.monotonic()
+        if now - self._dds_checked >= DDS_COUNT_PERIOD_S:
+            self._dds = self.publisher.get_subscription_count()
+            self._dds_checked = now
+        return self._dds
+
+    @property
+    def topic_name(self) -> str:
+        return self.publisher.topic_name
+
+
 def loop_publisher(node: Node, msg_type, topic: str, qos, bus: LocalBus | None):
-    """``node.create_publisher``; in a composed process a :class:`LocalPublisher` around it."""
+    """``node.create_publisher`` wrapped: a :class:`LocalPublisher` in a composed process, else a :class:`WirePublisher`."""
     publisher = node.create_publisher(msg_type, topic, qos)
+    encode = ENCODERS[msg_type.__name__]()
     if bus is None or topic not in bus.local_topics:
-        return publisher
-    return LocalPublisher(publisher, bus, topic, _SNAPSHOTS[msg_type.__name__], _CDR_LENGTHS[msg_type.__name__])
+        return WirePublisher(publisher, encode)
+    return LocalPublisher(publisher, bus, topic, _SNAPSHOTS[msg_type.__name__], encode)
+
+
+def _from_wire(node: Node, topic: str, decode: Callable, callback: Callable) -> Callable:
+    """A raw subscription's callback: ``callback(decode(bytes))``; undecodable bytes are counted, logged, dropped."""
+    def on_bytes(data: bytes) -> None:
+        try:
+            msg = decode(data)
+        except WireError as exc:
+            counts = getattr(node, "counts", None)
+            if isinstance(counts, dict) and "malformed" in counts:
+                counts["malformed"] += 1
+            node.get_logger().warning(f"ignoring malformed message on {topic}: {exc}", throttle_duration_sec=1.0)
+            return
+        callback(msg)
+    return on_bytes
 
 
 def loop_subscription(node: Node, msg_type, topic: str, callback: Callable, qos, bus: LocalBus | None, *,
                       raw: bool = False) -> None:
-    """``node.create_subscription``, or the in-process subscription when the publisher is in the process.
+    """The in-process subscription when the publisher is in the process, else a raw DDS subscription.
 
     ``raw``: the callback takes the serialised message (bytes), as with rclpy's ``raw=True``.
+    Otherwise it takes the message decoded from its bytes by nodes/wire.py (attributes as a
+    ``msg_type`` message; rclpy converts nothing), or, in-process, the publisher's snapshot.
+    Bytes that do not decode count as ``malformed`` in ``node.counts`` and are dropped.
     """
     if bus is not None and topic in bus.local_topics:
         bus.subscribe(topic, callback, raw=raw)
+    elif raw:
+        node.create_subscription(msg_type, topic, callback, qos, raw=True)
     else:
-        node.create_subscription(msg_type, topic, callback, qos, raw=raw)
+        node.create_subscription(msg_type, topic, _from_wire(node, topic, DECODERS[msg_type.__name__], callback), qos,
+                                 raw=True)

@@ -65,6 +65,7 @@ class PlantConfig:
     rate: float
     n_steps: int
     publish_clock: bool
+    clock_every_sample: bool
     retransmit_period: float
     initial_state: tuple[float, ...] | None
     stats_file: str
@@ -91,6 +92,9 @@ class PlantNode(Node):
                          max_value=1e6),
             n_steps=declare(node, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
             publish_clock=declare(node, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
+            clock_every_sample=declare(node, "clock_every_sample", False,
+                                       "lockstep: publish /clock at every sample (for nodes on sim time); false: only "
+                                       "when the scheduling node is to send the next batch, at start and when re-sending"),
             retransmit_period=declare(node, "retransmit_period", 0.5,
                                       "lockstep: re-send the pending request after this many seconds [s]",
                                       min_value=0.01, max_value=60.0),
@@ -130,6 +134,9 @@ class PlantNode(Node):
         self.k = 0
         self.rho: np.ndarray | None = None
         self.early_rho = LockstepBuffer()
+        # lockstep ticks on demand: the highest sample of rho received, and the most samples ever held ahead
+        self.rho_high = -1
+        self.max_ahead = 0
         self.y: np.ndarray | None = None
         self.done = Future()
         self.exit_code = 0
@@ -245,6 +252,8 @@ class PlantNode(Node):
         if k > self.k:
             if self.early_rho.put(k, rho):
                 self._prepare(rho)
+                self.rho_high = max(self.rho_high, k)
+                self.max_ahead = max(self.max_ahead, k - self.k)
             return
         self._start_sample(rho)
 
@@ -339,9 +348,21 @@ class PlantNode(Node):
         rho = self.early_rho.pop(self.k, None)
         if rho is not None:
             # y_{k+1} first: it is on the critical path (controller), the tick is not (lookahead).
-            self._start_sample(rho, then_clock=True)
+            self._start_sample(rho, then_clock=self._tick_due())
         else:
             self._publish_clock()
+
+    def _tick_due(self) -> bool:
+        """Whether to tick at sample k although rho_k is here: the scheduling node is to send the next batch.
+
+        The scheduling node answers a tick only when few samples ahead are out (its ``lookahead`` and
+        ``batch``), so a tick at every sample mostly woke it for nothing (one message and one wakeup per
+        sample between processes). The plant ticks when it holds at most half of the most samples it
+        ever held ahead: with ``lookahead: 8, batch: 4`` every 4th sample, each tick answered; with
+        ``lookahead: 1`` every sample, as before. The scheduling node's rule decides what it sends, so
+        the samples are the same (docs/topics.md, "Lockstep protocol").
+        """
+        return self.cfg.clock_every_sample or 2 * (self.rho_high - self.k) <= self.max_ahead
 
     def _retransmit(self) -> None:
         if not self.started or self.done.done() or time.monotonic() - self.last_progress < self.cfg.retransmit_period:

@@ -110,6 +110,32 @@ class FreeRunStats:
         return out
 
 
+class SampleCpu:
+    """Process CPU time (all threads) from a node's first to its last sample, per sample (the bench's CPU per step).
+
+    ``time.process_time`` at every sample (about 1 us); reported as ``cpu_us_per_step`` in the exit
+    summary of the controller and scheduling nodes (the plant: its ``stats_file``), so that
+    bench/bench_ros_loop.py gets each process's CPU per step of the running loop, without start-up.
+    """
+
+    __slots__ = ("n", "first", "last")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.first = self.last = 0.0
+
+    def mark(self) -> None:
+        now = time.process_time()
+        if not self.n:
+            self.first = now
+        self.last = now
+        self.n += 1
+
+    def us_per_sample(self) -> float:
+        """Microseconds of CPU per sample between the first and the last (0 before two samples)."""
+        return (self.last - self.first) / (self.n - 1) * 1e6 if self.n > 1 else 0.0
+
+
 @dataclass(frozen=True)
 class RealtimeSettings:
     """Opt-in real-time measures of a process (module docstring); the defaults change nothing."""

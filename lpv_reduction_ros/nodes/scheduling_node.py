@@ -34,7 +34,7 @@ from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, T
 from .runner import run_node
 from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
-from .realtime import RealtimeSettings, Ticker, declare_realtime
+from .realtime import RealtimeSettings, SampleCpu, Ticker, declare_realtime
 from .local_bus import LocalBus, loop_publisher, loop_subscription
 from .sample_block import SampleBlocks
 
@@ -165,6 +165,8 @@ class SchedulingNode(Node):
         self.last_tick = -1
         self.n_published = 0
         self.n_rejected_ticks = 0
+        self.counts = {"malformed": 0}  # undecodable /clock bytes (local_bus.loop_subscription)
+        self.cpu = SampleCpu()
         self.realtime = cfg.mode == "free_running"
         self.realtime_settings = cfg.realtime
         if cfg.mode == "lockstep":
@@ -189,6 +191,7 @@ class SchedulingNode(Node):
         self.pub_rho.publish(self.write_rho(t_ns, position=rho))
         self.pub_r.publish(self.write_r(t_ns, position=r))
         self.n_published += 1
+        self.cpu.mark()
 
     def _on_clock(self, msg: Clock) -> None:
         t_ns = ns_from_stamp(msg.clock)
@@ -225,10 +228,12 @@ class SchedulingNode(Node):
         return Health(level=OK, message="publishing" if self.n_published else "waiting for the plant",
                       waiting_for=waiting, samples=self.n_published,
                       values={"mode": self.cfg.mode, "lookahead": self.cfg.lookahead, "sent up to k": self.sent_up_to,
-                              "deadline misses": 0, "dropped": 0, "rejected": self.n_rejected_ticks})
+                              "deadline misses": 0, "dropped": 0,
+                              "rejected": self.n_rejected_ticks + self.counts["malformed"]})
 
     def on_exit(self) -> None:
-        self.get_logger().info(f"summary: published {self.n_published} samples")
+        self.get_logger().info(f"summary: published {self.n_published} samples, rejected ticks {self.n_rejected_ticks}, "
+                               f"malformed {self.counts['malformed']}, cpu_us_per_step={self.cpu.us_per_sample():.1f}")
 
 
 def main(args=None) -> int:
