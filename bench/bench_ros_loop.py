@@ -34,7 +34,10 @@ code reports it (``cpu_us_per_step``: process CPU time, all threads, first to la
 ``stats_file``, the controller's and the scheduling node's in their summary lines), otherwise the long-minus-short
 difference above (which varies by +-30 us per step and more with the start-up CPU on a loaded machine).
 
-Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60]
+``--repeat N``: the ping-pong and the separate-process rows (constant rho, EventsExecutor) N times in turn, one
+ratio per repetition and their median (on a shared machine one pair of rows varies by 2x with the load).
+
+Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60] [--repeat 1]
 [--domain 77] [--only all|lockstep|composed|separate|free] [--rhos constant,sine] [--forms composed,separate]
 [--realtime ...] [--baseline-tree DIR]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend
 on the machine and its load: ``uptime`` is recorded at start and end.
@@ -294,6 +297,13 @@ def markdown(results: dict) -> str:
     for r in results["lockstep"]:
         lines.append(f"| {r.get('code', 'this tree')} | {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
                      + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items()) + " |")
+    if len(results.get("repetitions", [])) > 1:
+        lines += ["", "| repetition | code | ping-pong round trips/s | separate steps/s | ratio | CPU us per step | load |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in results["repetitions"]:
+            lines.append(f"| {r['repetition']} | {r['code']} | {r['pingpong']:.0f} | {r['steps_per_second']:.0f} | {r['ratio']:.2f} | "
+                         + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items())
+                         + f" (sum {sum(r['cpu_us_per_step'].values()):.0f}) | {r['load_average_1min']:.2f} |")
     lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
               "| free running | rate | latency p50 / p99 / max (ms) | missed deadlines | late controls | "
               "tick lateness p99 / max (ms) | period std (ms) |",
@@ -331,6 +341,9 @@ def main(argv=None) -> int:
                     help="a source tree of an earlier commit (e.g. from git archive): its lockstep rows are run in the "
                          "same bench run (PYTHONPATH), labelled 'before', for before/after ratios under the same load")
     ap.add_argument("--executors", default="events,single", help="executors of the separate-process runs")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="repetitions of the ping-pong followed by the separate-process rows (constant rho, EventsExecutor): "
+                         "one ratio separate / ping-pong per repetition, rows minutes apart at most")
     ap.add_argument("--note", default="", help="a remark stored with the results (e.g. what else ran)")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_loop.json"))
     a = ap.parse_args(argv)
@@ -370,12 +383,29 @@ def main(argv=None) -> int:
             for code, env in codes if composed else ():
                 results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor="events", label=label,
                                                                          rho=rho, composed=True, code=code)})
-        for executor in a.executors.split(",") if separate else ():
-            for label, rho in rhos:
-                for code, env in codes:
-                    results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor=executor, label=label,
-                                                                             rho=rho, composed=False, code=code)})
-
+        results["repetitions"] = []
+        for rep in range(a.repeat if separate else 0):
+            if rep:  # again the baseline, then the rows: each repetition's ratio compares rows minutes apart, not more
+                pp_rep = pingpong(base_env, workdir, a.steps)["round_trips_per_second"]
+                print(f"repetition {rep + 1}/{a.repeat}: ping-pong {pp_rep:.0f} round trips/s (load {os.getloadavg()[0]:.2f})",
+                      flush=True)
+            else:
+                pp_rep = base
+            rows = []
+            for executor in a.executors.split(",") if rep == 0 else ["events"]:
+                for label, rho in rhos if rep == 0 else [r for r in rhos if r[0] == "constant rho"]:
+                    for code, env in codes:
+                        rows.append({"code": code, "repetition": rep + 1, **lockstep_row(
+                            env, workdir, a, executor=executor, label=label, rho=rho, composed=False, code=code)})
+            if rep == 0:
+                results["lockstep"].extend(rows)
+            for r in rows:
+                if r["executor"] == "events" and r["rho"] == "constant rho":
+                    results["repetitions"].append({"repetition": rep + 1, "code": r["code"], "pingpong": pp_rep,
+                                                   "steps_per_second": r["steps_per_second"],
+                                                   "ratio": r["steps_per_second"] / pp_rep,
+                                                   "cpu_us_per_step": r["cpu_us_per_step"],
+                                                   "load_average_1min": r["load_average_1min"]})
         def rate(form, label, code="this tree"):
             return next(r["steps_per_second"] for r in results["lockstep"]
                         if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
@@ -393,6 +423,10 @@ def main(argv=None) -> int:
                                                                                 / rate("separate", label, code))
             if separate:
                 results["ratios"][f"separate / ping-pong (constant rho){tag}"] = rate("separate", "constant rho", code) / base
+                reps = sorted(r["ratio"] for r in results["repetitions"] if r["code"] == code)
+                if len(reps) > 1:
+                    results["ratios"][f"separate / ping-pong (constant rho), median of {len(reps)} repetitions{tag}"] = \
+                        reps[len(reps) // 2]
         if a.baseline_tree:
             for form in [f for f, on in (("composed", composed), ("separate", separate)) if on]:
                 for label, _ in rhos:
