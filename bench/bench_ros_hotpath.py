@@ -3,7 +3,8 @@
 What each node does per sample apart from the DDS transport: reading and checking a received
 JointState (``read_joint_field``, and for comparison the same checks through ``np.array`` +
 ``np.isfinite``), building a message (``JointStateWriter``), publishing to no subscriber and
-asking for the subscriber count (the plant's ``/lpv/state`` shortcut), the plant and controller
+asking for the subscriber count (the plant's ``/lpv/state`` shortcut), taking and publishing a
+measurement as a message (rclpy's conversion) against as its CDR bytes (nodes/wire.py), the plant and controller
 steppers with a cached discretisation (constant rho) and with a new one per sample (sine rho:
 LFT evaluation + matrix exponential). The transport itself is measured between processes by
 ``bench/bench_ros_loop.py``.
@@ -38,6 +39,8 @@ from lpv_reduction_ros.core.simulation import ControllerStepper, PlantStepper  #
 from lpv_reduction_ros.core.scheduling import ProfileSpec, scheduling_from_spec  # noqa: E402
 from lpv_reduction_ros.nodes.common import LOOP_QOS, JointStateWriter, read_joint_field, read_loop_sample  # noqa: E402
 from lpv_reduction_ros.nodes.local_bus import LocalJointState  # noqa: E402
+from lpv_reduction_ros.nodes.wire import JointStateEncoder, decode_joint_state  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 from lpv_reduction_ros.nodes.sample_block import SampleBlocks  # noqa: E402
 
 
@@ -47,13 +50,18 @@ class _Counts:
     counts = {"malformed": 0}
 
 
-def per_call_us(f, n: int) -> float:
-    """Mean wall time of ``f()`` in microseconds over ``n`` calls (after one warm-up call)."""
+def per_call_us(f, n: int, blocks: int = 5) -> float:
+    """Wall time of ``f()`` in microseconds per call: the least mean of ``blocks`` blocks of ``n / blocks`` calls
+    (after one warm-up call; the least block is the one the other jobs of a shared machine disturbed least)."""
     f()
-    t0 = time.perf_counter_ns()
-    for _ in range(n):
-        f()
-    return (time.perf_counter_ns() - t0) / n / 1e3
+    m = max(1, n // blocks)
+    best = float("inf")
+    for _ in range(blocks):
+        t0 = time.perf_counter_ns()
+        for _ in range(m):
+            f()
+        best = min(best, (time.perf_counter_ns() - t0) / m / 1e3)
+    return best
 
 
 def read_with_numpy(msg: JointState, field: str, names) -> np.ndarray:
@@ -129,6 +137,20 @@ def main(argv=None) -> int:
         rows["publish state (20 values) to no subscriber"] = per_call_us(lambda: pub_x.publish(msg_x), n)
         rows["publish Clock to no subscriber"] = per_call_us(lambda: pub_c.publish(clock), n)
         rows["Publisher.get_subscription_count"] = per_call_us(pub_x.get_subscription_count, n)
+        # between processes (issue 14): a loop message taken and published as a message (rclpy converts it
+        # between Python and C) or as its CDR bytes (nodes/wire.py); the DDS transport itself is not in these
+        pub_y = node.create_publisher(JointState, "/bench_hotpath/y", LOOP_QOS)
+        msg_y.header.frame_id = "0123456789ab"
+        encode = JointStateEncoder()
+        data_y = encode(msg_y)
+        rows["take y: rclpy's conversion of the bytes (deserialize_message) + read_loop_sample"] = per_call_us(
+            lambda: read_loop_sample(_Counts, deserialize_message(data_y, JointState), "position", ["y"], "m", 10_000_000), n)
+        rows["take y: wire.decode_joint_state + read_loop_sample"] = per_call_us(
+            lambda: read_loop_sample(_Counts, decode_joint_state(data_y), "position", ["y"], "m", 10_000_000), n)
+        rows["publish y to no subscriber as a message (rclpy converts and serialises)"] = per_call_us(
+            lambda: pub_y.publish(msg_y), n)
+        rows["publish y to no subscriber as CDR bytes (JointStateEncoder + publish_raw)"] = per_call_us(
+            lambda: pub_y.publish(encode(msg_y)), n)
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)

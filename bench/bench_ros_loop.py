@@ -7,8 +7,9 @@
    SingleThreadedExecutor (``LPV_ROS_EXECUTOR=single``), with a constant rho (transport-bound:
    discretisations cached) and a sine rho (one matrix exponential per sample in plant and
    controller). A minimal two-process ping-pong (one JointState each way) is measured first, in
-   the same run, as the transport baseline; the ratios composed / separate and separate /
-   ping-pong are printed.
+   the same run, as the transport baseline, and the same ping-pong of the messages' CDR bytes
+   (``publish_raw``, raw subscriptions: how the nodes send loop messages between processes,
+   nodes/wire.py); the ratios composed / separate and separate / ping-pong are printed.
    CPU time per step of each node process (user + system, all threads, from the kernel's
    accounting: ``wait4`` for the plant, ``/proc/<pid>/stat`` for the others, read when the plant
    has finished) is the difference between the run of ``--steps`` samples and a short run of
@@ -75,25 +76,35 @@ from rclpy.experimental import EventsExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 role, n = sys.argv[1], int(sys.argv[2])
+raw = len(sys.argv) > 4 and sys.argv[4] == "raw"  # the same messages as CDR bytes (publish_raw, raw=True)
 ctx = rclpy.Context(); rclpy.init(context=ctx)
 node = rclpy.create_node(role, context=ctx)
 qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 out_t, in_t = ("/ping", "/pong") if role == "ping" else ("/pong", "/ping")
 pub = node.create_publisher(JointState, out_t, qos)
 state = {"k": 0, "t0": None}
+if raw:
+    import struct
+    # CDR of the same JointState: header, stamp, frame_id "", name ["y"], position [k] (at byte 36), no velocity/effort
+    tmpl = bytearray(b"\x00\x01\x00\x00" + struct.pack("<iIII", 0, 0, 1, 0) + struct.pack("<II", 1, 2) + b"y\x00\x00\x00"
+                     + struct.pack("<I", 1) + struct.pack("<d", 0.0) + struct.pack("<II", 0, 0))
 def make(k):
+    if raw:
+        struct.pack_into("<i", tmpl, 4, k); struct.pack_into("<d", tmpl, 36, float(k)); return bytes(tmpl)
     m = JointState(); m.header.stamp.sec = k; m.name = ["y"]; m.position = array.array('d', [float(k)]); return m
+def stamp(msg):
+    return struct.unpack_from("<i", msg, 4)[0] if raw else msg.header.stamp.sec
 def cb(msg):
     if role == "pong":
-        pub.publish(make(msg.header.stamp.sec)); return
-    k = msg.header.stamp.sec
+        pub.publish(make(stamp(msg))); return
+    k = stamp(msg)
     if k != state["k"]: return
     if k == 0: state["t0"] = time.perf_counter()
     state["k"] += 1
     if state["k"] > n:
         print(f"{n / (time.perf_counter() - state['t0']):.0f} round trips/s", flush=True); rclpy.try_shutdown(context=ctx); return
     pub.publish(make(state["k"]))
-node.create_subscription(JointState, in_t, cb, qos)
+node.create_subscription(JointState, in_t, cb, qos, raw=raw)
 ex = EventsExecutor(context=ctx); ex.add_node(node)
 last = 0
 while ctx.ok():
@@ -130,15 +141,16 @@ def wait_cpu(proc: subprocess.Popen, timeout: float) -> tuple[int, float]:
         time.sleep(0.01)
 
 
-def pingpong(env: dict, workdir: Path, n: int) -> dict:
-    """Round trips per second of the ping-pong, and the CPU seconds of each side."""
+def pingpong(env: dict, workdir: Path, n: int, *, raw: bool = False) -> dict:
+    """Round trips per second of the ping-pong, and the CPU seconds of each side (``raw``: of CDR bytes)."""
     script = workdir / "pingpong.py"
     script.write_text(PINGPONG)
     end = time.monotonic() + 120
-    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end)], env=env,
+    mode = ["raw"] if raw else []
+    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end), *mode], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n)], env=env, stdout=subprocess.PIPE,
+        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n), "0", *mode], env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.DEVNULL, text=True)
         _, ping_cpu = wait_cpu(ping, 120)
         out = ping.stdout.read()
@@ -292,16 +304,21 @@ def markdown(results: dict) -> str:
              f"Python {m['python']}, {m['cpus']} CPUs. Load: `{m['uptime_at_start']}` at start, `{m.get('uptime_at_end', '')}` "
              f"at end. {m.get('note', '')}", "",
              f"Ping-pong baseline (two processes, one JointState each way, EventsExecutor): "
-             f"{results['pingpong_round_trips_per_second']:.0f} round trips/s.", "",
+             f"{results['pingpong_round_trips_per_second']:.0f} round trips/s, CPU per round trip "
+             + ", ".join(f"{k} {v:.0f} us" for k, v in results["pingpong_cpu_us_per_round_trip"].items())
+             + f"; the same of CDR bytes (publish_raw, raw subscriptions): {results['pingpong_raw_round_trips_per_second']:.0f} "
+             "round trips/s, " + ", ".join(f"{k} {v:.0f} us" for k, v in results["pingpong_raw_cpu_us_per_round_trip"].items())
+             + ".", "",
              "| code | loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|---|"]
     for r in results["lockstep"]:
         lines.append(f"| {r.get('code', 'this tree')} | {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
                      + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items()) + " |")
     if len(results.get("repetitions", [])) > 1:
-        lines += ["", "| repetition | code | ping-pong round trips/s | separate steps/s | ratio | CPU us per step | load |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += ["", "| repetition | code | ping-pong round trips/s (messages / CDR bytes) | separate steps/s | ratio to each "
+                  "| CPU us per step | load |", "|---|---|---|---|---|---|---|"]
         for r in results["repetitions"]:
-            lines.append(f"| {r['repetition']} | {r['code']} | {r['pingpong']:.0f} | {r['steps_per_second']:.0f} | {r['ratio']:.2f} | "
+            lines.append(f"| {r['repetition']} | {r['code']} | {r['pingpong']:.0f} / {r['pingpong_raw']:.0f} | "
+                         f"{r['steps_per_second']:.0f} | {r['ratio']:.2f} / {r['ratio_raw']:.2f} | "
                          + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items())
                          + f" (sum {sum(r['cpu_us_per_step'].values()):.0f}) | {r['load_average_1min']:.2f} |")
     lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
@@ -371,6 +388,14 @@ def main(argv=None) -> int:
         print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s, CPU per round "
               f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
               flush=True)
+        # the same ping-pong of CDR bytes (publish_raw, raw subscriptions): the transport's floor for nodes/wire.py
+        raw_short = pingpong(base_env, workdir, a.cpu_steps, raw=True)
+        raw = pingpong(base_env, workdir, a.steps, raw=True)
+        raw_cpu = cpu_per_step(raw["cpu"], raw_short["cpu"], a.steps, a.cpu_steps)
+        results["pingpong_raw_round_trips_per_second"] = raw["round_trips_per_second"]
+        results["pingpong_raw_cpu_us_per_round_trip"] = raw_cpu
+        print(f"the same ping-pong of CDR bytes: {raw['round_trips_per_second']:.0f} round trips/s, CPU per round trip: "
+              f"ping {raw_cpu['ping']:.0f} us, pong {raw_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})", flush=True)
         codes = [("this tree", base_env)]
         if a.baseline_tree:
             tree = str(Path(a.baseline_tree).resolve())
@@ -387,10 +412,11 @@ def main(argv=None) -> int:
         for rep in range(a.repeat if separate else 0):
             if rep:  # again the baseline, then the rows: each repetition's ratio compares rows minutes apart, not more
                 pp_rep = pingpong(base_env, workdir, a.steps)["round_trips_per_second"]
-                print(f"repetition {rep + 1}/{a.repeat}: ping-pong {pp_rep:.0f} round trips/s (load {os.getloadavg()[0]:.2f})",
-                      flush=True)
+                raw_rep = pingpong(base_env, workdir, a.steps, raw=True)["round_trips_per_second"]
+                print(f"repetition {rep + 1}/{a.repeat}: ping-pong {pp_rep:.0f} round trips/s, of CDR bytes {raw_rep:.0f} "
+                      f"(load {os.getloadavg()[0]:.2f})", flush=True)
             else:
-                pp_rep = base
+                pp_rep, raw_rep = base, raw["round_trips_per_second"]
             rows = []
             for executor in a.executors.split(",") if rep == 0 else ["events"]:
                 for label, rho in rhos if rep == 0 else [r for r in rhos if r[0] == "constant rho"]:
@@ -402,8 +428,9 @@ def main(argv=None) -> int:
             for r in rows:
                 if r["executor"] == "events" and r["rho"] == "constant rho":
                     results["repetitions"].append({"repetition": rep + 1, "code": r["code"], "pingpong": pp_rep,
-                                                   "steps_per_second": r["steps_per_second"],
+                                                   "pingpong_raw": raw_rep, "steps_per_second": r["steps_per_second"],
                                                    "ratio": r["steps_per_second"] / pp_rep,
+                                                   "ratio_raw": r["steps_per_second"] / raw_rep,
                                                    "cpu_us_per_step": r["cpu_us_per_step"],
                                                    "load_average_1min": r["load_average_1min"]})
         def rate(form, label, code="this tree"):
@@ -423,6 +450,8 @@ def main(argv=None) -> int:
                                                                                 / rate("separate", label, code))
             if separate:
                 results["ratios"][f"separate / ping-pong (constant rho){tag}"] = rate("separate", "constant rho", code) / base
+                results["ratios"][f"separate / ping-pong of CDR bytes (constant rho){tag}"] = (
+                    rate("separate", "constant rho", code) / results["pingpong_raw_round_trips_per_second"])
                 reps = sorted(r["ratio"] for r in results["repetitions"] if r["code"] == code)
                 if len(reps) > 1:
                     results["ratios"][f"separate / ping-pong (constant rho), median of {len(reps)} repetitions{tag}"] = \
