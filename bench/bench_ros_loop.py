@@ -36,7 +36,8 @@ code reports it (``cpu_us_per_step``: process CPU time, all threads, first to la
 difference above (which varies by +-30 us per step and more with the start-up CPU on a loaded machine).
 
 ``--repeat N``: the ping-pong and the separate-process rows (constant rho, EventsExecutor) N times in turn, one
-ratio per repetition and their median (on a shared machine one pair of rows varies by 2x with the load).
+ratio per repetition and their median (on a shared machine one pair of rows varies by 2x with the load); with
+``--baseline-tree`` the two codes alternate which runs first.
 
 Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60] [--repeat 1]
 [--domain 77] [--only all|lockstep|composed|separate|free] [--rhos constant,sine] [--forms composed,separate]
@@ -420,7 +421,9 @@ def main(argv=None) -> int:
             rows = []
             for executor in a.executors.split(",") if rep == 0 else ["events"]:
                 for label, rho in rhos if rep == 0 else [r for r in rhos if r[0] == "constant rho"]:
-                    for code, env in codes:
+                    # the codes in turn first (ABBA...): the row right after the ping-pongs ran 5-15 % more CPU per
+                    # step in both orders tried (docs/topics.md, "Loop speed"), so no code always gets that place
+                    for code, env in codes if rep % 2 == 0 else codes[::-1]:
                         rows.append({"code": code, "repetition": rep + 1, **lockstep_row(
                             env, workdir, a, executor=executor, label=label, rho=rho, composed=False, code=code)})
             if rep == 0:

@@ -6,6 +6,8 @@ composed == separate == offline, sample for sample.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -35,17 +37,23 @@ def test_composed_loop_equals_the_offline_simulation_exactly(design_model, plant
     doc = tmp_path / f"K_{design_model}.json"
     doc.write_text(controller_text(K, design_model))
     bag = tmp_path / "bag"
+    # /clock on demand (the default) and at every sample (modal): the same samples either way
+    every_sample = design_model == "modal"
     proc = start_node(loop_command(
         "--params-file", str(CONFIG / f"{design_model}.yaml"),
         "-p", "loop_node:nodes:=[recorder_node, scheduling_node, controller_node, plant_node]",
         "-p", f"controller_node:controller_files:=[{doc}]", "-p", f"recorder_node:output:={bag}",
-        "-p", f"plant_node:n_steps:={N_STEPS}", "-p", "plant_node:wait_for_subscribers:=2"))
+        "-p", f"plant_node:n_steps:={N_STEPS}", "-p", "plant_node:wait_for_subscribers:=2",
+        "-p", f"plant_node:clock_every_sample:={str(every_sample).lower()}"))
     assert proc.wait(timeout=90) == 0, proc.output()
     out = proc.output()
     assert "composed loop: recorder_node, scheduling_node, controller_node, plant_node in one process" in out
     assert f"samples={N_STEPS}," in out and "ignoring parameters" not in out, out
     # in-process, lockstep: never a stall (the scheduling batches of config/scheduling.yaml arrive in time)
     assert "retransmits=0," in out, out
+    ticks = int(re.search(r"published \d+ samples, ticks (\d+),", out).group(1))
+    # lookahead 8, batch 4: one tick per batch (the first, then every 4th sample), against one per sample
+    assert ticks == N_STEPS if every_sample else ticks <= N_STEPS // 4 + 2, (ticks, out)
     run = load_loop_run(bag)
     sim = loop_reference(plant, K, N_STEPS)
     assert run.t.size == N_STEPS

@@ -1,9 +1,11 @@
 """Plant node: integrates the full continuous-time LFT plant under received rho and force.
 
-Lockstep mode (docs/topics.md, "Lockstep protocol"): sample ``k`` starts when the plant publishes
-``/clock = t_k``; once the scheduling value stamped ``t_k`` has arrived it publishes ``y_k`` and the
-state ``x_k`` (stamped ``t_k``); when the control stamped ``t_k`` arrives it advances exactly to
-``t_{k+1}`` (:class:`~lpv_reduction_ros.core.simulation.PlantStepper`) and starts sample ``k+1``.
+Lockstep mode (docs/topics.md, "Lockstep protocol"): once the scheduling value stamped ``t_k`` is
+there the plant publishes ``y_k`` and the state ``x_k`` (stamped ``t_k``); when the control stamped
+``t_k`` arrives it advances exactly to ``t_{k+1}`` (:class:`~lpv_reduction_ros.core.simulation.PlantStepper`)
+and starts sample ``k+1``. It asks the scheduling node for samples with ``/clock = t_k``: at start,
+when rho_k is missing, when the next batch is due (:meth:`PlantNode._tick_due`) and when re-sending;
+``clock_every_sample`` ticks at every sample.
 Messages are matched by stamp; early scheduling values are buffered, stale duplicates dropped,
 malformed ones logged and dropped.
 
@@ -137,6 +139,7 @@ class PlantNode(Node):
         # lockstep ticks on demand: the highest sample of rho received, and the most samples ever held ahead
         self.rho_high = -1
         self.max_ahead = 0
+        self.asked_high = -1  # rho_high when the last due tick went out (one tick per answer)
         self.y: np.ndarray | None = None
         self.done = Future()
         self.exit_code = 0
@@ -353,16 +356,19 @@ class PlantNode(Node):
             self._publish_clock()
 
     def _tick_due(self) -> bool:
-        """Whether to tick at sample k although rho_k is here: the scheduling node is to send the next batch.
+        """Whether to tick at sample k although rho_k is here: the scheduling node's next batch is due.
 
-        The scheduling node answers a tick only when few samples ahead are out (its ``lookahead`` and
-        ``batch``), so a tick at every sample mostly woke it for nothing (one message and one wakeup per
-        sample between processes). The plant ticks when it holds at most half of the most samples it
-        ever held ahead: with ``lookahead: 8, batch: 4`` every 4th sample, each tick answered; with
-        ``lookahead: 1`` every sample, as before. The scheduling node's rule decides what it sends, so
-        the samples are the same (docs/topics.md, "Lockstep protocol").
+        When the plant holds at most half of the most samples it ever held ahead (``lookahead: 8,
+        batch: 4``: every 4th sample; ``lookahead: 1``: every sample), once per answer (a lost one is
+        asked for when rho_k is missing, and re-sent). The scheduling node's rule decides what it
+        sends: the samples are the same (docs/topics.md, "Lockstep protocol").
         """
-        return self.cfg.clock_every_sample or 2 * (self.rho_high - self.k) <= self.max_ahead
+        if self.cfg.clock_every_sample:
+            return True
+        if 2 * (self.rho_high - self.k) > self.max_ahead or self.rho_high <= self.asked_high:
+            return False
+        self.asked_high = self.rho_high
+        return True
 
     def _retransmit(self) -> None:
         if not self.started or self.done.done() or time.monotonic() - self.last_progress < self.cfg.retransmit_period:

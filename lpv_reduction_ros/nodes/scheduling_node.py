@@ -164,6 +164,7 @@ class SchedulingNode(Node):
         self.sent_up_to = -1
         self.last_tick = -1
         self.n_published = 0
+        self.n_ticks = 0
         self.n_rejected_ticks = 0
         self.counts = {"malformed": 0}  # undecodable /clock bytes (local_bus.loop_subscription)
         self.cpu = SampleCpu()
@@ -202,6 +203,7 @@ class SchedulingNode(Node):
                 "(is sample_time the same on every node?)", throttle_duration_sec=2.0)
             return
         k = t_ns // self.ts_ns
+        self.n_ticks += 1
         self.t_last_tick = time.monotonic()
         last = k + self.cfg.lookahead
         # A tick at or before the last one is the plant re-sending a pending request: answer again.
@@ -232,8 +234,9 @@ class SchedulingNode(Node):
                               "rejected": self.n_rejected_ticks + self.counts["malformed"]})
 
     def on_exit(self) -> None:
-        self.get_logger().info(f"summary: published {self.n_published} samples, rejected ticks {self.n_rejected_ticks}, "
-                               f"malformed {self.counts['malformed']}, cpu_us_per_step={self.cpu.us_per_sample():.1f}")
+        self.get_logger().info(f"summary: published {self.n_published} samples, ticks {self.n_ticks}, rejected ticks "
+                               f"{self.n_rejected_ticks}, malformed {self.counts['malformed']}, "
+                               f"cpu_us_per_step={self.cpu.us_per_sample():.1f}")
 
 
 def main(args=None) -> int:
