@@ -53,6 +53,7 @@ import os
 import platform
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -251,6 +252,9 @@ def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: fl
     if not composed:  # the nodes' own figures, from their summary lines (written at SIGINT)
         own = {name: own_cpu_per_step(log.name) for name, log in (("controller", logs[0]), ("scheduling", logs[1]))}
         out["own_cpu_us_per_step"] = {k: v for k, v in own.items() if v is not None}
+        ticks = re.findall(r"published \d+ samples, ticks (\d+)", Path(logs[1].name).read_text(errors="replace"))
+        if ticks:  # /clock ticks the scheduling node received (codes that count them)
+            out["ticks"] = int(ticks[-1])
     return out
 
 
@@ -272,8 +276,11 @@ def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], 
     row = {"form": "composed" if composed else "separate", "executor": executor, "rho": label, "steps": s["samples"],
            "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"], "retransmits": s["retransmits"],
            "cpu_us_per_step": cpu, "load_average_1min": os.getloadavg()[0]}
+    if "ticks" in s:
+        row["ticks"] = s["ticks"]
     print(f"lockstep  [{code}] {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
-          f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); CPU per step: "
+          f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}"
+          + (f", /clock ticks {row['ticks']}" if "ticks" in row else "") + "); CPU per step: "
           + ", ".join(f"{k} {v:.0f} us" for k, v in cpu.items()) + f" (load {row['load_average_1min']:.2f})", flush=True)
     return row
 
@@ -321,7 +328,8 @@ def markdown(results: dict) -> str:
             lines.append(f"| {r['repetition']} | {r['code']} | {r['pingpong']:.0f} / {r['pingpong_raw']:.0f} | "
                          f"{r['steps_per_second']:.0f} | {r['ratio']:.2f} / {r['ratio_raw']:.2f} | "
                          + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items())
-                         + f" (sum {sum(r['cpu_us_per_step'].values()):.0f}) | {r['load_average_1min']:.2f} |")
+                         + f" (sum {sum(r['cpu_us_per_step'].values()):.0f})"
+                         + (f"; {r['ticks']} ticks" if r.get("ticks") is not None else "") + f" | {r['load_average_1min']:.2f} |")
     lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
               "| free running | rate | latency p50 / p99 / max (ms) | missed deadlines | late controls | "
               "tick lateness p99 / max (ms) | period std (ms) |",
@@ -434,7 +442,7 @@ def main(argv=None) -> int:
                                                    "pingpong_raw": raw_rep, "steps_per_second": r["steps_per_second"],
                                                    "ratio": r["steps_per_second"] / pp_rep,
                                                    "ratio_raw": r["steps_per_second"] / raw_rep,
-                                                   "cpu_us_per_step": r["cpu_us_per_step"],
+                                                   "cpu_us_per_step": r["cpu_us_per_step"], "ticks": r.get("ticks"),
                                                    "load_average_1min": r["load_average_1min"]})
         def rate(form, label, code="this tree"):
             return next(r["steps_per_second"] for r in results["lockstep"]
@@ -455,10 +463,10 @@ def main(argv=None) -> int:
                 results["ratios"][f"separate / ping-pong (constant rho){tag}"] = rate("separate", "constant rho", code) / base
                 results["ratios"][f"separate / ping-pong of CDR bytes (constant rho){tag}"] = (
                     rate("separate", "constant rho", code) / results["pingpong_raw_round_trips_per_second"])
-                reps = sorted(r["ratio"] for r in results["repetitions"] if r["code"] == code)
+                reps = [r["ratio"] for r in results["repetitions"] if r["code"] == code]
                 if len(reps) > 1:
                     results["ratios"][f"separate / ping-pong (constant rho), median of {len(reps)} repetitions{tag}"] = \
-                        reps[len(reps) // 2]
+                        statistics.median(reps)
         if a.baseline_tree:
             for form in [f for f, on in (("composed", composed), ("separate", separate)) if on]:
                 for label, _ in rhos:

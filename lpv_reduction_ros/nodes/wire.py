@@ -3,9 +3,9 @@
 Between processes every loop message (``sensor_msgs/JointState``, ``rosgraph_msgs/Clock``) is
 published as its serialised CDR bytes (``Publisher.publish(bytes)``) and taken as bytes (a raw
 subscription), so rclpy never converts a message between Python and C on the loop's hot path.
-Measured here (docs/topics.md, "Loop speed"): that conversion was most of the CPU of a take; a
-two-process ping-pong of raw JointState bytes ran 1.4-1.6x the round trips of the same ping-pong of
-converted messages.
+Measured here (docs/topics.md, "Loop speed"): that conversion was half of the CPU of a take (43
+against 24 us with the checks); publishing costs the same either way; a two-process ping-pong of
+JointState bytes needs 0.6-0.7x the CPU per round trip of the same ping-pong of messages.
 
 The bytes are those rmw_fastrtps writes for the message (XCDR1, plain CDR with a 4-byte
 encapsulation header; test/test_nodes_wire.py checks them against ``rclpy.serialization``), so every
