@@ -47,7 +47,8 @@ def run(tree: Path, workdir: Path, steps: int, env: dict) -> dict:
            "--params-file", str(config / "full.yaml"), "-p", "rho.kind:=constant", "-p", "rho.value:=0.3",
            "-p", f"controller_node:controller_files:=[{workdir / 'K.json'}]", "-p", f"plant_node:n_steps:={steps}",
            "-p", f"plant_node:stats_file:={stats}"]
-    subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, timeout=900)
+    # cwd: not the repository (``python -m`` puts the working directory before PYTHONPATH on sys.path)
+    subprocess.run(cmd, env=env, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, timeout=900)
     return json.loads(stats.read_text())
 
 

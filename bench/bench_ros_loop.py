@@ -149,10 +149,11 @@ def pingpong(env: dict, workdir: Path, n: int, *, raw: bool = False) -> dict:
     script.write_text(PINGPONG)
     end = time.monotonic() + 120
     mode = ["raw"] if raw else []
-    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end), *mode], env=env,
+    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end), *mode], env=env, cwd=workdir,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n), "0", *mode], env=env, stdout=subprocess.PIPE,
+        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n), "0", *mode], env=env, cwd=workdir,
+                                stdout=subprocess.PIPE,
                                 stderr=subprocess.DEVNULL, text=True)
         _, ping_cpu = wait_cpu(ping, 120)
         out = ping.stdout.read()
@@ -195,7 +196,10 @@ def own_cpu_per_step(log_path: str) -> float | None:
 def _start(workdir: Path, env: dict, procs: list, logs: list, args: list[str]) -> subprocess.Popen:
     log = open(workdir / f"{args[2].rsplit('.', 1)[-1]}-{len(procs)}-{time.monotonic_ns()}.log", "wb")
     logs.append(log)
-    procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+    # cwd: the temporary folder, not the repository: ``python -m`` puts the working directory first on sys.path,
+    # before PYTHONPATH, so a --baseline-tree run started from the repository imported this tree's code
+    procs.append(subprocess.Popen(args, env=env, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL))
     return procs[-1]
 
 
