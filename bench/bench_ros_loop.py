@@ -7,8 +7,9 @@
    SingleThreadedExecutor (``LPV_ROS_EXECUTOR=single``), with a constant rho (transport-bound:
    discretisations cached) and a sine rho (one matrix exponential per sample in plant and
    controller). A minimal two-process ping-pong (one JointState each way) is measured first, in
-   the same run, as the transport baseline; the ratios composed / separate and separate /
-   ping-pong are printed.
+   the same run, as the transport baseline, and the same ping-pong of the messages' CDR bytes
+   (``publish_raw``, raw subscriptions: how the nodes send loop messages between processes,
+   nodes/wire.py); the ratios composed / separate and separate / ping-pong are printed.
    CPU time per step of each node process (user + system, all threads, from the kernel's
    accounting: ``wait4`` for the plant, ``/proc/<pid>/stat`` for the others, read when the plant
    has finished) is the difference between the run of ``--steps`` samples and a short run of
@@ -29,12 +30,16 @@
    <commit> lpv_reduction_ros config | tar -x -C DIR``) runs the same rows with ``PYTHONPATH=DIR`` and that
    tree's parameter files, interleaved with this tree's, and prints the ratios after / before.
 
-CPU per step of the plant's process (the composed loop's one process) is the plant's own figure
-(``cpu_us_per_step`` of its summary: process CPU time, all threads, first to last sample) where the
-code reports it, otherwise the long-minus-short difference above (which varies by about +-30 us
-per step with the start-up CPU on a loaded machine).
+CPU per step of each node process (the composed loop's one process) is the node's own figure where the
+code reports it (``cpu_us_per_step``: process CPU time, all threads, first to last sample; the plant's in its
+``stats_file``, the controller's and the scheduling node's in their summary lines), otherwise the long-minus-short
+difference above (which varies by +-30 us per step and more with the start-up CPU on a loaded machine).
 
-Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60]
+``--repeat N``: the ping-pong and the separate-process rows (constant rho, EventsExecutor) N times in turn, one
+ratio per repetition and their median (on a shared machine one pair of rows varies by 2x with the load); with
+``--baseline-tree`` the two codes alternate which runs first.
+
+Usage: ``.venv/bin/python bench/bench_ros_loop.py [--steps 3000] [--composed-steps 30000] [--rt-seconds 60] [--repeat 1]
 [--domain 77] [--only all|lockstep|composed|separate|free] [--rhos constant,sine] [--forms composed,separate]
 [--realtime ...] [--baseline-tree DIR]``; results in ``bench/results/ros_loop.json`` and ``.md``. Numbers depend
 on the machine and its load: ``uptime`` is recorded at start and end.
@@ -46,7 +51,9 @@ import argparse
 import json
 import os
 import platform
+import re
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -71,25 +78,35 @@ from rclpy.experimental import EventsExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 role, n = sys.argv[1], int(sys.argv[2])
+raw = len(sys.argv) > 4 and sys.argv[4] == "raw"  # the same messages as CDR bytes (publish_raw, raw=True)
 ctx = rclpy.Context(); rclpy.init(context=ctx)
 node = rclpy.create_node(role, context=ctx)
 qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 out_t, in_t = ("/ping", "/pong") if role == "ping" else ("/pong", "/ping")
 pub = node.create_publisher(JointState, out_t, qos)
 state = {"k": 0, "t0": None}
+if raw:
+    import struct
+    # CDR of the same JointState: header, stamp, frame_id "", name ["y"], position [k] (at byte 36), no velocity/effort
+    tmpl = bytearray(b"\x00\x01\x00\x00" + struct.pack("<iIII", 0, 0, 1, 0) + struct.pack("<II", 1, 2) + b"y\x00\x00\x00"
+                     + struct.pack("<I", 1) + struct.pack("<d", 0.0) + struct.pack("<II", 0, 0))
 def make(k):
+    if raw:
+        struct.pack_into("<i", tmpl, 4, k); struct.pack_into("<d", tmpl, 36, float(k)); return bytes(tmpl)
     m = JointState(); m.header.stamp.sec = k; m.name = ["y"]; m.position = array.array('d', [float(k)]); return m
+def stamp(msg):
+    return struct.unpack_from("<i", msg, 4)[0] if raw else msg.header.stamp.sec
 def cb(msg):
     if role == "pong":
-        pub.publish(make(msg.header.stamp.sec)); return
-    k = msg.header.stamp.sec
+        pub.publish(make(stamp(msg))); return
+    k = stamp(msg)
     if k != state["k"]: return
     if k == 0: state["t0"] = time.perf_counter()
     state["k"] += 1
     if state["k"] > n:
         print(f"{n / (time.perf_counter() - state['t0']):.0f} round trips/s", flush=True); rclpy.try_shutdown(context=ctx); return
     pub.publish(make(state["k"]))
-node.create_subscription(JointState, in_t, cb, qos)
+node.create_subscription(JointState, in_t, cb, qos, raw=raw)
 ex = EventsExecutor(context=ctx); ex.add_node(node)
 last = 0
 while ctx.ok():
@@ -126,15 +143,17 @@ def wait_cpu(proc: subprocess.Popen, timeout: float) -> tuple[int, float]:
         time.sleep(0.01)
 
 
-def pingpong(env: dict, workdir: Path, n: int) -> dict:
-    """Round trips per second of the ping-pong, and the CPU seconds of each side."""
+def pingpong(env: dict, workdir: Path, n: int, *, raw: bool = False) -> dict:
+    """Round trips per second of the ping-pong, and the CPU seconds of each side (``raw``: of CDR bytes)."""
     script = workdir / "pingpong.py"
     script.write_text(PINGPONG)
     end = time.monotonic() + 120
-    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end)], env=env,
+    mode = ["raw"] if raw else []
+    pong = subprocess.Popen([sys.executable, str(script), "pong", "0", str(end), *mode], env=env, cwd=workdir,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n)], env=env, stdout=subprocess.PIPE,
+        ping = subprocess.Popen([sys.executable, str(script), "ping", str(n), "0", *mode], env=env, cwd=workdir,
+                                stdout=subprocess.PIPE,
                                 stderr=subprocess.DEVNULL, text=True)
         _, ping_cpu = wait_cpu(ping, 120)
         out = ping.stdout.read()
@@ -168,10 +187,19 @@ def node(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"lpv_reduction_ros.nodes.{name}", "--ros-args", *args]
 
 
+def own_cpu_per_step(log_path: str) -> float | None:
+    """The ``cpu_us_per_step=`` of a node's summary line (controller, scheduling: CPU first to last sample), if any."""
+    found = re.findall(r"cpu_us_per_step=([0-9.]+)", Path(log_path).read_text(errors="replace"))
+    return float(found[-1]) if found else None
+
+
 def _start(workdir: Path, env: dict, procs: list, logs: list, args: list[str]) -> subprocess.Popen:
     log = open(workdir / f"{args[2].rsplit('.', 1)[-1]}-{len(procs)}-{time.monotonic_ns()}.log", "wb")
     logs.append(log)
-    procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+    # cwd: the temporary folder, not the repository: ``python -m`` puts the working directory first on sys.path,
+    # before PYTHONPATH, so a --baseline-tree run started from the repository imported this tree's code
+    procs.append(subprocess.Popen(args, env=env, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL))
     return procs[-1]
 
 
@@ -222,9 +250,16 @@ def run_loop(env: dict, workdir: Path, *, steps: int, mode: str, sample_time: fl
             cpu = {"plant": plant_cpu, "controller": cpu_seconds(c.pid), "scheduling": cpu_seconds(sch.pid)}
         if rc != 0:
             raise RuntimeError(f"the plant exited with {rc}; logs in {workdir}")
-        return {**json.loads(stats.read_text()), "cpu": cpu}
+        out = {**json.loads(stats.read_text()), "cpu": cpu}
     finally:
         _stop(procs, logs)
+    if not composed:  # the nodes' own figures, from their summary lines (written at SIGINT)
+        own = {name: own_cpu_per_step(log.name) for name, log in (("controller", logs[0]), ("scheduling", logs[1]))}
+        out["own_cpu_us_per_step"] = {k: v for k, v in own.items() if v is not None}
+        ticks = re.findall(r"published \d+ samples, ticks (\d+)", Path(logs[1].name).read_text(errors="replace"))
+        if ticks:  # /clock ticks the scheduling node received (codes that count them)
+            out["ticks"] = int(ticks[-1])
+    return out
 
 
 def uptime() -> str:
@@ -241,11 +276,15 @@ def lockstep_row(env, workdir, a, *, executor: str, label: str, rho: list[str], 
         # the plant's own figure: its process's CPU time from the first to the last sample (no start-up in it;
         # the difference of two runs varies by +-30 us per step with the start-up CPU under load)
         cpu["loop" if composed else "plant"] = s["cpu_us_per_step"]
+    cpu.update(s.get("own_cpu_us_per_step", {}))  # the same figure of the controller and scheduling nodes
     row = {"form": "composed" if composed else "separate", "executor": executor, "rho": label, "steps": s["samples"],
            "steps_per_second": s["steps_per_second"], "loop_seconds": s["loop_seconds"], "retransmits": s["retransmits"],
            "cpu_us_per_step": cpu, "load_average_1min": os.getloadavg()[0]}
+    if "ticks" in s:
+        row["ticks"] = s["ticks"]
     print(f"lockstep  [{code}] {row['form']:8s} executor={executor:6s} {label:12s}: {row['steps_per_second']:8.0f} steps/s "
-          f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}); CPU per step: "
+          f"({row['steps']} steps in {row['loop_seconds']:.2f} s, retransmits {row['retransmits']}"
+          + (f", /clock ticks {row['ticks']}" if "ticks" in row else "") + "); CPU per step: "
           + ", ".join(f"{k} {v:.0f} us" for k, v in cpu.items()) + f" (load {row['load_average_1min']:.2f})", flush=True)
     return row
 
@@ -277,11 +316,24 @@ def markdown(results: dict) -> str:
              f"Python {m['python']}, {m['cpus']} CPUs. Load: `{m['uptime_at_start']}` at start, `{m.get('uptime_at_end', '')}` "
              f"at end. {m.get('note', '')}", "",
              f"Ping-pong baseline (two processes, one JointState each way, EventsExecutor): "
-             f"{results['pingpong_round_trips_per_second']:.0f} round trips/s.", "",
+             f"{results['pingpong_round_trips_per_second']:.0f} round trips/s, CPU per round trip "
+             + ", ".join(f"{k} {v:.0f} us" for k, v in results["pingpong_cpu_us_per_round_trip"].items())
+             + f"; the same of CDR bytes (publish_raw, raw subscriptions): {results['pingpong_raw_round_trips_per_second']:.0f} "
+             "round trips/s, " + ", ".join(f"{k} {v:.0f} us" for k, v in results["pingpong_raw_cpu_us_per_round_trip"].items())
+             + ".", "",
              "| code | loop | executor | rho | steps/s | CPU us per step |", "|---|---|---|---|---|---|"]
     for r in results["lockstep"]:
         lines.append(f"| {r.get('code', 'this tree')} | {r['form']} | {r['executor']} | {r['rho']} | {r['steps_per_second']:.0f} | "
                      + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items()) + " |")
+    if len(results.get("repetitions", [])) > 1:
+        lines += ["", "| repetition | code | ping-pong round trips/s (messages / CDR bytes) | separate steps/s | ratio to each "
+                  "| CPU us per step | load |", "|---|---|---|---|---|---|---|"]
+        for r in results["repetitions"]:
+            lines.append(f"| {r['repetition']} | {r['code']} | {r['pingpong']:.0f} / {r['pingpong_raw']:.0f} | "
+                         f"{r['steps_per_second']:.0f} | {r['ratio']:.2f} / {r['ratio_raw']:.2f} | "
+                         + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_step"].items())
+                         + f" (sum {sum(r['cpu_us_per_step'].values()):.0f})"
+                         + (f"; {r['ticks']} ticks" if r.get("ticks") is not None else "") + f" | {r['load_average_1min']:.2f} |")
     lines += ["", "Ratios (same run): " + ", ".join(f"{k} {v:.2f}" for k, v in results["ratios"].items()), "",
               "| free running | rate | latency p50 / p99 / max (ms) | missed deadlines | late controls | "
               "tick lateness p99 / max (ms) | period std (ms) |",
@@ -319,6 +371,9 @@ def main(argv=None) -> int:
                     help="a source tree of an earlier commit (e.g. from git archive): its lockstep rows are run in the "
                          "same bench run (PYTHONPATH), labelled 'before', for before/after ratios under the same load")
     ap.add_argument("--executors", default="events,single", help="executors of the separate-process runs")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="repetitions of the ping-pong followed by the separate-process rows (constant rho, EventsExecutor): "
+                         "one ratio separate / ping-pong per repetition, rows minutes apart at most")
     ap.add_argument("--note", default="", help="a remark stored with the results (e.g. what else ran)")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "ros_loop.json"))
     a = ap.parse_args(argv)
@@ -346,6 +401,14 @@ def main(argv=None) -> int:
         print(f"baseline: minimal two-process ping-pong (EventsExecutor): {base:.0f} round trips/s, CPU per round "
               f"trip: ping {pp_cpu['ping']:.0f} us, pong {pp_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})",
               flush=True)
+        # the same ping-pong of CDR bytes (publish_raw, raw subscriptions): the transport's floor for nodes/wire.py
+        raw_short = pingpong(base_env, workdir, a.cpu_steps, raw=True)
+        raw = pingpong(base_env, workdir, a.steps, raw=True)
+        raw_cpu = cpu_per_step(raw["cpu"], raw_short["cpu"], a.steps, a.cpu_steps)
+        results["pingpong_raw_round_trips_per_second"] = raw["round_trips_per_second"]
+        results["pingpong_raw_cpu_us_per_round_trip"] = raw_cpu
+        print(f"the same ping-pong of CDR bytes: {raw['round_trips_per_second']:.0f} round trips/s, CPU per round trip: "
+              f"ping {raw_cpu['ping']:.0f} us, pong {raw_cpu['pong']:.0f} us (load {os.getloadavg()[0]:.2f})", flush=True)
         codes = [("this tree", base_env)]
         if a.baseline_tree:
             tree = str(Path(a.baseline_tree).resolve())
@@ -358,12 +421,33 @@ def main(argv=None) -> int:
             for code, env in codes if composed else ():
                 results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor="events", label=label,
                                                                          rho=rho, composed=True, code=code)})
-        for executor in a.executors.split(",") if separate else ():
-            for label, rho in rhos:
-                for code, env in codes:
-                    results["lockstep"].append({"code": code, **lockstep_row(env, workdir, a, executor=executor, label=label,
-                                                                             rho=rho, composed=False, code=code)})
-
+        results["repetitions"] = []
+        for rep in range(a.repeat if separate else 0):
+            if rep:  # again the baseline, then the rows: each repetition's ratio compares rows minutes apart, not more
+                pp_rep = pingpong(base_env, workdir, a.steps)["round_trips_per_second"]
+                raw_rep = pingpong(base_env, workdir, a.steps, raw=True)["round_trips_per_second"]
+                print(f"repetition {rep + 1}/{a.repeat}: ping-pong {pp_rep:.0f} round trips/s, of CDR bytes {raw_rep:.0f} "
+                      f"(load {os.getloadavg()[0]:.2f})", flush=True)
+            else:
+                pp_rep, raw_rep = base, raw["round_trips_per_second"]
+            rows = []
+            for executor in a.executors.split(",") if rep == 0 else ["events"]:
+                for label, rho in rhos if rep == 0 else [r for r in rhos if r[0] == "constant rho"]:
+                    # the codes in turn first (ABBA...): the row right after the ping-pongs ran 5-15 % more CPU per
+                    # step in both orders tried (docs/topics.md, "Loop speed"), so no code always gets that place
+                    for code, env in codes if rep % 2 == 0 else codes[::-1]:
+                        rows.append({"code": code, "repetition": rep + 1, **lockstep_row(
+                            env, workdir, a, executor=executor, label=label, rho=rho, composed=False, code=code)})
+            if rep == 0:
+                results["lockstep"].extend(rows)
+            for r in rows:
+                if r["executor"] == "events" and r["rho"] == "constant rho":
+                    results["repetitions"].append({"repetition": rep + 1, "code": r["code"], "pingpong": pp_rep,
+                                                   "pingpong_raw": raw_rep, "steps_per_second": r["steps_per_second"],
+                                                   "ratio": r["steps_per_second"] / pp_rep,
+                                                   "ratio_raw": r["steps_per_second"] / raw_rep,
+                                                   "cpu_us_per_step": r["cpu_us_per_step"], "ticks": r.get("ticks"),
+                                                   "load_average_1min": r["load_average_1min"]})
         def rate(form, label, code="this tree"):
             return next(r["steps_per_second"] for r in results["lockstep"]
                         if r["form"] == form and r["executor"] == "events" and r["rho"] == label and r["code"] == code)
@@ -381,6 +465,12 @@ def main(argv=None) -> int:
                                                                                 / rate("separate", label, code))
             if separate:
                 results["ratios"][f"separate / ping-pong (constant rho){tag}"] = rate("separate", "constant rho", code) / base
+                results["ratios"][f"separate / ping-pong of CDR bytes (constant rho){tag}"] = (
+                    rate("separate", "constant rho", code) / results["pingpong_raw_round_trips_per_second"])
+                reps = [r["ratio"] for r in results["repetitions"] if r["code"] == code]
+                if len(reps) > 1:
+                    results["ratios"][f"separate / ping-pong (constant rho), median of {len(reps)} repetitions{tag}"] = \
+                        statistics.median(reps)
         if a.baseline_tree:
             for form in [f for f, on in (("composed", composed), ("separate", separate)) if on]:
                 for label, _ in rhos:

@@ -1,9 +1,11 @@
 """Plant node: integrates the full continuous-time LFT plant under received rho and force.
 
-Lockstep mode (docs/topics.md, "Lockstep protocol"): sample ``k`` starts when the plant publishes
-``/clock = t_k``; once the scheduling value stamped ``t_k`` has arrived it publishes ``y_k`` and the
-state ``x_k`` (stamped ``t_k``); when the control stamped ``t_k`` arrives it advances exactly to
-``t_{k+1}`` (:class:`~lpv_reduction_ros.core.simulation.PlantStepper`) and starts sample ``k+1``.
+Lockstep mode (docs/topics.md, "Lockstep protocol"): once the scheduling value stamped ``t_k`` is
+there the plant publishes ``y_k`` and the state ``x_k`` (stamped ``t_k``); when the control stamped
+``t_k`` arrives it advances exactly to ``t_{k+1}`` (:class:`~lpv_reduction_ros.core.simulation.PlantStepper`)
+and starts sample ``k+1``. It asks the scheduling node for samples with ``/clock = t_k``: at start,
+when rho_k is missing, when the next batch is due (:meth:`PlantNode._tick_due`) and when re-sending;
+``clock_every_sample`` ticks at every sample.
 Messages are matched by stamp; early scheduling values are buffered, stale duplicates dropped,
 malformed ones logged and dropped.
 
@@ -65,6 +67,7 @@ class PlantConfig:
     rate: float
     n_steps: int
     publish_clock: bool
+    clock_every_sample: bool
     retransmit_period: float
     initial_state: tuple[float, ...] | None
     stats_file: str
@@ -91,6 +94,9 @@ class PlantNode(Node):
                          max_value=1e6),
             n_steps=declare(node, "n_steps", 0, "number of samples to run, then exit 0; 0: unlimited", min_value=0),
             publish_clock=declare(node, "publish_clock", True, "publish /clock (sample time t_k); required in lockstep"),
+            clock_every_sample=declare(node, "clock_every_sample", False,
+                                       "lockstep: publish /clock at every sample (for nodes on sim time); false: only "
+                                       "when the scheduling node is to send the next batch, at start and when re-sending"),
             retransmit_period=declare(node, "retransmit_period", 0.5,
                                       "lockstep: re-send the pending request after this many seconds [s]",
                                       min_value=0.01, max_value=60.0),
@@ -130,6 +136,10 @@ class PlantNode(Node):
         self.k = 0
         self.rho: np.ndarray | None = None
         self.early_rho = LockstepBuffer()
+        # lockstep ticks on demand: the highest sample of rho received, and the most samples ever held ahead
+        self.rho_high = -1
+        self.max_ahead = 0
+        self.asked_high = -1  # rho_high when the last due tick went out (one tick per answer)
         self.y: np.ndarray | None = None
         self.done = Future()
         self.exit_code = 0
@@ -245,6 +255,8 @@ class PlantNode(Node):
         if k > self.k:
             if self.early_rho.put(k, rho):
                 self._prepare(rho)
+                self.rho_high = max(self.rho_high, k)
+                self.max_ahead = max(self.max_ahead, k - self.k)
             return
         self._start_sample(rho)
 
@@ -339,9 +351,24 @@ class PlantNode(Node):
         rho = self.early_rho.pop(self.k, None)
         if rho is not None:
             # y_{k+1} first: it is on the critical path (controller), the tick is not (lookahead).
-            self._start_sample(rho, then_clock=True)
+            self._start_sample(rho, then_clock=self._tick_due())
         else:
             self._publish_clock()
+
+    def _tick_due(self) -> bool:
+        """Whether to tick at sample k although rho_k is here: the scheduling node's next batch is due.
+
+        When the plant holds at most half of the most samples it ever held ahead (``lookahead: 8,
+        batch: 4``: every 4th sample; ``lookahead: 1``: every sample), once per answer (a lost one is
+        asked for when rho_k is missing, and re-sent). The scheduling node's rule decides what it
+        sends: the samples are the same (docs/topics.md, "Lockstep protocol").
+        """
+        if self.cfg.clock_every_sample:
+            return True
+        if 2 * (self.rho_high - self.k) > self.max_ahead or self.rho_high <= self.asked_high:
+            return False
+        self.asked_high = self.rho_high
+        return True
 
     def _retransmit(self) -> None:
         if not self.started or self.done.done() or time.monotonic() - self.last_progress < self.cfg.retransmit_period:
