@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import InfeasibleError, ModelValidationError, UnstableSystemError, VerificationError
 from ..lft import LFTSystem
@@ -169,7 +170,9 @@ def certified_l2_bound(sys: LFTSystem, *, method: str = "auto", solver: str = "c
         raise ModelValidationError(f"multipliers: must be one of {sorted(MULTIPLIER_CLASSES)}, got {multipliers!r}")
     msys = sys.merged()
     MULTIPLIER_CLASSES[multipliers].check(msys)
-    stable, worst, where = frozen_stability(msys, parameter_grid(msys, points_per_parameter=5, max_points=243))
+    # one BLAS thread: many small eigenvalue problems (two threads only synchronise, 10x slower on 2 cores)
+    with threadpool_limits(limits=1, user_api="blas"):
+        stable, worst, where = frozen_stability(msys, parameter_grid(msys, points_per_parameter=5, max_points=243))
     if not stable:
         raise UnstableSystemError(
             f"system is not stable: frozen state matrix at rho={np.round(where, 6).tolist()} has an eigenvalue with real part {worst:.3e}"

@@ -33,6 +33,7 @@ from ..kyp.path import PathSettings, central_mu, follow_path
 from ..kyp.riccati import riccati_pair
 from ..linalg import psd_sqrt
 from ..lft import LFTSystem
+from .riccati_barrier import AnalysisBarrier
 from .certificate import (BoundCertificate, L2Bound, Scaling, SolverStats, apply_scaling, unscale_certificate,
                           verify_certificate)
 
@@ -172,7 +173,7 @@ def _phase_one(msys: LFTSystem, settings: RiccatiSettings) -> tuple[np.ndarray, 
         gamma, s = 4.0 * gamma, 4.0 * s
     if y is None:
         raise InfeasibleError("certified bound (riccati): no starting point for phase one was found")
-    barrier = GapBarrier(fam, objective=fam.i_slack, scale=max(s, 1.0), cap=settings.cap, penalty=settings.penalty)
+    barrier = AnalysisBarrier(fam, objective=fam.i_slack, scale=max(s, 1.0), cap=settings.cap, penalty=settings.penalty)
     path = settings.path_settings(fam.p, _barrier_parameter(fam), stop_below=-1e-3 * max(s, 1.0), gap0=1.0)
     res = follow_path(barrier, y, settings=path, convex=True)
     if res.y[fam.i_slack] >= 0.0:
@@ -282,8 +283,8 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
         work, fam, y, scaling = _recentre(msys, fam, y, scaling)
         setup = time.perf_counter() - t_setup
         t_solve = time.perf_counter()
-        barrier = GapBarrier(fam, objective=fam.i_gamma, scale=float(y[fam.i_gamma]), cap=settings.cap,
-                             penalty=settings.penalty)
+        barrier = AnalysisBarrier(fam, objective=fam.i_gamma, scale=float(y[fam.i_gamma]), cap=settings.cap,
+                                  penalty=settings.penalty)
         frame = {"sys": work, "scaling": scaling}
 
         def recentre(b: GapBarrier, z: np.ndarray):
