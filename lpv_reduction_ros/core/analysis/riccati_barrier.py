@@ -7,17 +7,21 @@ Hessian-vector product as the generic one (test/test_riccati_analysis.py compare
 forms an ``N_L x N_L`` matrix per product (``N_L = nx + q + nu + ny``, 500 for the 100-mass chain
 with ten parameters):
 
-- ``dF`` enters only through ``V' dF V`` and ``(dF V)[u-rows]`` (``V = [I; -K]``, ``nx`` columns),
-  which are products of the ``q x nx`` maps ``Pv = Lv V``, ``Pw = V_w`` with ``dD``, ``dG``;
+- ``dF`` enters only through ``V' dF V`` and ``(dF V)`` on the slots after ``x`` (``V = [I; -K]``,
+  ``nx`` columns), products of the ``q x nx`` maps ``Pv = Lv V``, ``Pw = V_w`` with the
+  block-diagonal ``dD``, ``dG`` (block by block);
 - the contraction ``tr(dW dF/dy_k)`` of ``dW = dV Y V' + V dY V' + V Y dV'`` needs only the
-  entries of ``Lv dW Lv'``, ``(dW)_ww`` and ``(dW Lv')_w`` at the multiplier positions: row dot
-  products of ``q x nx`` matrices, no ``q x q`` or ``N_L x N_L`` product;
+  diagonal blocks (one per parameter) of ``Lv dW Lv'``, ``(dW)_ww`` and ``(dW Lv')_w``, products
+  of ``r_j x 2 nx`` factors;
 - the terms ``tr(W d^2F/dy dX)`` and the controller terms of the generic product vanish (affine
-  family) and are not computed, and ``dF`` is built once for both extremal solutions.
+  family) and are not computed, and ``dF`` is built once for both extremal solutions;
+- the Lyapunov solvers are diagonalised once per linearisation (the Schur method where the
+  eigenvectors are ill-conditioned).
 
 Per product that is two Lyapunov solves and about ten ``q x nx x nx`` products per extremal
-solution, against about five ``N_L^2 x nx`` products in the generic form (measured in
-docs/analysis.md, "The Riccati route with several parameters").
+solution plus a few ``m^3`` ones for ``-log det(-R)`` (``m = q + nu + ny``), against about five
+``N_L^2 x nx`` products per solution in the generic form (measured: docs/analysis.md, "The Riccati
+route with several parameters"; bench/bench_riccati_hvp.py).
 """
 
 from __future__ import annotations
