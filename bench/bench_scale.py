@@ -11,6 +11,10 @@ be below ``-margin``) and the ratio of the times. Tasks:
   vs the joint barrier ``method="barrier"``, whose Newton system is over all of X); modal only for
   one parameter.
 
+``lft4``, ``lft8``: the same with the rational structure ``lft`` (``Dvw_K`` free); ``--polish other``
+(or a method name) adds the second pass ``ReductionSettings.polish`` to the new route's reductions, keyed and
+shown apart (task ``affine8 (polish: other)``).
+
 ``--schedule fixed`` runs the reductions' new route with the Riccati method's fixed barrier schedule
 (engine revision 3) instead of the default adaptive one; those rows are keyed and shown apart
 (task ``affine4 (fixed schedule)``), so that both can be compared from one run.
@@ -38,7 +42,7 @@ import time
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
-TASKS = ("bound", "affine4", "affine8", "modal4", "modal8")
+TASKS = ("bound", "affine4", "affine8", "modal4", "modal8", "lft4", "lft8")
 NEW_ROUTE = {"bound": "riccati", "reduction": "riccati"}
 SDP_ROUTE = {"bound": "sdp", "reduction": "barrier"}
 
@@ -63,10 +67,11 @@ def _child(spec: dict) -> dict:
             structure, order = task[:-1], int(task[-1])
             method = NEW_ROUTE["reduction"] if route == "new" else SDP_ROUTE["reduction"]
             settings = ReductionSettings(structure=structure, method=method, maxit=60,
-                                         schedule=spec.get("schedule", "adaptive"))
+                                         schedule=spec.get("schedule", "adaptive"), polish=spec.get("polish", "none"))
             r = FixedStructureReductor(G).reduce(order, settings=settings)
             b = r.bound
             extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
+                     "starts": [{k: v for k, v in e.items() if k != "error"} for e in r.timings["starts"]],
                      "timings": {k: v for k, v in r.timings.items() if isinstance(v, float)},
                      "gramians": r.baseline.gramians.solver_status[0] or "sdp"}
     wall = time.perf_counter() - t0
@@ -109,6 +114,7 @@ def _migrate(results: dict) -> dict:
 
 def _key(spec: dict) -> str:
     extra = f" schedule={spec['schedule']}" if "schedule" in spec else ""
+    extra += f" polish={spec['polish']}" if spec.get("polish", "none") != "none" else ""
     return f"N={spec['N']} n_rho={spec['n_rho']} {spec['task']} {spec['route']}{extra}"
 
 
@@ -146,10 +152,13 @@ def _table(results: dict) -> str:
              "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
              "bound rel. diff | time ratio SDP/new | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"], v["spec"].get("schedule", ""))
-                    for v in results.values()}, key=lambda t: (t[1], t[0], TASKS.index(t[2]), t[3] != "fixed"))
-    for N, n_rho, task, schedule in specs:
+    specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"], v["spec"].get("schedule", ""),
+                     v["spec"].get("polish", "none")) for v in results.values()},
+                   key=lambda t: (t[1], t[0], TASKS.index(t[2]), t[3] != "fixed", t[4] != "none"))
+    for N, n_rho, task, schedule, polish in specs:
         sched = {"schedule": schedule} if schedule else {}
+        if polish != "none":
+            sched["polish"] = polish
         new = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "new", **sched}))
         old = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "sdp"}))
         if new is None:
@@ -169,6 +178,7 @@ def _table(results: dict) -> str:
         old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else (
             _fmt(old_r, "gamma") if old_r and old_r["status"] == "error" else "-")
         label = f"{task} (fixed schedule)" if schedule == "fixed" else task
+        label += f" (polish: {polish})" if polish != "none" else ""
         lines.append(f"| {N} | {2 * N} | {n_rho} | {label} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
                      f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} |")
     return "\n".join(lines) + "\n"
@@ -185,6 +195,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sdp-timeout", type=float, default=300.0, help="time limit per SDP-route case [s]")
     ap.add_argument("--schedule", nargs="+", default=["adaptive"], choices=("adaptive", "fixed"),
                     help="barrier schedules of the Riccati method for the reductions' new route (both: one after the other)")
+    ap.add_argument("--polish", default="none", choices=("none", "other", "riccati", "barrier"),
+                    help="ReductionSettings.polish of the new route's reductions (a second pass from the best result)")
     ap.add_argument("--results", type=Path, default=RESULTS / "scale.json")
     args = ap.parse_args(argv)
     if args.child:
@@ -206,6 +218,8 @@ def main(argv=None) -> int:
                     spec = {"N": N, "n_rho": n_rho, "task": task, "route": route}
                     if route == "new" and task != "bound":
                         spec["schedule"] = sched
+                        if args.polish != "none":
+                            spec["polish"] = args.polish
                     res = _run(spec, args.timeout if route == "new" else args.sdp_timeout)
                     results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M"), "run": run}
                     shown = {k: (round(v, 7) if isinstance(v, float) else v) for k, v in res.items() if k != "timings"}

@@ -28,6 +28,7 @@ _OTHER_STRINGS = {("ReductionSettings", "structure"): ("lft", "affine"), ("Reduc
                   ("ReductionSettings", "steps"): ("newton", "auto"),
                   ("ReductionSettings", "schedule"): ("fixed", "adaptive"),
                   ("ReductionSettings", "gramians"): ("riccati", "sdp"), ("ReductionSettings", "final_multipliers"): ("full-block", "dg"),
+                  ("ReductionSettings", "polish"): ("other", "none"),
                   ("SynthesisOptions", "method"): ("lmi", "riccati"),
                   ("SolverAttempt", "solver"): ("scs", "clarabel"), ("SolverAttempt", "label"): ("other", "another")}
 

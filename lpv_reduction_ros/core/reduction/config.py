@@ -40,6 +40,7 @@ from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
 from .fixed_structure import DEFAULT_METHOD, DEFAULT_SCHEDULE, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY, SCHEDULES
 from .gramians_riccati import resolve_gramian_method
 from .registry import STRUCTURES
+from .starts import POLISH_CHOICES
 from .structure import Structure
 
 __all__ = ["ENGINE", "ReductionSettings", "ReductionConfig", "load_reduction_config", "reduction_config_from_mapping",
@@ -111,6 +112,12 @@ class ReductionSettings:
         Seed of the perturbations.
     perturbation : float
         Relative size of the perturbed starts.
+    polish : {"none", "other", "riccati", "barrier"}
+        A second optimisation from the best start's result, at its verified certificate
+        (:func:`~.starts.polish`): ``"none"`` (default), a method name, or ``"other"`` (the joint
+        barrier after the Riccati method, the Riccati method after the joint barrier). The lower
+        verified bound is kept (never worse than without it). On the N = 10 chain the two methods
+        end in different local minima at order 8 (docs/reduction.md, "Second pass").
     frozen_points : int
         Points per parameter of the frozen-grid lower bound of the error.
     final_multipliers : str
@@ -141,6 +148,7 @@ class ReductionSettings:
     starts: int = 1
     seed: int = 0
     perturbation: float = 0.05
+    polish: str = "none"
     frozen_points: int = 41
     final_multipliers: str = "dg"
     tv_max_steps: int = 2048
@@ -170,6 +178,8 @@ class ReductionSettings:
         _positive_int("starts", self.starts)
         _positive_int("seed", self.seed, 0)
         _positive_int("first_stage_factor", self.first_stage_factor)
+        if not isinstance(self.polish, str) or self.polish not in POLISH_CHOICES:
+            raise ModelValidationError(f"polish: must be one of {POLISH_CHOICES}, got {self.polish!r}")
         top = SETTINGS_LIMITS["perturbation"]
         if isinstance(self.perturbation, bool) or not isinstance(self.perturbation, (int, float)) or not 0 <= self.perturbation <= top:
             raise ModelValidationError(f"perturbation: must be a number in [0, {top:g}], got {self.perturbation!r}")

@@ -24,7 +24,7 @@ from .fixed_structure import FixedStructureSynthesis, IterationRecord, Synthesis
 from .registry import STRUCTURES, start_for, to_structure
 from .scaling import certified_bound_scaled
 from .rational import affine_fit, check_structure_applies, is_rational, needs_rational_start, well_posedness_margin
-from .starts import frozen_projection_starts, modal_start, refactor_affine
+from .starts import frozen_projection_starts, modal_start, polish, refactor_affine
 from .structure import Structure, structure_from_mapping
 from ..tightness import TightnessSettings, TimeVaryingLowerBound, time_varying_lower_bound
 
@@ -285,6 +285,10 @@ class FixedStructureReductor:
             start_log.append({"start": i, "kind": kind, "initial_bound": cand.initial_gamma, "final_bound": cand.bound.gamma})
             if cand.bound.gamma < syn.bound.gamma:
                 syn = cand
+        if s.polish != "none":
+            # a second pass from the best result's certificate (starts.polish, docs/reduction.md)
+            syn, entry = polish(engine, syn, method=method, polish_method=s.polish, engine_options=engine_options, progress=progress)
+            start_log.append(entry)
         timings["optimisation"] = time.perf_counter() - t
         timings["starts"] = start_log
         t = time.perf_counter()

@@ -5,7 +5,9 @@
 - :func:`padded_start`: the baseline padded or truncated to a structure's channels (affine, lft,
   custom masks);
 - :func:`modal_start`: a modal-structured start (real modal basis, off-block parts dropped);
-- :func:`frozen_projection_starts`: further starts from frozen-parameter balancing projections.
+- :func:`frozen_projection_starts`: further starts from frozen-parameter balancing projections;
+- :func:`polish`: a second optimisation started from the best result (``ReductionSettings.polish``),
+  by another method, in the coordinates of that result's certificate.
 
 Which start a structure uses is set by its registry entry (:mod:`.registry`).
 """
@@ -15,13 +17,17 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import ModelValidationError
+from ..errors import LPVError, ModelValidationError
 from ..lft import Block, LFTSystem
 from ..linalg import psd_factor
 from .closed_loop import system_from_theta
 from .structure import Structure, block_diagonal_mask
 
-__all__ = ["refactor_affine", "modal_start", "padded_start", "frozen_projection_starts"]
+__all__ = ["refactor_affine", "modal_start", "padded_start", "frozen_projection_starts", "polish", "POLISH_CHOICES"]
+
+#: ``ReductionSettings.polish``: no second pass, or the method of the second pass (``"other"``: the
+#: joint barrier after the Riccati method and the Riccati method after the joint barrier).
+POLISH_CHOICES = ("none", "other", "riccati", "barrier")
 
 
 def refactor_affine(K: LFTSystem, q_max: int | None = None) -> LFTSystem:
@@ -171,3 +177,25 @@ def frozen_projection_starts(G: LFTSystem, order: int, struct: Structure, count:
         label = "frozen balancing at delta=" + f"{d:+.2f}"
         out.append((label, start(refactor_affine(proj), struct)))
     return out
+
+
+def polish(engine, syn, *, method: str, polish_method: str, engine_options: dict, progress=None):
+    """A second optimisation from the best result ``syn``, started at its verified certificate.
+
+    ``polish_method`` is a name of :data:`POLISH_CHOICES` other than ``"none"``; ``method`` is the
+    method the first pass used (``"other"`` picks the joint barrier after the Riccati method, the
+    Riccati method otherwise). The second pass starts at ``syn``'s controller with ``syn.bound`` as its
+    start certificate (so its coordinates are those of that certificate, ``X = I, D = I``) and runs
+    its own barrier path. The engine never returns a result worse than its start, and the lower
+    verified bound of the two is kept. Returns ``(result, log entry)``; an engine error is logged, and
+    ``syn`` kept.
+    """
+    second = polish_method if polish_method != "other" else ("barrier" if method == "riccati" else "riccati")
+    entry = {"start": "polish", "kind": f"polish by {second} from the {method} result", "initial_bound": syn.bound.gamma}
+    try:
+        cand = engine.optimise(syn.controller, progress=progress, initial_bound=syn.bound,
+                               **dict(engine_options, method=second))
+    except LPVError as exc:
+        return syn, dict(entry, error=str(exc))
+    entry["final_bound"] = cand.bound.gamma
+    return (cand if cand.bound.gamma < syn.bound.gamma else syn), entry
