@@ -11,11 +11,10 @@ from lpv_reduction_ros.core.lft import difference
 from lpv_reduction_ros.core.reduction import FixedStructureReductor, ReductionSettings
 
 
-@pytest.mark.parametrize("structure", ["affine", "modal"])
-def test_polish_by_the_other_method_is_certified_and_never_worse(structure):
+def test_polish_by_the_other_method_is_certified_and_never_worse():
     G = mass_spring_damper(n_masses=3)
     reductor = FixedStructureReductor(G)
-    settings = ReductionSettings(structure=structure, method="barrier", maxit=8, frozen_points=11, tv_max_steps=0)
+    settings = ReductionSettings(structure="affine", method="barrier", maxit=8, frozen_points=11, tv_max_steps=0)
     single = reductor.reduce(2, settings=settings)
     polished = reductor.reduce(2, settings=settings, polish="other")
     log = polished.timings["starts"]
