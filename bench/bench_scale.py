@@ -72,6 +72,7 @@ def _child(spec: dict) -> dict:
             b = r.bound
             extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
                      "starts": [{k: v for k, v in e.items() if k != "error"} for e in r.timings["starts"]],
+                     "notes": list(r.synthesis.notes),
                      "timings": {k: v for k, v in r.timings.items() if isinstance(v, float)},
                      "gramians": r.baseline.gramians.solver_status[0] or "sdp"}
     wall = time.perf_counter() - t0
@@ -148,7 +149,9 @@ def _table(results: dict) -> str:
              "Reductions on the new route: the Riccati method with its adaptive schedule (the default since engine revision 4) "
              "or, where the task says \"fixed schedule\", engine revision 3's schedule (`--schedule fixed`); the SDP-route "
              "columns of both rows are the same joint-barrier run, and the time ratio is shown only where both routes ran in "
-             "the same bench run (rows recorded before runs were tagged count as one run).", "",
+             "the same bench run (rows recorded before runs were tagged count as one run). Tasks lft4/lft8: the rational structure "
+             "`lft`; \"(polish: other)\": the new route's reduction followed by a second pass by the joint barrier from its "
+             "certificate (`ReductionSettings.polish`; the first pass's bound is in the row's `starts` log in scale.json).", "",
              "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
              "bound rel. diff | time ratio SDP/new | load |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
