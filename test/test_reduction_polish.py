@@ -7,7 +7,7 @@ import pytest
 from lpv_reduction_ros.core import mass_spring_damper
 from lpv_reduction_ros.core.analysis import bound_from_certificate
 from lpv_reduction_ros.core.errors import ModelValidationError
-from lpv_reduction_ros.core.lft import difference
+from lpv_reduction_ros.core.interconnections import difference
 from lpv_reduction_ros.core.reduction import FixedStructureReductor, ReductionSettings
 
 
