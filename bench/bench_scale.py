@@ -13,7 +13,9 @@ be below ``-margin``) and the ratio of the times. Tasks:
 
 ``--schedule fixed`` runs the reductions' new route with the Riccati method's fixed barrier schedule
 (engine revision 3) instead of the default adaptive one; those rows are keyed and shown apart
-(task ``affine4 (fixed schedule)``), so that both can be compared from one run.
+(task ``affine4 (fixed schedule)``), so that both can be compared from one run. ``--schedule auto``
+is ``ReductionSettings``' default (adaptive with exact Newton steps, fixed with truncated Newton
+steps; task ``affine4 (auto schedule)``).
 
 Every finished case is merged into ``bench/results/scale.json`` (keyed by case, so runs of subsets
 accumulate) and the table ``bench/results/scale.md`` is rewritten from it. The machine load is
@@ -168,7 +170,7 @@ def _table(results: dict) -> str:
         peak, gamma, check = (_fmt(new_r, "peak"), _fmt(new_r, "gamma"), _fmt(new_r, "check")) if ok else ("-", "-", "-")
         old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else (
             _fmt(old_r, "gamma") if old_r and old_r["status"] == "error" else "-")
-        label = f"{task} (fixed schedule)" if schedule == "fixed" else task
+        label = f"{task} ({schedule} schedule)" if schedule in ("fixed", "auto") else task
         lines.append(f"| {N} | {2 * N} | {n_rho} | {label} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
                      f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} |")
     return "\n".join(lines) + "\n"
@@ -183,7 +185,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sdp", action="store_true", help="also run the SDP route on each case")
     ap.add_argument("--timeout", type=float, default=1200.0, help="time limit per new-route case [s]")
     ap.add_argument("--sdp-timeout", type=float, default=300.0, help="time limit per SDP-route case [s]")
-    ap.add_argument("--schedule", nargs="+", default=["adaptive"], choices=("adaptive", "fixed"),
+    ap.add_argument("--schedule", nargs="+", default=["adaptive"], choices=("adaptive", "fixed", "auto"),
                     help="barrier schedules of the Riccati method for the reductions' new route (both: one after the other)")
     ap.add_argument("--results", type=Path, default=RESULTS / "scale.json")
     args = ap.parse_args(argv)

@@ -355,7 +355,9 @@ def test_adaptive_schedule_ends_certified_and_no_worse_than_the_fixed_schedule()
     even without the final analysis (which can only lower it)."""
     reductor = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1))
     fixed = reductor.reduce(2, settings=ReductionSettings(method="riccati", schedule="fixed", maxit=10))
-    adaptive = reductor.reduce(2, settings=ReductionSettings(method="riccati", maxit=10, final_analysis=False))
+    # analysis="sdp": the baseline certified as the fixed schedule's (the default "auto" takes the
+    # Riccati route for it: test_riccati_speed.py)
+    adaptive = reductor.reduce(2, settings=ReductionSettings(method="riccati", maxit=10, final_analysis=False, analysis="sdp"))
     for r in (fixed, adaptive):
         b = r.bound
         assert b.max_eigenvalue < -b.margin

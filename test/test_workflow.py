@@ -26,7 +26,7 @@ from lpv_reduction_ros.core.workflow import DesignWorkflow, controller_key, eval
 #: A valid other value for the string fields (a new string field must be listed here: the test says so).
 _OTHER_STRINGS = {("ReductionSettings", "structure"): ("lft", "affine"), ("ReductionSettings", "method"): ("hybrid", "barrier"),
                   ("ReductionSettings", "steps"): ("newton", "auto"),
-                  ("ReductionSettings", "schedule"): ("fixed", "adaptive"),
+                  ("ReductionSettings", "schedule"): ("fixed", "adaptive"), ("ReductionSettings", "analysis"): ("sdp", "riccati"),
                   ("ReductionSettings", "gramians"): ("riccati", "sdp"), ("ReductionSettings", "final_multipliers"): ("full-block", "dg"),
                   ("SynthesisOptions", "method"): ("lmi", "riccati"),
                   ("SolverAttempt", "solver"): ("scs", "clarabel"), ("SolverAttempt", "label"): ("other", "another")}
@@ -122,7 +122,7 @@ def test_reduction_config_reads_every_field_and_rejects_unknown_keys():
     assert cfg.order == 2 and cfg.settings.structure == "modal" and cfg.settings.maxit == 7
     assert cfg.settings.engine_options() == {"method": "auto", "tol": 1e-4, "maxit": 7, "steps": "auto",
                                              "multiplier_cap": None, "first_stage_factor": 2, "penalty": 1.0,
-                                             "schedule": "auto", "final_analysis": True}
+                                             "schedule": "auto", "final_analysis": True, "analysis": "auto"}
     with pytest.raises(ConfigError, match=r"unknown keys \['maxiter'\]"):
         reduction_config_from_mapping({"reduction": {"order": 2, "maxiter": 3}})
     with pytest.raises(ConfigError, match="reduction.maxit: expected an integer"):

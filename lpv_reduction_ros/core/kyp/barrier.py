@@ -38,6 +38,7 @@ import scipy.linalg as sla
 from ..errors import InfeasibleError
 from ..linalg import psd_sqrt
 from .family import FamilyPoint, LMIFamily
+from .lyapunov import BlockLyapunovSolver
 from .riccati import LyapunovSolver, RiccatiPair, riccati_pair, sandwich
 
 __all__ = ["GapBarrier", "BarrierState"]
@@ -244,7 +245,7 @@ class Linearization:
             K = self.Ri @ (pt.B.T @ X + S.T)
             Ab = pt.A - pt.B @ K
             V = np.vstack([np.eye(nx), -K])
-            lyap = LyapunovSolver(Ab, batch=batch)
+            lyap = BlockLyapunovSolver(Ab) if batch else LyapunovSolver(Ab)
             Y = lyap.adjoint(P_eff[sgn])
             Y = 0.5 * (Y + Y.T)
             W = V @ Y @ V.T

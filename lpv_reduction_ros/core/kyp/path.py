@@ -64,6 +64,9 @@ class PathSettings:
     certified_tol : float or None
         With a ``certify`` callback (:func:`follow_path`): stop once the certified bound decreased
         by less than this (relative) over a stage, or increased. ``None``: no such stop.
+    predict_gain : bool
+        With ``certified_tol``: also stop once the next stage's gain, extrapolated from the last two
+        (``gain^2 / previous gain``), is below ``certified_tol``.
     """
 
     mu0: float = 1e-3
@@ -80,6 +83,7 @@ class PathSettings:
     cg_tol: float = 0.05
     centring: float | None = None
     certified_tol: float | None = None
+    predict_gain: bool = False
 
     def __post_init__(self) -> None:
         if self.steps not in STEP_METHODS:
@@ -425,6 +429,7 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
     newton = 0
     last = float(y[barrier.objective])
     last_cert = math.inf
+    last_gain = 0.0
     for stage in range(settings.max_stages):
         budget = settings.stage_iterations * (settings.first_stage_factor if stage == 0 else 1)
         if settings.steps == "lbfgs":
@@ -449,10 +454,19 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
             converged = True
             break
         if settings.certified_tol is not None and math.isfinite(cert) and math.isfinite(last_cert):
-            if not last_cert - cert > settings.certified_tol * cert:
+            gain = last_cert - cert
+            if not gain > settings.certified_tol * cert:
                 converged = True
                 notes.append(f"stopped after stage {stage}: the certified bound went from {last_cert:.7g} to {cert:.7g}")
                 break
+            if settings.predict_gain and last_gain > 0 and gain * (gain / last_gain) <= settings.certified_tol * cert:
+                # the stages' gains fall geometrically (by 2.5-5 per stage on the benchmark): the next
+                # one would gain less than certified_tol
+                converged = True
+                notes.append(f"stopped after stage {stage}: the certified bound went from {last_cert:.7g} to {cert:.7g}, "
+                             f"the next stage would gain about {gain * gain / last_gain / cert:.1e} (relative)")
+                break
+            last_gain = gain
         last_cert = min(last_cert, cert) if math.isfinite(cert) else last_cert
         if barrier_parameter is not None and mu * barrier_parameter * barrier.scale <= settings.tol * abs(obj) and stage >= 1:
             converged = True

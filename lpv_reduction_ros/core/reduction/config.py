@@ -37,7 +37,8 @@ from ..config_limits import read_config_file
 from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
 from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
-from .fixed_structure import DEFAULT_METHOD, DEFAULT_SCHEDULE, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY, SCHEDULES
+from .fixed_structure import (ANALYSIS_ROUTES, DEFAULT_METHOD, DEFAULT_SCHEDULE, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY,
+                              SCHEDULES)
 from .gramians_riccati import resolve_gramian_method
 from .registry import STRUCTURES
 from .structure import Structure
@@ -99,6 +100,12 @@ class ReductionSettings:
         is affordable) and report the lower of that and the optimiser's own verified certificate
         (default); ``false``: report the optimiser's own certificate (one SDP less: on the N = 10
         chain, order 4, about 9 s of CPU time and a bound 0.02-0.2 % higher, docs/reduction.md).
+    analysis : {"auto", "sdp", "riccati"}
+        How the baseline and the final closed loop are analysed. ``"sdp"``: ``certified_l2_bound``'s
+        automatic route, the SDP where it is affordable (engine revision 5); ``"riccati"``: the
+        Riccati route, no SDP (the baseline from ``D = I``, the final closed loop started at the
+        optimiser's own certificate); ``"auto"`` (default): ``"riccati"`` for ``method: riccati``
+        unless ``schedule: fixed`` (which reproduces engine revision 3), ``"sdp"`` otherwise.
     gramians : {"auto", "sdp", "riccati"}
         How the structured Gramians of the balanced-truncation baseline are computed: an SDP, or
         Riccati equations with searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"``
@@ -137,6 +144,7 @@ class ReductionSettings:
     penalty: float | None = field(default=PENALTY, metadata=ENGINE)
     schedule: str = field(default=DEFAULT_SCHEDULE, metadata=ENGINE)
     final_analysis: bool = field(default=True, metadata=ENGINE)
+    analysis: str = field(default="auto", metadata=ENGINE)
     gramians: str = "auto"
     starts: int = 1
     seed: int = 0
@@ -163,6 +171,8 @@ class ReductionSettings:
         _positive_int("maxit", self.maxit)
         if not isinstance(self.final_analysis, bool):
             raise ModelValidationError(f"final_analysis: must be true or false, got {self.final_analysis!r}")
+        if self.analysis not in ANALYSIS_ROUTES:
+            raise ModelValidationError(f"analysis: must be one of {ANALYSIS_ROUTES}, got {self.analysis!r}")
         if self.schedule not in SCHEDULES:
             raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.gramians != "auto":

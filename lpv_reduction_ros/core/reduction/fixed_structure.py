@@ -20,18 +20,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..analysis import L2Bound, bound_from_certificate, certified_l2_bound
+from ..analysis.riccati_warm import warm_riccati_bound
 from .scaling import certified_bound_scaled
 from ..errors import ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
-from .optimisers.base import SCHEDULES
+from .optimisers.base import ANALYSIS_ROUTES, SCHEDULES, analysis_route
 from .optimisers.joint_barrier import FIRST_STAGE_FACTOR, MULTIPLIER_CAP
 from .structure import Structure
 
 __all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "METHODS", "DEFAULT_METHOD", "choose_method",
            "AUTO_JOINT_UNKNOWNS",
-           "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY", "DEFAULT_SCHEDULE", "SCHEDULES"]
+           "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY", "DEFAULT_SCHEDULE", "SCHEDULES",
+           "ANALYSIS_ROUTES", "analysis_route"]
 
 #: The optimiser used when none is named: ``"auto"`` (:func:`choose_method`).
 DEFAULT_METHOD = "auto"
@@ -57,8 +59,10 @@ DEFAULT_SCHEDULE = "auto"
 # 2: trace caps on the multipliers and the longer first barrier stage. 3: the Riccati method, the
 # default. 4: rational models, equilibrated Gramians and certification of badly scaled models, the
 # optimiser's own certificate checked again (issue 15). 5: the adaptive schedule of the Riccati
-# method (schedule="auto": adaptive with exact Newton steps; "fixed" is revision 3's path).
-ENGINE_REVISION = 5
+# method (schedule="auto": adaptive with exact Newton steps; "fixed" is revision 3's path). 6: the
+# Riccati method without SDPs (analysis="auto": the baseline by the Riccati route, the final closed
+# loop warm-started at the optimiser's certificate) and its faster path (issue 11).
+ENGINE_REVISION = 6
 
 
 def choose_method(cl_map, structure: Structure) -> str:
@@ -145,7 +149,7 @@ class FixedStructureSynthesis:
                  steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
                  initial_bound: L2Bound | None = None, multiplier_cap: float | None = MULTIPLIER_CAP,
                  first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY,
-                 schedule: str = DEFAULT_SCHEDULE, final_analysis: bool = True) -> SynthesisResult:
+                 schedule: str = DEFAULT_SCHEDULE, final_analysis: bool = True, analysis: str = "auto") -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
         Parameters
@@ -186,6 +190,11 @@ class FixedStructureSynthesis:
             Analyse the final closed loop again (``certified_l2_bound``) and report the lower of
             that and the optimiser's own verified certificate; ``False``: report the optimiser's
             own certificate where it has one (the Riccati and joint barrier methods; one SDP less).
+        analysis : {"auto", "sdp", "riccati"}
+            The route of that final analysis (:func:`analysis_route`): ``"riccati"`` re-optimises
+            the multipliers of the final closed loop on the Riccati route, started at the
+            optimiser's own certificate (no SDP; :mod:`..analysis.riccati_warm`); ``"sdp"``:
+            ``certified_l2_bound``'s automatic route (the SDP where it is affordable).
 
         Raises
         ------
@@ -198,7 +207,7 @@ class FixedStructureSynthesis:
             raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {method!r}")
         options = EngineOptions(tol=tol, maxit=maxit, steps=steps, multiplier_cap=multiplier_cap,
                                 first_stage_factor=first_stage_factor, penalty=penalty, schedule=schedule,
-                                final_analysis=final_analysis)
+                                final_analysis=final_analysis, analysis=analysis)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
         b0 = initial_bound if initial_bound is not None else certified_bound_scaled(self.map.closed_loop_system(theta0))
@@ -219,6 +228,9 @@ class FixedStructureSynthesis:
                 cert_gamma = None
         if cert_gamma is not None and not (optimiser.final_analysis and options.final_analysis):
             final = cert_gamma
+        elif cert_gamma is not None and analysis_route(method, schedule, analysis) == "riccati":
+            # the multipliers of the final closed loop re-optimised from the optimiser's certificate
+            final = warm_riccati_bound(cl, cert_gamma)
         else:
             try:
                 final = certified_bound_scaled(cl)

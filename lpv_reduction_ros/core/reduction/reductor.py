@@ -14,13 +14,13 @@ import numpy as np
 
 from ..analysis import (MULTIPLIER_CLASSES, BoundCertificate, FrozenNorms, L2Bound, bound_from_certificate, certified_l2_bound,
                         frozen_hinf_grid, frozen_stability, parameter_grid)
-from ..errors import InfeasibleError, LPVError, ModelValidationError, UnstableSystemError, VerificationError
+from ..errors import InfeasibleError, LPVError, ModelValidationError, SolverError, UnstableSystemError, VerificationError
 from ..lft import Block, LFTSystem, difference
 from .balanced import BalancedTruncation, GeneralizedGramians, balanced_truncation
 from .gramians_riccati import GRAMIAN_METHODS, resolve_gramian_method
 from .closed_loop import system_from_theta
 from .config import ReductionSettings
-from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult, choose_method
+from .fixed_structure import FixedStructureSynthesis, IterationRecord, SynthesisResult, analysis_route, choose_method
 from .registry import STRUCTURES, start_for, to_structure
 from .scaling import certified_bound_scaled
 from .rational import affine_fit, check_structure_applies, is_rational, needs_rational_start, well_posedness_margin
@@ -92,6 +92,21 @@ def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_erro
         except VerificationError:
             pass
     return certified_bound_scaled(cl)
+
+
+def baseline_bound(error: LFTSystem, route: str) -> L2Bound:
+    """The verified bound of the baseline's error ``G - G_bt`` by the analysis ``route`` (``analysis_route``).
+
+    ``"riccati"``: the Riccati route (no SDP; on the N = 10 chain, order 4, 0.0060045 against the
+    SDP's 0.0060049), the SDP where affordable if it fails; ``"sdp"``: ``certified_l2_bound``'s
+    automatic route (the SDP where it is affordable).
+    """
+    if route == "riccati":
+        try:
+            return certified_bound_scaled(error, method="riccati")
+        except (InfeasibleError, VerificationError, SolverError):
+            pass
+    return certified_bound_scaled(error)
 
 
 def error_time_varying_bound(G: LFTSystem, result: ReductionResult, *, max_steps: int) -> TimeVaryingLowerBound:
@@ -249,19 +264,19 @@ class FixedStructureReductor:
             # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
             # channels per parameter) is the same system with a smaller LMI, so certify that one.
             certified_bt = source = refactor_affine(bt.reduced)
+        engine = FixedStructureSynthesis(self.plant, struct)
+        method = s.method if s.method != "auto" else choose_method(engine.map, struct)
         t = time.perf_counter()
-        bt_bound = certified_bound_scaled(difference(G, certified_bt))
+        bt_bound = baseline_bound(difference(G, certified_bt), analysis_route(method, s.schedule, s.analysis))
         timings["baseline_certification"] = time.perf_counter() - t
         start = start_for(source, struct)
         # the final certificate's multiplier class must fit the error system: say so before optimising
         MULTIPLIER_CLASSES[s.final_multipliers].check(difference(G, start).merged())
         # when the start is the baseline (or, for the Riccati method's adaptive schedule, the baseline
         # with unused channels), its certificate is reused (one SDP less)
-        engine = FixedStructureSynthesis(self.plant, struct)
         t = time.perf_counter()
         engine_options = s.engine_options()
         b_start = bt_bound if start.equals(certified_bt) else None
-        method = s.method if s.method != "auto" else choose_method(engine.map, struct)
         if b_start is None and method == "riccati" and s.schedule != "fixed":
             # engine revision 4 (the fixed schedule reproduces revision 3, which analysed the start)
             b_start = start_bound(engine, start, difference(G, certified_bt).merged(), bt_bound)

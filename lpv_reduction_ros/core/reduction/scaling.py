@@ -171,11 +171,12 @@ def equilibrate(sys: LFTSystem) -> ModelScaling:
     return ModelScaling(t=t, s=s, a=a, b=b)
 
 
-def certified_bound_scaled(sys: LFTSystem) -> L2Bound:
+def certified_bound_scaled(sys: LFTSystem, *, method: str = "auto") -> L2Bound:
     """:func:`~lpv_reduction_ros.core.analysis.certified_l2_bound` in equilibrated coordinates, retried.
 
     A well-scaled system (:func:`equilibrate` gives the identity) is certified as it is. Otherwise
     the SDP is solved for the equilibrated system first and, if that fails, for the original.
+    ``method`` is the route of ``certified_l2_bound`` (``"auto"``: the SDP where it is affordable).
 
     Raises
     ------
@@ -185,12 +186,12 @@ def certified_bound_scaled(sys: LFTSystem) -> L2Bound:
     m = sys.merged()
     sc = equilibrate(m)
     if sc.is_identity():
-        return certified_l2_bound(m)
+        return certified_l2_bound(m, method=method)
     try:
-        scaled = certified_l2_bound(sc.apply(m))
+        scaled = certified_l2_bound(sc.apply(m), method=method)
     except (SolverError, VerificationError) as first:
         try:
-            return certified_l2_bound(m)
+            return certified_l2_bound(m, method=method)
         except (SolverError, VerificationError) as exc:
             raise type(exc)(f"in equilibrated coordinates: {first}; in the model's own: {exc}") from exc
     cert = sc.unscale_certificate(m, scaled.certificate)

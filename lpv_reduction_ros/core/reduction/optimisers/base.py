@@ -12,7 +12,8 @@ import numpy as np
 from ...analysis import L2Bound
 from ...errors import ModelValidationError
 
-__all__ = ["IterationRecord", "EngineOptions", "OptimiserOutcome", "Optimiser", "STEP_CHOICES", "SCHEDULES"]
+__all__ = ["IterationRecord", "EngineOptions", "OptimiserOutcome", "Optimiser", "STEP_CHOICES", "SCHEDULES", "ANALYSIS_ROUTES",
+           "analysis_route"]
 
 #: Inner step choices (``steps=``); each optimiser documents which it uses.
 STEP_CHOICES = ("auto", "newton", "newton-cg", "lbfgs")
@@ -24,6 +25,22 @@ STEP_CHOICES = ("auto", "newton", "newton-cg", "lbfgs")
 #: the same bound, but at N = 50 (truncated Newton) it did not finish where the fixed one had
 #: (bench/results/scale.md), so it is not the default there until that is understood.
 SCHEDULES = ("auto", "fixed", "adaptive")
+#: How the reduction's baseline and final closed loop are analysed (``analysis=``): ``"sdp"`` is
+#: ``certified_l2_bound``'s ``"auto"`` route (the SDP where it is affordable; engine revision 5),
+#: ``"riccati"`` the Riccati route without any SDP (the baseline from scratch, the final closed loop
+#: warm-started at the optimiser's own certificate, :mod:`...analysis.riccati_warm`); ``"auto"`` is
+#: ``"riccati"`` for the Riccati method (unless its schedule is ``"fixed"``, which reproduces
+#: engine revision 3) and ``"sdp"`` for the other methods.
+ANALYSIS_ROUTES = ("auto", "sdp", "riccati")
+
+
+def analysis_route(method: str, schedule: str, analysis: str) -> str:
+    """The analysis route (``"sdp"`` or ``"riccati"``) that ``analysis`` stands for with ``method`` and ``schedule``."""
+    if analysis not in ANALYSIS_ROUTES:
+        raise ModelValidationError(f"analysis: must be one of {ANALYSIS_ROUTES}, got {analysis!r}")
+    if analysis != "auto":
+        return analysis
+    return "riccati" if method == "riccati" and schedule != "fixed" else "sdp"
 
 
 @dataclass(frozen=True)
@@ -71,6 +88,8 @@ class EngineOptions:
         Analyse the final closed loop again (``certified_l2_bound``: the SDP where it is
         affordable) and report the lower of that and the optimiser's own verified certificate.
         ``False``: an optimiser that has its own verified certificate reports it (one SDP less).
+    analysis : {"auto", "sdp", "riccati"}
+        The route of the final analysis (:data:`ANALYSIS_ROUTES`, :func:`analysis_route`).
     """
 
     tol: float = 1e-4
@@ -81,8 +100,11 @@ class EngineOptions:
     penalty: float | None = 1.0
     schedule: str = "auto"
     final_analysis: bool = True
+    analysis: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.analysis not in ANALYSIS_ROUTES:
+            raise ModelValidationError(f"analysis: must be one of {ANALYSIS_ROUTES}, got {self.analysis!r}")
         if not isinstance(self.final_analysis, bool):
             raise ModelValidationError(f"final_analysis: must be true or false, got {self.final_analysis!r}")
         if self.schedule not in SCHEDULES:
