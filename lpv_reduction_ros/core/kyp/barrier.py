@@ -38,7 +38,7 @@ import scipy.linalg as sla
 from ..errors import InfeasibleError
 from ..linalg import psd_sqrt
 from .family import FamilyPoint, LMIFamily
-from .lyapunov import BlockLyapunovSolver, solve_low_rank
+from .lyapunov import BlockLyapunovSolver
 from .riccati import LyapunovSolver, RiccatiPair, riccati_pair, sandwich
 
 __all__ = ["GapBarrier", "BarrierState"]
@@ -344,9 +344,14 @@ class Linearization:
         F22_all = None
         for sgn, (X, K, V, lyap, Y, W) in sides.items():
             u, v, fixed = fam.first_order(X, pt)
+            nl = u.shape[0]
+            Vu = (u.reshape(nl * 2, NL) @ V).reshape(nl, 2, nx)
+            Vv = (v.reshape(nl * 2, NL) @ V).reshape(nl, 2, nx)
+            Mk = np.matmul(np.swapaxes(Vu, 1, 2), Vv)
+            Mk = Mk + np.swapaxes(Mk, 1, 2)
             Fk_fixed = np.array(fixed)
-            # the p right-hand sides V' dF_k V are low rank (kyp/lyapunov.py)
-            Xk = solve_low_rank(lyap, u, v, V, Fk_fixed)
+            Mk = np.concatenate([Mk, sandwich(V.T, Fk_fixed)], axis=0)
+            Xk = lyap.solve(Mk)
             Xk = 0.5 * (Xk + np.swapaxes(Xk, 1, 2))
             dX[sgn] = Xk
             um, ux, vm, vx = u[:, :, nx:], u[:, :, :nx], v[:, :, nx:], v[:, :, :nx]

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .riccati import LyapunovSolver, sandwich
+from .riccati import LyapunovSolver
 
-__all__ = ["BlockLyapunovSolver", "real_block_diagonalisation", "solve_low_rank"]
+__all__ = ["BlockLyapunovSolver", "real_block_diagonalisation"]
 
 #: condition number of the real eigenvector basis above which the Schur method is used
 MAX_CONDITION = 1e8
@@ -131,6 +131,7 @@ class BlockLyapunovSolver:
         """``X_k`` with ``Ab' X_k + X_k Ab + M_k = 0`` for a stack ``M`` of shape ``(p, n, n)``."""
         if self.fallback is not None:
             return self.fallback.solve(M)
+        from .riccati import sandwich
         n = self.n
         Mt = sandwich(self.W.T, self._padded(M))
         Z = self._apply(self.K_solve, -Mt)
@@ -144,31 +145,3 @@ class BlockLyapunovSolver:
         Pt = self.Wi @ self._padded(P) @ self.Wi.T
         Z = self._apply(self.K_adjoint, Pt[None])[0]
         return (self.W @ Z @ self.W.T)[:n, :n]
-
-
-def solve_low_rank(solver, u: np.ndarray, v: np.ndarray, V: np.ndarray, fixed: np.ndarray) -> np.ndarray:
-    """``X_k`` of ``Ab' X_k + X_k Ab + M_k = 0`` for ``M_k = V'(u_k' v_k + v_k' u_k) V``, then ``M = V' F V`` per ``F`` of ``fixed``.
-
-    ``u``, ``v`` have shape ``(l, r, N_L)`` (``r`` rows each; the barrier's rank-two derivative
-    factors), ``V`` shape ``(N_L, n)``. With a :class:`BlockLyapunovSolver` the right-hand sides are
-    formed in its eigenvector basis from the transformed factors ``u (V W)`` directly: the first
-    congruence of the stack becomes one product of the factors (low rank), not of ``l`` full
-    matrices. Any other solver gets the full right-hand sides.
-    """
-    nl, r, NL = u.shape
-    if isinstance(solver, BlockLyapunovSolver) and solver.fallback is None:
-        n = solver.n
-        VW = V @ solver.W[:n]
-        N = VW.shape[1]
-        Ut = (u.reshape(nl * r, NL) @ VW).reshape(nl, r, N)
-        Vt = (v.reshape(nl * r, NL) @ VW).reshape(nl, r, N)
-        Mt = np.matmul(np.swapaxes(Ut, 1, 2), Vt)
-        Mt = Mt + np.swapaxes(Mt, 1, 2)
-        Mt = np.concatenate([Mt, sandwich(VW.T, fixed)], axis=0)
-        Z = solver._apply(solver.K_solve, -Mt)
-        return sandwich(solver.Wi.T, Z)[:, :n, :n]
-    Vu = (u.reshape(nl * r, NL) @ V).reshape(nl, r, V.shape[1])
-    Vv = (v.reshape(nl * r, NL) @ V).reshape(nl, r, V.shape[1])
-    Mk = np.matmul(np.swapaxes(Vu, 1, 2), Vv)
-    Mk = Mk + np.swapaxes(Mk, 1, 2)
-    return solver.solve(np.concatenate([Mk, sandwich(V.T, fixed)], axis=0))
