@@ -96,9 +96,9 @@ class ReductionSettings:
         certified bound decreased by less than ``tol`` over a stage; ``"fixed"`` runs every stage
         to its decrement tolerance or budget (the schedule of engine revision 3).
     final_analysis : bool
-        Analyse the final reduced model's error again (``certified_l2_bound``, the SDP where it
-        is affordable) and report the lower of that and the optimiser's own verified certificate
-        (default); ``false``: report the optimiser's own certificate (one SDP less: on the N = 10
+        Analyse the final reduced model's error again (by the route ``analysis`` names) and report
+        the lower of that and the optimiser's own verified certificate (default); ``false``: report
+        the optimiser's own certificate (one analysis less; with the SDP of revision 5 on the N = 10
         chain, order 4, about 9 s of CPU time and a bound 0.02-0.2 % higher, docs/reduction.md).
     analysis : {"auto", "sdp", "riccati"}
         How the baseline and the final closed loop are analysed. ``"sdp"``: ``certified_l2_bound``'s
