@@ -37,9 +37,8 @@ SPAN = 6.0
 #: Golden-section steps refining the best grid interval.
 GOLDEN_STEPS = 14
 #: L-BFGS iterations of the full-block refinement of each Gramian (engine revision 6; 200 before).
-#: The refinement is the dominant cost (about 85 % of the evaluations; at N = 50, 100 states, the
-#: four Gramians took 609 s of CPU time with 200), and more iterations did not give a better
-#: truncation: the a-priori bound of the order-4 truncation was 2.50 with 40 and 6.32 with 200
+#: The refinement is the dominant cost (about 85 % of the evaluations at N = 20), and more
+#: iterations did not give a better truncation: the a-priori bound of the order-4 truncation was 2.50 with 40 and 6.32 with 200
 #: iterations at N = 10 (0.5 s against 1.1 s of CPU), 2.47 against 8.22 at N = 20 (2.2 s against
 #: 5.9 s) (the trace heuristic's second pass is weighted by the first pass's Gramians; measured
 #: with a /tmp script timing riccati_gramians and balanced_truncation, load 8-10).
