@@ -21,6 +21,7 @@ import time
 from types import MappingProxyType
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import InfeasibleError, ModelValidationError
 from ..kyp.riccati import riccati_pair
@@ -350,23 +351,26 @@ def riccati_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-7, 
     VerificationError
         A Gramian does not satisfy its inequality in numpy.
     """
-    t0 = time.perf_counter()
-    m = sys.merged()
-    nx = m.nx
-    sizes = [b.size for b in m.blocks]
-    ctrl_args = (m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw)
-    obs_args = (m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T)
-    WP, WQ = np.eye(nx), np.eye(nx)
-    WPd = [np.eye(r) for r in sizes]
-    WQd = [np.eye(r) for r in sizes]
-    for _ in range(max(1, iterations)):
-        P, Pds = _one_gramian(ctrl_args, sizes, eps, WQ, WQd, sweeps, refine_iterations, refine_tol)
-        Q, Qds = _one_gramian(obs_args, sizes, eps, WP, WPd, sweeps, refine_iterations, refine_tol)
-        WQ, WP = Q / np.trace(Q), P / np.trace(P)
-        WQd = [v / max(np.trace(v), 1e-300) for v in Qds]
-        WPd = [v / max(np.trace(v), 1e-300) for v in Pds]
-    _check_gramian(ctrl_args, P, Pds, "controllability Gramian (riccati)")
-    _check_gramian(obs_args, Q, Qds, "observability Gramian (riccati)")
+    # many small factorisations: BLAS threads only add synchronisation (at N = 50, 100 states, on the
+    # loaded 2-core machine the four Gramians took 35 s of wall time with one thread, 565 s in the bench with two)
+    with threadpool_limits(limits=1, user_api="blas"):
+        t0 = time.perf_counter()
+        m = sys.merged()
+        nx = m.nx
+        sizes = [b.size for b in m.blocks]
+        ctrl_args = (m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw)
+        obs_args = (m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T)
+        WP, WQ = np.eye(nx), np.eye(nx)
+        WPd = [np.eye(r) for r in sizes]
+        WQd = [np.eye(r) for r in sizes]
+        for _ in range(max(1, iterations)):
+            P, Pds = _one_gramian(ctrl_args, sizes, eps, WQ, WQd, sweeps, refine_iterations, refine_tol)
+            Q, Qds = _one_gramian(obs_args, sizes, eps, WP, WPd, sweeps, refine_iterations, refine_tol)
+            WQ, WP = Q / np.trace(Q), P / np.trace(P)
+            WQd = [v / max(np.trace(v), 1e-300) for v in Qds]
+            WPd = [v / max(np.trace(v), 1e-300) for v in Pds]
+        _check_gramian(ctrl_args, P, Pds, "controllability Gramian (riccati)")
+        _check_gramian(obs_args, Q, Qds, "observability Gramian (riccati)")
     return GeneralizedGramians(P=0.5 * (P + P.T), Q=0.5 * (Q + Q.T), Pd=tuple(Pds), Qd=tuple(Qds), blocks=m.blocks,
                                solve_time=time.perf_counter() - t0, n_sdp=0, solver_status=("riccati", "riccati"))
 
