@@ -21,6 +21,7 @@ import time
 from types import MappingProxyType
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import InfeasibleError, ModelValidationError
 from ..kyp.riccati import riccati_pair
@@ -36,6 +37,13 @@ GRID_POINTS = 25
 SPAN = 6.0
 #: Golden-section steps refining the best grid interval.
 GOLDEN_STEPS = 14
+#: L-BFGS iterations of the full-block refinement of each Gramian (engine revision 6; 200 before).
+#: The refinement is the dominant cost (about 85 % of the evaluations at N = 20), and more
+#: iterations did not give a better truncation: the a-priori bound of the order-4 truncation was 2.50 with 40 and 6.32 with 200
+#: iterations at N = 10 (0.5 s against 1.1 s of CPU), 2.47 against 8.22 at N = 20 (2.2 s against
+#: 5.9 s) (the trace heuristic's second pass is weighted by the first pass's Gramians; measured
+#: with a /tmp script timing riccati_gramians and balanced_truncation, load 8-10).
+REFINE_ITERATIONS = 40
 #: Shift-homotopy stages and L-BFGS iterations per stage (scalar multipliers infeasible).
 HOMOTOPY_STAGES = 40
 HOMOTOPY_ITERATIONS = 30
@@ -323,7 +331,7 @@ def _one_gramian(args, sizes, eps, W, Wd, sweeps: int, refine_iterations: int, r
 
 
 def riccati_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-7, sweeps: int = 1,
-                     refine_iterations: int = 200, refine_tol: float = 1e-7) -> GeneralizedGramians:
+                     refine_iterations: int = REFINE_ITERATIONS, refine_tol: float = 1e-7) -> GeneralizedGramians:
     """Structured Gramians from Riccati equations at searched scalar channel multipliers.
 
     Parameters
@@ -343,23 +351,26 @@ def riccati_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-7, 
     VerificationError
         A Gramian does not satisfy its inequality in numpy.
     """
-    t0 = time.perf_counter()
-    m = sys.merged()
-    nx = m.nx
-    sizes = [b.size for b in m.blocks]
-    ctrl_args = (m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw)
-    obs_args = (m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T)
-    WP, WQ = np.eye(nx), np.eye(nx)
-    WPd = [np.eye(r) for r in sizes]
-    WQd = [np.eye(r) for r in sizes]
-    for _ in range(max(1, iterations)):
-        P, Pds = _one_gramian(ctrl_args, sizes, eps, WQ, WQd, sweeps, refine_iterations, refine_tol)
-        Q, Qds = _one_gramian(obs_args, sizes, eps, WP, WPd, sweeps, refine_iterations, refine_tol)
-        WQ, WP = Q / np.trace(Q), P / np.trace(P)
-        WQd = [v / max(np.trace(v), 1e-300) for v in Qds]
-        WPd = [v / max(np.trace(v), 1e-300) for v in Pds]
-    _check_gramian(ctrl_args, P, Pds, "controllability Gramian (riccati)")
-    _check_gramian(obs_args, Q, Qds, "observability Gramian (riccati)")
+    # many small factorisations: BLAS threads only add synchronisation (at N = 50, 100 states, on the
+    # loaded 2-core machine the four Gramians took 35 s of wall time with one thread, 565 s in the bench with two)
+    with threadpool_limits(limits=1, user_api="blas"):
+        t0 = time.perf_counter()
+        m = sys.merged()
+        nx = m.nx
+        sizes = [b.size for b in m.blocks]
+        ctrl_args = (m.A, m.Bu, m.Cv, m.Dvu, m.Bw, m.Dvw)
+        obs_args = (m.A.T, m.Cy.T, m.Bw.T, m.Dyw.T, m.Cv.T, m.Dvw.T)
+        WP, WQ = np.eye(nx), np.eye(nx)
+        WPd = [np.eye(r) for r in sizes]
+        WQd = [np.eye(r) for r in sizes]
+        for _ in range(max(1, iterations)):
+            P, Pds = _one_gramian(ctrl_args, sizes, eps, WQ, WQd, sweeps, refine_iterations, refine_tol)
+            Q, Qds = _one_gramian(obs_args, sizes, eps, WP, WPd, sweeps, refine_iterations, refine_tol)
+            WQ, WP = Q / np.trace(Q), P / np.trace(P)
+            WQd = [v / max(np.trace(v), 1e-300) for v in Qds]
+            WPd = [v / max(np.trace(v), 1e-300) for v in Pds]
+        _check_gramian(ctrl_args, P, Pds, "controllability Gramian (riccati)")
+        _check_gramian(obs_args, Q, Qds, "observability Gramian (riccati)")
     return GeneralizedGramians(P=0.5 * (P + P.T), Q=0.5 * (Q + Q.T), Pd=tuple(Pds), Qd=tuple(Qds), blocks=m.blocks,
                                solve_time=time.perf_counter() - t0, n_sdp=0, solver_status=("riccati", "riccati"))
 
