@@ -15,7 +15,7 @@ from lpv_reduction_ros.core import ModelValidationError, mass_spring_damper
 from lpv_reduction_ros.core.analysis import bound_lmi, certified_l2_bound
 from lpv_reduction_ros.core.analysis.riccati_warm import warm_riccati_bound
 from lpv_reduction_ros.core.kyp.lyapunov import BlockLyapunovSolver, real_block_diagonalisation
-from lpv_reduction_ros.core.lft import difference
+from lpv_reduction_ros.core.interconnections import difference
 from lpv_reduction_ros.core.reduction import FixedStructureReductor, ReductionSettings
 from lpv_reduction_ros.core.reduction.fixed_structure import analysis_route
 
