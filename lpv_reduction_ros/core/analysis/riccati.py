@@ -37,7 +37,7 @@ from .riccati_barrier import AnalysisBarrier
 from .certificate import (BoundCertificate, L2Bound, Scaling, SolverStats, apply_scaling, unscale_certificate,
                           verify_certificate)
 
-__all__ = ["RiccatiSettings", "riccati_bound", "riccati_certificate", "minimal_gamma"]
+__all__ = ["RiccatiSettings", "riccati_bound", "riccati_certificate", "minimal_gamma", "barrier_parameter", "recentre_step"]
 
 #: The path starts at this multiple of the smallest gamma feasible with the starting multipliers.
 START_GAMMA_FACTOR = 2.0
@@ -133,7 +133,7 @@ class RiccatiSettings:
                             cg_tol=self.cg_tol)
 
 
-def _barrier_parameter(fam: LMIFamily) -> float:
+def barrier_parameter(fam: LMIFamily) -> float:
     # log-det sizes: X_max - X_min, -R, D_j
     return float(fam.nx + (fam.NL - fam.nx) + fam.q)
 
@@ -174,7 +174,7 @@ def _phase_one(msys: LFTSystem, settings: RiccatiSettings) -> tuple[np.ndarray, 
     if y is None:
         raise InfeasibleError("certified bound (riccati): no starting point for phase one was found")
     barrier = AnalysisBarrier(fam, objective=fam.i_slack, scale=max(s, 1.0), cap=settings.cap, penalty=settings.penalty)
-    path = settings.path_settings(fam.p, _barrier_parameter(fam), stop_below=-1e-3 * max(s, 1.0), gap0=1.0)
+    path = settings.path_settings(fam.p, barrier_parameter(fam), stop_below=-1e-3 * max(s, 1.0), gap0=1.0)
     res = follow_path(barrier, y, settings=path, convex=True)
     if res.y[fam.i_slack] >= 0.0:
         # not a proof: the path can stall on ill-conditioned problems (docs/analysis.md, "Limits")
@@ -184,12 +184,12 @@ def _phase_one(msys: LFTSystem, settings: RiccatiSettings) -> tuple[np.ndarray, 
 
 
 def _recentre(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling) -> tuple[LFTSystem, LMIFamily, np.ndarray, Scaling]:
-    """See :func:`_recentre_step`; returns the system, family, point and the total scaling."""
-    work, fam2, y2, combined, _ = _recentre_step(msys, fam, y, scaling)
+    """See :func:`recentre_step`; returns the system, family, point and the total scaling."""
+    work, fam2, y2, combined, _ = recentre_step(msys, fam, y, scaling)
     return work, fam2, y2, combined
 
 
-def _recentre_step(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling):
+def recentre_step(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling):
     """Coordinates in which the current point has ``X = I`` (midpoint of the extremal solutions), ``D = I``."""
     st = GapBarrier(fam, objective=fam.i_gamma).state(y, 1.0)
     if st is None:
@@ -288,11 +288,11 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
         frame = {"sys": work, "scaling": scaling}
 
         def recentre(b: GapBarrier, z: np.ndarray):
-            sys2, fam2, z2, sc2, step = _recentre_step(frame["sys"], b.family, z, frame["scaling"])
+            sys2, fam2, z2, sc2, step = recentre_step(frame["sys"], b.family, z, frame["scaling"])
             frame.update(sys=sys2, scaling=sc2)
             return b.with_family(fam2, step.T, step.S), z2
 
-        nu = _barrier_parameter(fam)
+        nu = barrier_parameter(fam)
         path = settings.path_settings(fam.p, nu)
         # start where the initial point is nearly central (at most a relative gap of 10)
         mu0 = central_mu(barrier, y, lo=settings.gap_tol / nu, hi=10.0 / nu, krylov=path.steps != "newton")

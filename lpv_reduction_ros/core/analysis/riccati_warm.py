@@ -30,7 +30,7 @@ from ..kyp.path import central_mu, follow_path
 from ..lft import LFTSystem
 from ..linalg import psd_sqrt
 from .certificate import L2Bound, Scaling, SolverStats, apply_scaling, unscale_certificate
-from .riccati import RiccatiSettings, _barrier_parameter, _recentre_step, minimal_gamma, riccati_certificate
+from .riccati import RiccatiSettings, barrier_parameter, recentre_step, minimal_gamma, riccati_certificate
 
 __all__ = ["warm_riccati_bound", "WARM_GAMMA_FACTOR", "WARM_GAP0", "WARM_STAGES"]
 
@@ -94,7 +94,7 @@ def _warm_path(msys: LFTSystem, cert, gamma0: float, margin: float, settings: Ri
     D = [0.5 * (si.T @ d @ si + (si.T @ d @ si).T) for si, d in zip(Si, cert.D)]
     G = [0.5 * (si.T @ g @ si - (si.T @ g @ si).T) for si, g in zip(Si, cert.G)]
     y = fam.pack(np.zeros((0, 0)), D, G, gamma0 * WARM_GAMMA_FACTOR)
-    work, fam, y, scaling, _ = _recentre_step(work, fam, y, scaling)
+    work, fam, y, scaling, _ = recentre_step(work, fam, y, scaling)
     barrier = GapBarrier(fam, objective=fam.i_gamma, scale=float(y[fam.i_gamma]), cap=settings.cap, penalty=settings.penalty)
     frame = {"sys": work, "scaling": scaling}
 
@@ -102,7 +102,7 @@ def _warm_path(msys: LFTSystem, cert, gamma0: float, margin: float, settings: Ri
         # near the edge of the domain the re-centred point can fail its Riccati test numerically:
         # the stage then goes on in the current coordinates
         try:
-            sys2, fam2, z2, sc2, step = _recentre_step(frame["sys"], b.family, z, frame["scaling"])
+            sys2, fam2, z2, sc2, step = recentre_step(frame["sys"], b.family, z, frame["scaling"])
         except (InfeasibleError, VerificationError, np.linalg.LinAlgError):
             return b, z
         b2 = b.with_family(fam2, step.T, step.S)
@@ -111,7 +111,7 @@ def _warm_path(msys: LFTSystem, cert, gamma0: float, margin: float, settings: Ri
         frame.update(sys=sys2, scaling=sc2)
         return b2, z2
 
-    nu = _barrier_parameter(fam)
+    nu = barrier_parameter(fam)
     path = dataclasses.replace(settings.path_settings(fam.p, nu), max_stages=int(stages))
     mu0 = central_mu(barrier, y, lo=settings.gap_tol / nu, hi=gap0 / nu, krylov=path.steps != "newton")
     res = follow_path(barrier, y, settings=path, convex=True, mu0=mu0, recentre=recentre, barrier_parameter=nu)
