@@ -39,7 +39,7 @@ from types import MappingProxyType
 from .analysis import SolverStats
 from .errors import InfeasibleError, ModelValidationError, SolverError
 
-__all__ = ["SolverAttempt", "SolverSettings", "SolverStats", "AttemptRecord", "SolveResult", "solve_sdp",
+__all__ = ["SolverAttempt", "SolverSettings", "SolverStats", "AttemptRecord", "SolveResult", "solve_sdp", "solve_with",
            "CLARABEL_THEN_SCS", "SYNTHESIS_SOLVERS", "GRAMIAN_SOLVERS", "BOUND_SOLVERS", "HYBRID_SOLVERS"]
 
 INFEASIBLE_STATUSES = ("infeasible", "infeasible_inaccurate")
@@ -210,6 +210,19 @@ def solve_sdp(problem, settings: SolverSettings, *, what: str) -> SolveResult:
     if infeasible:
         raise InfeasibleError(f"{what}: the problem is infeasible ({tried})")
     raise SolverError(f"{what}: no accepted solution ({tried})")
+
+
+def solve_with(problem, settings: SolverSettings, solver: str, options: Mapping | None, *, what: str,
+               infeasible: str) -> SolveResult:
+    """Solve ``problem`` with the attempts of ``solver`` in ``settings`` only, the caller's ``options`` added.
+
+    For callers that choose one solver and fall back themselves (the bound SDPs of core/analysis).
+    A proved infeasibility is re-raised as :class:`InfeasibleError` ``"{what}: {infeasible}"``.
+    """
+    try:
+        return solve_sdp(problem, settings.only(solver).with_options(solver, **dict(options or {})), what=what)
+    except InfeasibleError as exc:
+        raise InfeasibleError(f"{what}: {infeasible}") from exc
 
 
 # ---------------------------------------------------------------------- presets

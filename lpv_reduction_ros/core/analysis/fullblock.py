@@ -127,13 +127,9 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     if pi_cap is not None:  # a trust region while only some vertices bound the multiplier
         cons.append(cp.norm(cp.hstack([cp.vec(Q, order="F"), cp.vec(S, order="F"), cp.vec(R, order="F")]), 2) <= pi_cap)
     prob = cp.Problem(cp.Minimize(gam), cons)
-    from ..solvers import BOUND_SOLVERS, solve_sdp  # here: core.solvers imports this package's SolverStats
+    from ..solvers import BOUND_SOLVERS, solve_with  # here: core.solvers imports this package's SolverStats
 
-    try:
-        result = solve_sdp(prob, BOUND_SOLVERS.only(solver).with_options(solver, **dict(solver_options or {})),
-                           what="full-block bound")
-    except InfeasibleError as exc:
-        raise InfeasibleError("full-block bound: the SDP is infeasible") from exc
+    result = solve_with(prob, BOUND_SOLVERS, solver, solver_options, what="full-block bound", infeasible="the SDP is infeasible")
     if X.value is None or Q.value is None:
         raise SolverError(f"full-block bound: solver {solver} returned status {result.status!r} without a solution")
     cert = FullBlockCertificate(X=sym(np.array(X.value)), Q=sym(np.array(Q.value)), S=np.array(S.value), R=sym(np.array(R.value)),

@@ -57,16 +57,12 @@ def _solve_sdp(sys: LFTSystem, *, solver: str, eps: float, solver_options: dict 
     cons = [big << -eps * np.eye(n + ny), X >> eps * np.eye(nx)]
     cons += [Dj >> eps * np.eye(r) for Dj, r in zip(Ds, sizes)]
     prob = cp.Problem(cp.Minimize(gam), cons)
-    opts = dict(solver_options or {})
     if solver not in SDP_SOLVERS:
         raise ModelValidationError(f"solver: unknown solver {solver!r} (use 'clarabel' or 'scs')")
-    from ..solvers import BOUND_SOLVERS, solve_sdp  # here: core.solvers imports this package's SolverStats
+    from ..solvers import BOUND_SOLVERS, solve_with  # here: core.solvers imports this package's SolverStats
 
-    try:
-        result = solve_sdp(prob, BOUND_SOLVERS.only(solver).with_options(solver, **opts), what="certified bound")
-    except InfeasibleError as exc:
-        raise InfeasibleError("certified bound: the SDP is infeasible (no constant Lyapunov matrix with D/G multipliers "
-                              "exists)") from exc
+    result = solve_with(prob, BOUND_SOLVERS, solver, solver_options, what="certified bound",
+                        infeasible="the SDP is infeasible (no constant Lyapunov matrix with D/G multipliers exists)")
     status = result.status
     if X.value is None:
         raise SolverError(f"certified bound: solver {solver} returned status {status!r} without a solution")
