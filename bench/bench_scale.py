@@ -19,10 +19,13 @@ shown apart (task ``affine8 (polish: other)``).
 (engine revision 3) instead of the default adaptive one; those rows are keyed and shown apart
 (task ``affine4 (fixed schedule)``), so that both can be compared from one run. ``--schedule auto``
 is ``ReductionSettings``' default (adaptive with exact Newton steps, fixed with truncated Newton
-steps; task ``affine4 (auto schedule)``).
+steps; task ``affine4 (auto schedule, default)``); the bench's own default is ``adaptive`` (task
+``affine4 (adaptive schedule)``). Every case records the ``ENGINE_REVISION`` it ran with (the table's
+column ``engine``; rows recorded before that say ``not recorded``).
 
 Every finished case is merged into ``bench/results/scale.json`` (keyed by case, so runs of subsets
-accumulate) and the table ``bench/results/scale.md`` is rewritten from it. The machine load is
+accumulate) and the table ``bench/results/scale.md`` is rewritten from it (``--table``: only that,
+no case run, e.g. after merging results). The machine load is
 recorded with every case (1-minute load average at start and end).
 
 Run::
@@ -30,6 +33,8 @@ Run::
     .venv/bin/python bench/bench_scale.py                          # every case, default limits
     .venv/bin/python bench/bench_scale.py --n 10 25 --n-rho 1 --tasks bound affine4 --sdp
     .venv/bin/python bench/bench_scale.py --n 10 --n-rho 1 --tasks affine4 modal4 --schedule fixed adaptive
+    .venv/bin/python bench/bench_scale.py --n 25 --n-rho 1 --tasks modal4 --schedule auto --timeout 900
+    .venv/bin/python bench/bench_scale.py --table                  # rewrite scale.md from scale.json
 """
 
 from __future__ import annotations
@@ -47,6 +52,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 TASKS = ("bound", "affine4", "affine8", "modal4", "modal8", "lft4", "lft8")
 NEW_ROUTE = {"bound": "riccati", "reduction": "riccati"}
 SDP_ROUTE = {"bound": "sdp", "reduction": "barrier"}
+#: table labels of the reductions' barrier schedules ("": bound rows, which have none), in table order
+SCHEDULE_LABELS = {"": "", "fixed": "fixed schedule", "adaptive": "adaptive schedule", "auto": "auto schedule, default"}
+SCHEDULE_ORDER = tuple(SCHEDULE_LABELS)
 
 
 def _child(spec: dict) -> dict:
@@ -140,26 +148,38 @@ def _fmt(r: dict | None, what: str) -> str:
     raise ValueError(what)
 
 
+def _engine(record: dict) -> str:
+    """The engine revision a case ran with and its date (``not recorded`` for rows older than the field)."""
+    rev = record.get("engine_revision")
+    date = record.get("date", "")
+    return f"rev. {rev}, {date}" if rev is not None else f"not recorded, {date}"
+
+
 def _table(results: dict) -> str:
     lines = ["# Scale bench (`bench/bench_scale.py`)", "",
-             "Benchmark chain with N masses (2N states), n_rho parameters. New route: Riccati (X eliminated by KYP); "
-             "SDP route: cvxpy/Clarabel SDP for the bound, the joint barrier (Newton over all of X) for reductions. "
-             "Each case ran in a child process with a time limit; peak = the child's peak resident memory; "
-             "check = largest eigenvalue of the bound LMI at the reported bound in numpy (negative beyond a margin of 1e-9 "
-             "relative to the LMI's norm: verified); load = 1-min load average "
-             "at start/end of the new-route case (2 cores, shared machine); CPU = the child's process time, where recorded. "
-             "Reductions on the new route: the Riccati method with its adaptive schedule (the default since engine revision 4) "
-             "or, where the task says \"fixed schedule\", engine revision 3's schedule (`--schedule fixed`); the SDP-route "
-             "columns of both rows are the same joint-barrier run, and the time ratio is shown only where both routes ran in "
-             "the same bench run (rows recorded before runs were tagged count as one run). Tasks lft4/lft8: the rational structure "
-             "`lft`; \"(polish: other)\": the new route's reduction followed by a second pass by the joint barrier from its "
-             "certificate (`ReductionSettings.polish`; the first pass's bound is in the row's `starts` log in scale.json).", "",
+             "Benchmark chain with N masses (2N states), n_rho parameters. New route: Riccati (X eliminated by KYP); SDP "
+             "route: cvxpy/Clarabel SDP for the bound, the joint barrier (Newton over all of X) for reductions. Each case ran "
+             "in a child process with a time limit; peak = the child's peak resident memory; check = largest eigenvalue of the "
+             "bound LMI at the reported bound in numpy (negative beyond a margin of 1e-9 relative to the LMI's norm: "
+             "verified); load = 1-min load average at start/end of the new-route case (2 cores, shared machine); CPU = the "
+             "child's process time, where recorded. Reductions on the new route: the Riccati method; the task names the "
+             "barrier schedule it ran with (`--schedule`): \"auto schedule, default\" is `ReductionSettings`' default "
+             "(adaptive where the path takes exact Newton steps, at most `NEWTON_MAX_VARIABLES` = 600 unknowns, fixed where it "
+             "takes truncated ones; engine revision 5 on), \"adaptive schedule\" the adaptive one throughout (the bench's "
+             "`--schedule` default), \"fixed schedule\" engine revision 3's schedule; the SDP-route columns of these rows are "
+             "the same joint-barrier run, and the time ratio is shown only where both routes ran in the same bench run (rows "
+             "recorded before runs were tagged count as one run). Tasks lft4/lft8: the rational structure `lft`; \"(polish: "
+             "other)\": the new route's reduction followed by a second pass by the joint barrier from its certificate "
+             "(`ReductionSettings.polish`; the first pass's bound is in the row's `starts` log in scale.json); modal tasks "
+             "only for n_rho = 1 (the modal structure has one parameter). engine: the `ENGINE_REVISION` the new-route case ran "
+             "with and its date; \"not recorded\": a row from before the bench recorded it (its figures may come from an older "
+             "engine than the current one).", "",
              "| N | states | n_rho | task | new route: time | peak | bound | check | SDP route: time | SDP bound | "
-             "bound rel. diff | time ratio SDP/new | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "bound rel. diff | time ratio SDP/new | load | engine |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"], v["spec"].get("schedule", ""),
                      v["spec"].get("polish", "none")) for v in results.values()},
-                   key=lambda t: (t[1], t[0], TASKS.index(t[2]), t[3] != "fixed", t[4] != "none"))
+                   key=lambda t: (t[1], t[0], TASKS.index(t[2]), SCHEDULE_ORDER.index(t[3]), t[4] != "none", t[4]))
     for N, n_rho, task, schedule, polish in specs:
         sched = {"schedule": schedule} if schedule else {}
         if polish != "none":
@@ -182,10 +202,11 @@ def _table(results: dict) -> str:
         peak, gamma, check = (_fmt(new_r, "peak"), _fmt(new_r, "gamma"), _fmt(new_r, "check")) if ok else ("-", "-", "-")
         old_gamma = _fmt(old_r, "gamma") if old_r and old_r["status"] == "ok" else (
             _fmt(old_r, "gamma") if old_r and old_r["status"] == "error" else "-")
-        label = f"{task} ({schedule} schedule)" if schedule in ("fixed", "auto") else task
-        label += f" (polish: {polish})" if polish != "none" else ""
+        notes = [SCHEDULE_LABELS[schedule]] if schedule else []
+        notes += [f"polish: {polish}"] if polish != "none" else []
+        label = f"{task} ({', '.join(notes)})" if notes else task
         lines.append(f"| {N} | {2 * N} | {n_rho} | {label} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
-                     f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} |")
+                     f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} | {_engine(new)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -203,10 +224,16 @@ def main(argv=None) -> int:
     ap.add_argument("--polish", default="none", choices=("none", "other", "riccati", "barrier"),
                     help="ReductionSettings.polish of the new route's reductions (a second pass from the best result)")
     ap.add_argument("--results", type=Path, default=RESULTS / "scale.json")
+    ap.add_argument("--table", action="store_true", help="only rewrite the table (scale.md) from the results; run no case")
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(_child(json.loads(args.child))))
         return 0
+    if args.table:
+        args.results.with_suffix(".md").write_text(_table(_migrate(json.loads(args.results.read_text()))))
+        return 0
+    from lpv_reduction_ros.core.reduction import ENGINE_REVISION  # recorded with every case (not in the child: timeouts too)
+
     results = _migrate(json.loads(args.results.read_text())) if args.results.exists() else {}
     print(f"bench_scale: load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
     run = time.strftime("%Y-%m-%d %H:%M:%S")  # the time ratio compares only cases of one run
@@ -226,7 +253,8 @@ def main(argv=None) -> int:
                         if args.polish != "none":
                             spec["polish"] = args.polish
                     res = _run(spec, args.timeout if route == "new" else args.sdp_timeout)
-                    results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M"), "run": run}
+                    results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M"), "run": run,
+                                           "engine_revision": ENGINE_REVISION}
                     shown = {k: (round(v, 7) if isinstance(v, float) else v) for k, v in res.items() if k != "timings"}
                     print(_key(spec), json.dumps(shown), flush=True)
                     args.results.parent.mkdir(parents=True, exist_ok=True)
