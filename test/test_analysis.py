@@ -256,6 +256,20 @@ def test_frozen_norms_match_python_control_at_each_point():
     assert fn.to_dict()["n_points"] == 2
 
 
+def test_hinf_norm_is_python_controls_linfnorm():
+    from lpv_reduction_ros.core.analysis.frozen import hinf_norm
+
+    rng = np.random.default_rng(4)
+    A = rng.standard_normal((5, 5)) - 4.0 * np.eye(5)
+    B, C = rng.standard_normal((5, 2)), rng.standard_normal((3, 5))
+    for D in (np.zeros((3, 2)), rng.standard_normal((3, 2))):
+        gpeak, fpeak = control.linfnorm(control.ss(A, B, C, D))
+        assert hinf_norm(A, B, C, D) == (float(gpeak), float(fpeak))
+    static = rng.standard_normal((2, 2))
+    assert hinf_norm(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), static)[0] == pytest.approx(
+        np.linalg.norm(static, 2), rel=1e-12)
+
+
 def test_frozen_sigma_matches_python_control():
     G = mass_spring_damper(n_masses=3, n_rho=1)
     omega = np.logspace(-2, 1, 7)

@@ -113,3 +113,19 @@ def test_riccati_reduction_without_sdp_agrees_with_the_sdp_analysis():
     from lpv_reduction_ros.core.reduction.starts import refactor_affine
     sdp_base = certified_l2_bound(difference(red.G, refactor_affine(res.baseline.reduced)), method="sdp")
     assert res.baseline_bound.gamma == pytest.approx(sdp_base.gamma, rel=5e-3)
+
+
+def test_riccati_modal_reduction_solves_no_sdp_and_takes_the_direct_gramians():
+    """Engine revision 7: on the Riccati route the modal start (not the baseline) is analysed by the
+    Riccati route and the Gramian SDPs go to Clarabel directly; ``gramians: sdp`` keeps cvxpy's."""
+    G = mass_spring_damper(n_masses=4, n_rho=1)
+    red = FixedStructureReductor(G)
+    res = red.reduce(2, settings=ReductionSettings(structure="modal", method="riccati", maxit=10))
+    assert res.synthesis.n_sdp == 0
+    assert set(red._gramians) == {"sdp-direct"}
+    assert res.bound.max_eigenvalue < -res.bound.margin and res.bound.gamma >= res.frozen_error.max
+    assert res.bound.gamma <= res.synthesis.initial_gamma * (1 + 1e-9)
+    red.baseline(2, gramians="sdp")
+    assert set(red._gramians) == {"sdp-direct", "sdp"}
+    with pytest.raises(ModelValidationError, match="stage_gain_tol"):
+        ReductionSettings(stage_gain_tol=0.0)

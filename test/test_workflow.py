@@ -123,7 +123,8 @@ def test_reduction_config_reads_every_field_and_rejects_unknown_keys():
     assert cfg.order == 2 and cfg.settings.structure == "modal" and cfg.settings.maxit == 7
     assert cfg.settings.engine_options() == {"method": "auto", "tol": 1e-4, "maxit": 7, "steps": "auto",
                                              "multiplier_cap": None, "first_stage_factor": 2, "penalty": 1.0,
-                                             "schedule": "auto", "final_analysis": True, "analysis": "auto"}
+                                             "schedule": "auto", "final_analysis": True, "analysis": "auto",
+                                             "stage_gain_tol": 3e-3}
     with pytest.raises(ConfigError, match=r"unknown keys \['maxiter'\]"):
         reduction_config_from_mapping({"reduction": {"order": 2, "maxiter": 3}})
     with pytest.raises(ConfigError, match="reduction.maxit: expected an integer"):

@@ -34,12 +34,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 
+import numpy as np
+
 # What a solver reported (solver, status, iterations, times, objective, passes). Defined in analysis.py
 # until the certified-bound SDP moves onto this layer; the class then moves here (one name, one place).
 from .analysis import SolverStats
 from .errors import InfeasibleError, ModelValidationError, SolverError
 
 __all__ = ["SolverAttempt", "SolverSettings", "SolverStats", "AttemptRecord", "SolveResult", "solve_sdp", "solve_with",
+           "ConicProblem", "solve_conic",
            "CLARABEL_THEN_SCS", "SYNTHESIS_SOLVERS", "GRAMIAN_SOLVERS", "BOUND_SOLVERS", "HYBRID_SOLVERS"]
 
 INFEASIBLE_STATUSES = ("infeasible", "infeasible_inaccurate")
@@ -223,6 +226,87 @@ def solve_with(problem, settings: SolverSettings, solver: str, options: Mapping 
         return solve_sdp(problem, settings.only(solver).with_options(solver, **dict(options or {})), what=what)
     except InfeasibleError as exc:
         raise InfeasibleError(f"{what}: {infeasible}") from exc
+
+
+# ---------------------------------------------------------------------- Clarabel without cvxpy
+#: Clarabel's statuses as the cvxpy names the rest of the layer uses (cvxpy's own map for Clarabel).
+CLARABEL_STATUS = MappingProxyType({
+    "Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate", "DualInfeasible": "unbounded",
+    "AlmostDualInfeasible": "unbounded_inaccurate", "MaxIterations": "user_limit", "MaxTime": "user_limit"})
+
+
+@dataclass(frozen=True, eq=False)
+class ConicProblem:
+    """``min c'x`` subject to ``A x + s = b``, ``s`` in a product of positive semidefinite cones.
+
+    Clarabel's standard form: ``psd`` lists the cone sizes ``n`` in the order of ``A``'s rows, each
+    taking ``n (n + 1) / 2`` rows, a symmetric matrix's upper triangle by columns with the
+    off-diagonal entries times ``sqrt(2)`` (:func:`svec`). Built by callers whose SDP is small and
+    solved often, where cvxpy's import (about 1.3 s) and canonicalisation are most of the cost.
+    """
+
+    c: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    psd: tuple[int, ...]
+
+
+def svec(M: np.ndarray) -> np.ndarray:
+    """The rows of a symmetric ``M`` in a PSD cone of :class:`ConicProblem` (Clarabel's ordering)."""
+    r, c = _svec_index(M.shape[0])
+    return M[r, c] * np.where(r == c, 1.0, np.sqrt(2.0))
+
+
+def _svec_index(n: int) -> tuple[np.ndarray, np.ndarray]:
+    # the lower triangle by rows, transposed: the upper triangle by columns
+    r, c = np.tril_indices(n)
+    return c, r
+
+
+def solve_conic(problem: ConicProblem, settings: SolverSettings, *, what: str) -> tuple[np.ndarray, SolveResult]:
+    """``(x, result)``: ``problem`` solved by the Clarabel attempts of ``settings`` directly (no cvxpy).
+
+    The options of an attempt are set on ``clarabel.DefaultSettings`` as cvxpy would set them; the
+    statuses are cvxpy's names (:data:`CLARABEL_STATUS`) and are accepted, recorded and raised as
+    by :func:`solve_sdp`. Attempts of other solvers are recorded as not available here.
+    """
+    import clarabel
+    import scipy.sparse as sp
+
+    records: list[AttemptRecord] = []
+    infeasible = False
+    x = np.full(len(problem.c), np.nan)
+    A = sp.csc_matrix(problem.A)
+    cones = [clarabel.PSDTriangleConeT(int(n)) for n in problem.psd]
+    for attempt in settings.chain:
+        if attempt.solver != "clarabel":
+            records.append(AttemptRecord(attempt.label, "not available", "only Clarabel solves a ConicProblem"))
+            continue
+        opts = clarabel.DefaultSettings()
+        opts.verbose = False
+        try:
+            for key, value in attempt.options.items():
+                setattr(opts, key, value)
+            sol = clarabel.DefaultSolver(sp.csc_matrix((len(problem.c), len(problem.c))), np.asarray(problem.c, float), A,
+                                         np.asarray(problem.b, float), cones, opts).solve()
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - an unknown option (AttributeError), a Rust panic (pyo3's PanicException)
+            records.append(AttemptRecord(attempt.label, "error", " ".join(str(exc).split())))
+            continue
+        status = CLARABEL_STATUS.get(str(sol.status), "solver_error")
+        records.append(AttemptRecord(attempt.label, status))
+        x = np.array(sol.x, dtype=float)
+        if status in settings.accept:
+            stats = SolverStats(solver=attempt.label, status=status, iterations=int(sol.iterations),
+                                solve_time=float(sol.solve_time), setup_time=0.0, objective=float(sol.obj_val))
+            return x, SolveResult(status=status, stats=stats, attempts=tuple(records))
+        infeasible = infeasible or status in INFEASIBLE_STATUSES
+    tried = "; ".join(f"{r.label}: {r.error or 'status ' + r.status}" for r in records)
+    if infeasible:
+        raise InfeasibleError(f"{what}: the problem is infeasible ({tried})")
+    raise SolverError(f"{what}: no accepted solution ({tried})")
 
 
 # ---------------------------------------------------------------------- presets

@@ -69,15 +69,32 @@ class FrozenNorms:
         return {"max": self.max, "argmax": self.argmax.tolist(), "n_points": int(len(self.values))}
 
 
+def hinf_norm(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, *, tol: float = 1e-10) -> tuple[float, float]:
+    """``(peak gain, peak frequency)`` of a continuous-time LTI model: SLICOT ``AB13DD`` through slycot.
+
+    The same call, with the same options, as python-control's ``linfnorm`` (``E = I``, equilibrated,
+    ``D`` ignored when zero), without importing python-control (about 1.3 s of a reduction's
+    wall time on the N = 10 chain, docs/reduction.md). ``A`` must be Hurwitz for the value to be
+    the H-infinity norm.
+    """
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    if n == 0:
+        return (float(np.linalg.svd(D, compute_uv=False)[0]) if D.size else 0.0), 0.0
+    from slycot import ab13dd
+
+    jobd = "Z" if not np.any(D) else "D"
+    gpeak, fpeak = ab13dd("C", "I", "S", jobd, n, m, p, np.array(A, dtype=float), np.eye(n), np.array(B, dtype=float),
+                          np.array(C, dtype=float), np.array(D, dtype=float), tol)
+    return float(gpeak), float(fpeak)
+
+
 def frozen_hinf_grid(sys: LFTSystem, rho_grid: np.ndarray | None = None, *, points_per_parameter: int = 21,
                      max_points: int = 2000) -> FrozenNorms:
-    """H-infinity norm of the frozen LTI model at each grid point (python-control ``linfnorm``, slycot).
+    """H-infinity norm of the frozen LTI model at each grid point (:func:`hinf_norm`, slycot's ``ab13dd``).
 
     The maximum is a lower bound of the induced L2 norm of the LPV system. Raises
     :class:`UnstableSystemError` if a frozen model is unstable.
     """
-    import control
-
     if rho_grid is None:
         grid = parameter_grid(sys, points_per_parameter=points_per_parameter, max_points=max_points)
     else:
@@ -89,9 +106,9 @@ def frozen_hinf_grid(sys: LFTSystem, rho_grid: np.ndarray | None = None, *, poin
             raise UnstableSystemError(f"frozen model at rho={np.round(rho, 6).tolist()} is unstable")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            gpeak, fpeak = control.linfnorm(control.ss(A, B, C, D))
-        vals.append(float(gpeak))
-        freqs.append(float(fpeak))
+            gpeak, fpeak = hinf_norm(A, B, C, D)
+        vals.append(gpeak)
+        freqs.append(fpeak)
     return FrozenNorms(rho=grid, values=np.array(vals), peak_frequencies=np.array(freqs))
 
 

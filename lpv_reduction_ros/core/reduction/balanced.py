@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 import scipy.linalg as sla
 
 from ..errors import InfeasibleError, ModelValidationError, SolverError, VerificationError
 from ..lft import Block, LFTSystem
-from ..solvers import GRAMIAN_SOLVERS, SolverSettings, solve_sdp
+from ..solvers import GRAMIAN_SOLVERS, ConicProblem, SolverSettings, solve_conic, solve_sdp, svec
 
 __all__ = ["GeneralizedGramians", "structured_gramians", "balanced_truncation", "BalancedTruncation"]
 
@@ -105,14 +106,80 @@ def _gramian_sdp(cp, A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str
     return np.array(P.value), [np.array(v.value) for v in Pds], optimal
 
 
+def _gramian_conic(A, B, Cv, Dvu, Bw, Dvw, W, Wd, sizes, eps: float, what: str, solvers: SolverSettings):
+    """:func:`_gramian_sdp`'s SDP given to Clarabel directly (:func:`~..solvers.solve_conic`, no cvxpy).
+
+    The unknowns are the upper-triangle entries of ``P`` and of each ``P_j``; the inequality's
+    columns are :func:`_gramian_residual` of each unit symmetric matrix, less its constant part.
+    ``P > 0`` and ``P_j > 0`` are implied by the inequality (its (2,2) block gives ``P_d > Dvw P_d Dvw'``,
+    then its (1,1) block a Lyapunov inequality with Hurwitz ``A``), so they are first left out: on
+    the N = 10 chain that halved the solve time (docs/reduction.md). If the solution is not
+    positive definite nonetheless, the SDP is solved again with them.
+    """
+    nx = A.shape[0]
+    dims = [nx, *sizes]
+    units = [(k, i, j) for k, n in enumerate(dims) for j in range(n) for i in range(j + 1)]
+    zero = [np.zeros((n, n)) for n in dims]
+    const = _gramian_residual(A, B, Cv, Dvu, Bw, Dvw, zero[0], zero[1:])
+    weights = [W, *Wd]
+    cols, c, unit_svecs = [], [], []
+    for k, i, j in units:
+        mats = [z.copy() for z in zero]
+        mats[k][i, j] = mats[k][j, i] = 1.0
+        cols.append(svec(_gramian_residual(A, B, Cv, Dvu, Bw, Dvw, mats[0], mats[1:]) - const))
+        c.append(float(np.sum(weights[k] * mats[k])))
+        unit_svecs.append(svec(mats[k]))
+    # the inequality's cone: -(residual) - eps I >= 0
+    rows_A, rows_b, cones = [np.array(cols).T], [svec(-const - eps * np.eye(const.shape[0]))], [const.shape[0]]
+
+    def solve(with_positivity: bool):
+        A_, b_, psd = list(rows_A), list(rows_b), list(cones)
+        if with_positivity:
+            for k, n in enumerate(dims):   # P - eps I >= 0, P_j - eps I >= 0
+                block = np.zeros((n * (n + 1) // 2, len(units)))
+                for col, (kk, _, _) in enumerate(units):
+                    if kk == k:
+                        block[:, col] = -unit_svecs[col]
+                A_.append(block)
+                b_.append(-svec(eps * np.eye(n)))
+                psd.append(n)
+        prob = ConicProblem(c=np.array(c), A=np.vstack(A_), b=np.concatenate(b_), psd=tuple(psd))
+        try:
+            x, result = solve_conic(prob, solvers, what=what)
+        except InfeasibleError as exc:
+            raise InfeasibleError(f"{what}: no structured Gramian exists (the model is not stable for arbitrarily fast "
+                                  f"parameter variation): {exc}") from exc
+        mats = [np.zeros((n, n)) for n in dims]
+        for xv, (k, i, j) in zip(x, units):
+            mats[k][i, j] = mats[k][j, i] = xv
+        return mats, result.status == "optimal"
+
+    mats, optimal = solve(False)
+    if not all(float(np.linalg.eigvalsh(M)[0]) > 0.0 for M in mats if M.size):
+        mats, optimal = solve(True)
+    return mats[0], mats[1:], optimal
+
+
+def _gramian_cvxpy(*args):
+    import cvxpy as cp
+
+    return _gramian_sdp(cp, *args)
+
+
+#: How the Gramian SDPs reach the solver (``structured_gramians(interface=...)``): through cvxpy
+#: (engine revision 6, and the joint barrier's reductions) or Clarabel directly (:func:`_gramian_conic`).
+GRAMIAN_INTERFACES = MappingProxyType({"cvxpy": _gramian_cvxpy, "clarabel": _gramian_conic})
+
+
 def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-9,
-                        solvers: SolverSettings = GRAMIAN_SOLVERS) -> GeneralizedGramians:
+                        solvers: SolverSettings = GRAMIAN_SOLVERS, interface: str = "cvxpy") -> GeneralizedGramians:
     """Structured generalized Gramians minimising ``trace(P Q)`` heuristically.
 
     The first pass minimises ``trace(P)`` and ``trace(Q)``; each further pass minimises
     ``trace(Q_prev P)`` and ``trace(P_prev Q)`` (with the channel parts weighted alike), the usual
     convex heuristic for the non-convex ``trace(P Q)``. The SDPs are solved with ``solvers``
-    (core.solvers; an accepted inaccurate solution is used only if it passes the numpy check).
+    (core.solvers; an accepted inaccurate solution is used only if it passes the numpy check),
+    through cvxpy or, ``interface="clarabel"``, given to Clarabel directly (:data:`GRAMIAN_INTERFACES`).
 
     Raises
     ------
@@ -124,6 +191,9 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
         The returned Gramians do not satisfy their inequalities in numpy.
     """
     t0 = time.perf_counter()
+    if interface not in GRAMIAN_INTERFACES:
+        raise ModelValidationError(f"interface: must be one of {list(GRAMIAN_INTERFACES)}, got {interface!r}")
+    solve = GRAMIAN_INTERFACES[interface]
     m = sys.merged()
     # A badly scaled model (e.g. an input gain of 1000, or states in units far apart) is solved in
     # equilibrated coordinates (.scaling: states, channels, scalar input and output
@@ -132,15 +202,16 @@ def structured_gramians(sys: LFTSystem, *, iterations: int = 2, eps: float = 1e-
 
     sc = equilibrate(m)
     if sc.is_identity():
-        return _gramians_with_retry(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0)
-    g = _gramians_with_retry(sc.apply(m), iterations=iterations, eps=eps, solvers=solvers, t0=t0)
+        return _gramians_with_retry(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0, solve=solve)
+    g = _gramians_with_retry(sc.apply(m), iterations=iterations, eps=eps, solvers=solvers, t0=t0, solve=solve)
     return sc.unscale_gramians(m, g)
 
 
-def _gramians_with_retry(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float) -> GeneralizedGramians:
+def _gramians_with_retry(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float,
+                         solve) -> GeneralizedGramians:
     """The Gramians of merged ``m``, retried in frozen-balanced coordinates where the first solve fails."""
     try:
-        return _structured_gramians(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0)
+        return _structured_gramians(m, iterations=iterations, eps=eps, solvers=solvers, t0=t0, solve=solve)
     except (VerificationError, SolverError) as first:
         # A badly scaled model (e.g. an input gain of 100) can give Gramians that miss the numpy
         # check by rounding, or make the solver fail. The inequalities are congruent in other state
@@ -157,7 +228,7 @@ def _gramians_with_retry(m: LFTSystem, *, iterations: int, eps: float, solvers: 
         errors = [str(first)]
         for eps_try in dict.fromkeys((eps, strict)):
             try:
-                g = _structured_gramians(work, iterations=iterations, eps=eps_try, solvers=solvers, t0=t0)
+                g = _structured_gramians(work, iterations=iterations, eps=eps_try, solvers=solvers, t0=t0, solve=solve)
                 break
             except (VerificationError, SolverError) as exc:
                 errors.append(f"in balanced coordinates (eps {eps_try:.1e}): {exc}")
@@ -193,9 +264,8 @@ def _balancing_transform(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.n
     return (U * sv ** -0.5).T @ Lq.T, Lp @ Vt.T * sv ** -0.5
 
 
-def _structured_gramians(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float) -> GeneralizedGramians:
-    import cvxpy as cp
-
+def _structured_gramians(m: LFTSystem, *, iterations: int, eps: float, solvers: SolverSettings, t0: float,
+                         solve) -> GeneralizedGramians:
     nx = m.nx
     sizes = [b.size for b in m.blocks]
     WP, WQ = np.eye(nx), np.eye(nx)
@@ -214,8 +284,8 @@ def _structured_gramians(m: LFTSystem, *, iterations: int, eps: float, solvers: 
     # below; the statuses are recorded in the result.
     statuses = ("", "")
     for _ in range(max(1, iterations)):
-        P_val, Pd_val, ok_p = _gramian_sdp(cp, *ctrl_args, WQ, WQd, sizes, eps, "controllability Gramian", solvers)
-        Q_val, Qd_val, ok_q = _gramian_sdp(cp, *obs_args, WP, WPd, sizes, eps, "observability Gramian", solvers)
+        P_val, Pd_val, ok_p = solve(*ctrl_args, WQ, WQd, sizes, eps, "controllability Gramian", solvers)
+        Q_val, Qd_val, ok_q = solve(*obs_args, WP, WPd, sizes, eps, "observability Gramian", solvers)
         n_sdp += 2
         statuses = tuple("optimal" if ok else "optimal_inaccurate" for ok in (ok_p, ok_q))
         # weights for the next pass, normalised so that neither term dominates

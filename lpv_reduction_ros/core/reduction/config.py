@@ -38,7 +38,7 @@ from ..errors import ConfigError, ModelValidationError
 from ..settings import settings_data, settings_from_mapping
 from ..sources import BenchmarkSource, ModelSource, model_source_from_mapping
 from .fixed_structure import (ANALYSIS_ROUTES, DEFAULT_METHOD, DEFAULT_SCHEDULE, FIRST_STAGE_FACTOR, METHODS, MULTIPLIER_CAP, PENALTY,
-                              SCHEDULES)
+                              SCHEDULES, STAGE_GAIN_TOL)
 from .gramians_riccati import resolve_gramian_method
 from .registry import STRUCTURES
 from .starts import POLISH_CHOICES
@@ -107,10 +107,17 @@ class ReductionSettings:
         Riccati route, no SDP (the baseline from ``D = I``, the final closed loop started at the
         optimiser's own certificate); ``"auto"`` (default): ``"riccati"`` for ``method: riccati``
         unless ``schedule: fixed`` (which reproduces engine revision 3), ``"sdp"`` otherwise.
-    gramians : {"auto", "sdp", "riccati"}
-        How the structured Gramians of the balanced-truncation baseline are computed: an SDP, or
-        Riccati equations with searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"``
-        takes the SDP up to ``GRAMIAN_SDP_MAX_STATES`` states.
+    stage_gain_tol : float
+        Riccati method, adaptive schedule: stop once a stage, or the next one by extrapolation,
+        gains less than this (relative) in the certified bound (``tol`` if larger). Default
+        ``STAGE_GAIN_TOL`` (3e-3, engine revision 7); 1e-3 is revision 6's.
+    gramians : {"auto", "sdp", "sdp-direct", "riccati"}
+        How the structured Gramians of the balanced-truncation baseline are computed: an SDP
+        through cvxpy (``"sdp"``), the same SDP given to Clarabel directly without its implied
+        positivity constraints (``"sdp-direct"``, no cvxpy import), or Riccati equations with
+        searched channel multipliers (:mod:`.gramians_riccati`); ``"auto"`` takes the SDP up to
+        ``GRAMIAN_SDP_MAX_STATES`` states: ``"sdp-direct"`` where the analysis route is the
+        Riccati one (engine revision 7), ``"sdp"`` otherwise (revision 6's Gramians).
     starts : int
         Number of starts: the structured baseline, then (affine models) frozen balancing
         projections, then seeded random perturbations of relative size ``perturbation``; the
@@ -152,6 +159,7 @@ class ReductionSettings:
     schedule: str = field(default=DEFAULT_SCHEDULE, metadata=ENGINE)
     final_analysis: bool = field(default=True, metadata=ENGINE)
     analysis: str = field(default="auto", metadata=ENGINE)
+    stage_gain_tol: float = field(default=STAGE_GAIN_TOL, metadata=ENGINE)
     gramians: str = "auto"
     starts: int = 1
     seed: int = 0
@@ -183,6 +191,9 @@ class ReductionSettings:
             raise ModelValidationError(f"analysis: must be one of {ANALYSIS_ROUTES}, got {self.analysis!r}")
         if self.schedule not in SCHEDULES:
             raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {self.schedule!r}")
+        sgt = self.stage_gain_tol
+        if isinstance(sgt, bool) or not isinstance(sgt, (int, float)) or not 0 < sgt < 1:
+            raise ModelValidationError(f"stage_gain_tol: must be a number in (0, 1) (a relative gain), got {sgt!r}")
         if self.gramians != "auto":
             resolve_gramian_method(self.gramians, 0)
         _positive_int("starts", self.starts)

@@ -26,14 +26,14 @@ from ..errors import ModelValidationError, SolverError, VerificationError
 from ..lft import LFTSystem
 from .closed_loop import ClosedLoopMap, system_from_theta, theta_from_system
 from .optimisers import METHODS, OPTIMISERS, EngineOptions, IterationRecord
-from .optimisers.base import ANALYSIS_ROUTES, SCHEDULES, analysis_route
+from .optimisers.base import ANALYSIS_ROUTES, SCHEDULES, STAGE_GAIN_TOL, analysis_route
 from .optimisers.joint_barrier import FIRST_STAGE_FACTOR, MULTIPLIER_CAP
 from .structure import Structure
 
 __all__ = ["IterationRecord", "SynthesisResult", "FixedStructureSynthesis", "METHODS", "DEFAULT_METHOD", "choose_method",
            "AUTO_JOINT_UNKNOWNS",
            "ENGINE_REVISION", "MULTIPLIER_CAP", "FIRST_STAGE_FACTOR", "PENALTY", "DEFAULT_SCHEDULE", "SCHEDULES",
-           "ANALYSIS_ROUTES", "analysis_route"]
+           "ANALYSIS_ROUTES", "STAGE_GAIN_TOL", "analysis_route"]
 
 #: The optimiser used when none is named: ``"auto"`` (:func:`choose_method`).
 DEFAULT_METHOD = "auto"
@@ -61,8 +61,10 @@ DEFAULT_SCHEDULE = "auto"
 # optimiser's own certificate checked again (issue 15). 5: the adaptive schedule of the Riccati
 # method (schedule="auto": adaptive with exact Newton steps; "fixed" is revision 3's path). 6: the
 # Riccati method without SDPs (analysis="auto": the baseline by the Riccati route, the final closed
-# loop warm-started at the optimiser's certificate) and its faster path (issue 11).
-ENGINE_REVISION = 6
+# loop warm-started at the optimiser's certificate) and its faster path (issue 11). 7: on that route
+# the Gramian SDPs given to Clarabel directly (gramians="auto": "sdp-direct"), a start that is not
+# the baseline's analysed by the Riccati route, STAGE_GAIN_TOL 3e-3 (was 1e-3) (issue 11, N = 10).
+ENGINE_REVISION = 7
 
 
 def choose_method(cl_map, structure: Structure) -> str:
@@ -149,7 +151,8 @@ class FixedStructureSynthesis:
                  steps: str = "auto", progress: Callable[[IterationRecord], None] | None = None,
                  initial_bound: L2Bound | None = None, multiplier_cap: float | None = MULTIPLIER_CAP,
                  first_stage_factor: int = FIRST_STAGE_FACTOR, penalty: float | None = PENALTY,
-                 schedule: str = DEFAULT_SCHEDULE, final_analysis: bool = True, analysis: str = "auto") -> SynthesisResult:
+                 schedule: str = DEFAULT_SCHEDULE, final_analysis: bool = True, analysis: str = "auto",
+                 stage_gain_tol: float = STAGE_GAIN_TOL) -> SynthesisResult:
         """Locally minimise the certified bound, starting from the stabilising controller ``initial``.
 
         Parameters
@@ -195,6 +198,9 @@ class FixedStructureSynthesis:
             the multipliers of the final closed loop on the Riccati route, started at the
             optimiser's own certificate (no SDP; :mod:`..analysis.riccati_warm`); ``"sdp"``:
             ``certified_l2_bound``'s automatic route (the SDP where it is affordable).
+        stage_gain_tol : float
+            Riccati method, adaptive schedule: stop once a stage (or the next, extrapolated) gains
+            less than this in the certified bound (:data:`~.optimisers.base.STAGE_GAIN_TOL`).
 
         Raises
         ------
@@ -207,7 +213,7 @@ class FixedStructureSynthesis:
             raise ModelValidationError(f"method: must be 'auto' or one of {METHODS}, got {method!r}")
         options = EngineOptions(tol=tol, maxit=maxit, steps=steps, multiplier_cap=multiplier_cap,
                                 first_stage_factor=first_stage_factor, penalty=penalty, schedule=schedule,
-                                final_analysis=final_analysis, analysis=analysis)
+                                final_analysis=final_analysis, analysis=analysis, stage_gain_tol=stage_gain_tol)
         t0 = time.perf_counter()
         theta0 = self._theta_of(initial)
         b0 = initial_bound if initial_bound is not None else certified_bound_scaled(self.map.closed_loop_system(theta0))

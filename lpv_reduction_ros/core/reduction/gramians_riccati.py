@@ -386,6 +386,13 @@ def _sdp_gramians(sys: LFTSystem) -> GeneralizedGramians:
     return structured_gramians(sys)
 
 
+def _direct_sdp_gramians(sys: LFTSystem) -> GeneralizedGramians:
+    """The same SDPs given to Clarabel directly (no cvxpy; ``structured_gramians(interface="clarabel")``)."""
+    from .balanced import structured_gramians
+
+    return structured_gramians(sys, interface="clarabel")
+
+
 #: Structured-Gramian methods by name (``ReductionSettings.gramians``).
 def _equilibrated_riccati_gramians(sys: LFTSystem) -> GeneralizedGramians:
     """:func:`riccati_gramians` of the power-of-two equilibrated model (.scaling), mapped back exactly."""
@@ -398,13 +405,20 @@ def _equilibrated_riccati_gramians(sys: LFTSystem) -> GeneralizedGramians:
     return sc.unscale_gramians(m, riccati_gramians(sc.apply(m)))
 
 
-GRAMIAN_METHODS = MappingProxyType({"sdp": _sdp_gramians, "riccati": _equilibrated_riccati_gramians})
+GRAMIAN_METHODS = MappingProxyType({"sdp": _sdp_gramians, "sdp-direct": _direct_sdp_gramians,
+                                    "riccati": _equilibrated_riccati_gramians})
 
 
-def resolve_gramian_method(method: str, n_states: int) -> str:
-    """The method ``"auto"`` stands for at ``n_states`` states (other names unchanged)."""
+def resolve_gramian_method(method: str, n_states: int, *, direct: bool = False) -> str:
+    """The method ``"auto"`` stands for at ``n_states`` states (other names unchanged).
+
+    ``direct``: the SDP is ``"sdp-direct"`` (Clarabel without cvxpy; the reductions whose analysis
+    route is the Riccati one, engine revision 7) instead of ``"sdp"`` (through cvxpy).
+    """
     if method == "auto":
-        return "sdp" if n_states <= GRAMIAN_SDP_MAX_STATES else "riccati"
+        if n_states > GRAMIAN_SDP_MAX_STATES:
+            return "riccati"
+        return "sdp-direct" if direct else "sdp"
     if method not in GRAMIAN_METHODS:
         raise ModelValidationError(f"gramians: must be 'auto' or one of {list(GRAMIAN_METHODS)}, got {method!r}")
     return method

@@ -65,20 +65,23 @@ def _without_channels(sys: LFTSystem, drop: list[int]) -> LFTSystem:
                      blocks=tuple(b for b in blocks if b.size > 0))
 
 
-def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_error: LFTSystem, baseline_bound: L2Bound) -> L2Bound:
+def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_error: LFTSystem, baseline_certified: L2Bound,
+                route: str = "sdp") -> L2Bound:
     """The verified bound of the closed loop with ``start``, without an SDP where the baseline's carries over.
 
-    ``baseline_bound`` certifies ``baseline_error`` (``G - baseline``, merged). If the start's closed loop
+    ``baseline_certified`` certifies ``baseline_error`` (``G - baseline``, merged). If the start's closed loop
     is that system with unused delta channels added (the affine start pads the minimal
     factorisation of the baseline), the baseline's certificate extended by ``D = 1, G = 0`` on those
     channels satisfies the same LMI with an extra ``-w'w`` term; it is verified on the closed loop
     in numpy (:func:`~..analysis.bound_from_certificate`). Otherwise (or if that check fails) the
-    closed loop is analysed (:func:`~..analysis.certified_l2_bound`).
+    closed loop is analysed by the analysis ``route`` (:func:`baseline_bound`; ``"riccati"``: no SDP,
+    engine revision 7; the modal start of the N = 10 chain: 0.060279 in 63 Newton steps, the SDP's
+    about 2 s of CPU time saved).
     """
     cl = engine.closed_loop(start).merged()
     drop = _unused_channels(cl)
     if drop and len(cl.blocks) == len(baseline_error.blocks) and _without_channels(cl, drop).equals(baseline_error):
-        cert = baseline_bound.certificate
+        cert = baseline_certified.certificate
         Dm, Gm = cert.D_matrix(), cert.G_matrix()
         n = cl.nw
         keep = [i for i in range(n) if i not in set(drop)]
@@ -89,10 +92,10 @@ def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_erro
         carried = BoundCertificate(X=cert.X, D=tuple(D[b, b] for b in blocks), G=tuple(G[b, b] for b in blocks),
                                    block_parameters=tuple(b.parameter for b in cl.blocks))
         try:
-            return bound_from_certificate(cl, carried, margin=baseline_bound.margin)
+            return bound_from_certificate(cl, carried, margin=baseline_certified.margin)
         except VerificationError:
             pass
-    return certified_bound_scaled(cl)
+    return baseline_bound(cl, route)
 
 
 def baseline_bound(error: LFTSystem, route: str) -> L2Bound:
@@ -197,9 +200,12 @@ class FixedStructureReductor:
         self.plant = reduction_generalized_plant(self.G)
         self._gramians: dict[str, GeneralizedGramians] = {}
 
-    def gramians(self, method: str = "auto") -> GeneralizedGramians:
-        """The structured Gramians of G by ``method`` (``ReductionSettings.gramians``), computed once per method."""
-        name = resolve_gramian_method(method, self.G.nx)
+    def gramians(self, method: str = "auto", *, direct: bool = False) -> GeneralizedGramians:
+        """The structured Gramians of G by ``method`` (``ReductionSettings.gramians``), computed once per method.
+
+        ``direct``: ``"auto"`` takes the SDP given to Clarabel directly (:func:`.resolve_gramian_method`).
+        """
+        name = resolve_gramian_method(method, self.G.nx, direct=direct)
         if name not in self._gramians:
             try:
                 self._gramians[name] = GRAMIAN_METHODS[name](self.G)
@@ -213,8 +219,8 @@ class FixedStructureReductor:
                     self._gramians[name] = GRAMIAN_METHODS[name](self.G)
         return self._gramians[name]
 
-    def baseline(self, order: int, *, gramians: str = "auto") -> BalancedTruncation:
-        return balanced_truncation(self.G, order, gramians=self.gramians(gramians))
+    def baseline(self, order: int, *, gramians: str = "auto", direct: bool = False) -> BalancedTruncation:
+        return balanced_truncation(self.G, order, gramians=self.gramians(gramians, direct=direct))
 
     def reduce(self, order: int, *, settings: ReductionSettings | None = None,
                progress: Callable[[IterationRecord], None] | None = None, **overrides) -> ReductionResult:
@@ -254,21 +260,24 @@ class FixedStructureReductor:
         struct = self.structure(int(order), s)
         check_structure_applies(struct)  # before any Gramian is solved
         timings = {}
+        engine = FixedStructureSynthesis(self.plant, struct)
+        method = s.method if s.method != "auto" else choose_method(engine.map, struct)
+        route = analysis_route(method, s.schedule, s.analysis)
+        # the Riccati route's reductions take the Gramian SDPs without cvxpy (engine revision 7)
+        direct = route == "riccati"
         t = time.perf_counter()
-        bt = self.baseline(int(order), gramians=s.gramians)
+        bt = self.baseline(int(order), gramians=s.gramians, direct=direct)
         timings["gramians_and_truncation"] = time.perf_counter() - t
         if is_rational(G):
             # the truncated model is rational (docs/reduction.md, "Rational models"): certify it as it is
             certified_bt = bt.reduced
-            source = self._rational_source(bt, struct, s.gramians)
+            source = self._rational_source(bt, struct, s.gramians, direct=direct)
         else:
             # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
             # channels per parameter) is the same system with a smaller LMI, so certify that one.
             certified_bt = source = refactor_affine(bt.reduced)
-        engine = FixedStructureSynthesis(self.plant, struct)
-        method = s.method if s.method != "auto" else choose_method(engine.map, struct)
         t = time.perf_counter()
-        bt_bound = baseline_bound(difference(G, certified_bt), analysis_route(method, s.schedule, s.analysis))
+        bt_bound = baseline_bound(difference(G, certified_bt), route)
         timings["baseline_certification"] = time.perf_counter() - t
         start = start_for(source, struct)
         # the final certificate's multiplier class must fit the error system: say so before optimising
@@ -280,7 +289,7 @@ class FixedStructureReductor:
         b_start = bt_bound if start.equals(certified_bt) else None
         if b_start is None and method == "riccati" and s.schedule != "fixed":
             # engine revision 4 (the fixed schedule reproduces revision 3, which analysed the start)
-            b_start = start_bound(engine, start, difference(G, certified_bt).merged(), bt_bound)
+            b_start = start_bound(engine, start, difference(G, certified_bt).merged(), bt_bound, route)
         syn = engine.optimise(start, progress=progress, initial_bound=b_start, **engine_options)
         start_log = [{"start": 0, "kind": "baseline", "initial_bound": syn.initial_gamma, "final_bound": syn.bound.gamma}]
         rng = np.random.default_rng(s.seed)
@@ -343,7 +352,7 @@ class FixedStructureReductor:
             raise ModelValidationError(f"structure: has order {struct.shape.order}, but order {order} was asked")
         return struct
 
-    def _rational_source(self, bt: BalancedTruncation, struct: Structure, gramians: str) -> LFTSystem:
+    def _rational_source(self, bt: BalancedTruncation, struct: Structure, gramians: str, *, direct: bool = False) -> LFTSystem:
         """What the start of ``struct`` is made from when G is rational (module :mod:`.rational`).
 
         A structure that can be rational starts from the balanced truncation with its number of
@@ -361,7 +370,7 @@ class FixedStructureReductor:
             return bt.reduced
         if any(k == 0 for k in keep.values()):
             return affine_fit(bt.reduced)  # a parameter without channels in K: only an affine start fits
-        return balanced_truncation(self.G, bt.reduced.nx, channels=keep, gramians=self.gramians(gramians)).reduced
+        return balanced_truncation(self.G, bt.reduced.nx, channels=keep, gramians=self.gramians(gramians, direct=direct)).reduced
 
     def _start(self, affine: LFTSystem, struct: Structure) -> LFTSystem:
         """A structured starting model from the (minimally re-factored) balanced-truncation model."""

@@ -32,6 +32,16 @@ SCHEDULES = ("auto", "fixed", "adaptive")
 #: ``"riccati"`` for the Riccati method (unless its schedule is ``"fixed"``, which reproduces
 #: engine revision 3) and ``"sdp"`` for the other methods.
 ANALYSIS_ROUTES = ("auto", "sdp", "riccati")
+#: ``schedule="adaptive"``: the path stops once a stage, or the next one by extrapolation
+#: (PathSettings.predict_gain), gains less than this (relative) in the certified bound (or ``tol``
+#: if larger; ``EngineOptions.stage_gain_tol``). The final analysis re-optimises the multipliers of
+#: the final closed loop, so late stages that only refine them are not worth their Newton steps.
+#: Engine revision 6: 1e-3 (on the N = 10 chain, order 4, the affine case stopped after stage 3
+#: instead of 5 at the same final bound to 1e-4). Revision 7: 3e-3. With revision 7's Gramians
+#: the modal case ran six stages (244 Newton steps) to 0.0044651 at 1e-3 and three to 0.0044699
+#: at 3e-3 (the same at 5e-3 and 1e-2), the affine one three to 0.0033615 at 1e-3 and two to
+#: 0.0033646 at 3e-3 (docs/reduction.md).
+STAGE_GAIN_TOL = 3e-3
 
 
 def analysis_route(method: str, schedule: str, analysis: str) -> str:
@@ -90,6 +100,9 @@ class EngineOptions:
         ``False``: an optimiser that has its own verified certificate reports it (one SDP less).
     analysis : {"auto", "sdp", "riccati"}
         The route of the final analysis (:data:`ANALYSIS_ROUTES`, :func:`analysis_route`).
+    stage_gain_tol : float
+        Riccati method, adaptive schedule: the path stops once a stage, or by extrapolation the
+        next one, gains less than this (relative) in the certified bound (or ``tol`` if larger).
     """
 
     tol: float = 1e-4
@@ -101,6 +114,7 @@ class EngineOptions:
     schedule: str = "auto"
     final_analysis: bool = True
     analysis: str = "auto"
+    stage_gain_tol: float = STAGE_GAIN_TOL
 
     def __post_init__(self) -> None:
         if self.analysis not in ANALYSIS_ROUTES:
@@ -121,6 +135,9 @@ class EngineOptions:
         fsf = self.first_stage_factor
         if isinstance(fsf, bool) or not isinstance(fsf, int) or fsf < 1:
             raise ModelValidationError(f"first_stage_factor: must be a positive integer, got {fsf!r}")
+        sgt = self.stage_gain_tol
+        if isinstance(sgt, bool) or not isinstance(sgt, (int, float)) or not 0 < sgt < 1:
+            raise ModelValidationError(f"stage_gain_tol: must be a number in (0, 1) (a relative gain), got {sgt!r}")
         pen = self.penalty
         if pen is not None and (isinstance(pen, bool) or not isinstance(pen, (int, float)) or not math.isfinite(pen) or pen <= 0):
             raise ModelValidationError(f"penalty: must be a positive number or None, got {pen!r}")

@@ -28,7 +28,7 @@ from ...kyp import GapBarrier, LMIFamily
 from ...kyp.path import PathSettings, follow_path
 from ...lft import LFTSystem
 from ...linalg import psd_sqrt
-from .base import EngineOptions, IterationRecord, Optimiser, OptimiserOutcome
+from .base import STAGE_GAIN_TOL, EngineOptions, IterationRecord, Optimiser, OptimiserOutcome
 from .joint_barrier import BARRIER_MU0, BARRIER_MU_FACTOR, BARRIER_STAGES
 
 __all__ = ["RiccatiOptimiser", "NEWTON_MAX_VARIABLES", "DECREMENT_TOL", "CENTRING", "STAGE_GAIN_TOL"]
@@ -46,13 +46,6 @@ DECREMENT_TOL = 1e-7
 #: took 183 steps, 0.1 took 303, both to the same certified bound (0.0033624 before the final
 #: analysis); 0.5 with mu decreasing by 10 per stage took 201.
 CENTRING = 0.5
-#: ``schedule="adaptive"``: the path stops once a stage, or the next one by extrapolation
-#: (PathSettings.predict_gain), gains less than this (relative) in the certified bound (or ``tol``
-#: if larger). The final analysis re-optimises the multipliers of the final closed loop, so late
-#: stages that only refine them are not worth their Newton steps: on the N = 10 chain (order 4)
-#: the affine case stopped after stage 3 instead of 5 (116 instead of 173 steps) at the same final
-#: bound to 1e-4 (0.0033614 against 0.0033613), the modal one after stage 4 instead of 5.
-STAGE_GAIN_TOL = 1e-3
 #: solvers of a start bound that count as an SDP solve (a numpy check of a carried certificate does not)
 SDP_SOLVERS = ("clarabel", "scs")
 
@@ -104,7 +97,7 @@ class RiccatiOptimiser(Optimiser):
                                     stage_iterations=options.stage_budget, first_stage_factor=options.first_stage_factor,
                                     tol=options.tol, decrement_tol=DECREMENT_TOL, steps=steps,
                                     centring=CENTRING if adaptive else None,
-                                    certified_tol=max(options.tol, STAGE_GAIN_TOL) if adaptive else None, predict_gain=adaptive)
+                                    certified_tol=max(options.tol, options.stage_gain_tol) if adaptive else None, predict_gain=adaptive)
             history: list[IterationRecord] = []
             # adaptive schedule: every stage's end point is certified, the best one is kept
             best: dict = {}
