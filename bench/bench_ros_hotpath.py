@@ -39,7 +39,7 @@ from lpv_reduction_ros.core.steppers import ControllerStepper, PlantStepper  # n
 from lpv_reduction_ros.core.scheduling import ProfileSpec, scheduling_from_spec  # noqa: E402
 from lpv_reduction_ros.nodes.common import LOOP_QOS, JointStateWriter, read_joint_field, read_loop_sample  # noqa: E402
 from lpv_reduction_ros.nodes.local_bus import LocalJointState  # noqa: E402
-from lpv_reduction_ros.nodes.wire import JointStateEncoder, decode_joint_state  # noqa: E402
+from lpv_reduction_ros.nodes.wire import JointStateDecoder, JointStateEncoder, decode_joint_state  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from lpv_reduction_ros.nodes.sample_block import SampleBlocks  # noqa: E402
 
@@ -147,6 +147,9 @@ def main(argv=None) -> int:
             lambda: read_loop_sample(_Counts, deserialize_message(data_y, JointState), "position", ["y"], "m", 10_000_000), n)
         rows["take y: wire.decode_joint_state + read_loop_sample"] = per_call_us(
             lambda: read_loop_sample(_Counts, decode_joint_state(data_y), "position", ["y"], "m", 10_000_000), n)
+        decoder = JointStateDecoder()  # a subscription's decoder: the layout of the first message remembered
+        rows["take y: wire.JointStateDecoder (remembered layout) + read_loop_sample"] = per_call_us(
+            lambda: read_loop_sample(_Counts, decoder(data_y), "position", ["y"], "m", 10_000_000), n)
         rows["publish y to no subscriber as a message (rclpy converts and serialises)"] = per_call_us(
             lambda: pub_y.publish(msg_y), n)
         rows["publish y to no subscriber as CDR bytes (JointStateEncoder + publish_raw)"] = per_call_us(

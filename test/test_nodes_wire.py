@@ -12,7 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from lpv_reduction_ros.nodes.wire import (MAX_WIRE_BYTES, JointStateEncoder, WireError, decode_clock, decode_joint_state,
+from lpv_reduction_ros.nodes.wire import (MAX_WIRE_BYTES, JointStateDecoder, JointStateEncoder, WireError, decode_clock, decode_joint_state,
                                           encode_clock)
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -114,3 +114,43 @@ def test_malformed_bytes_raise_wire_error_naming_the_problem(data, reason):
         decode_joint_state(memoryview(data)[:3])
     with pytest.raises(WireError, match="expected bytes"):
         decode_joint_state("not bytes")
+
+
+def _same(a, b) -> bool:
+    return ((a.header.stamp.sec, a.header.stamp.nanosec, a.header.frame_id, a.name) ==
+            (b.header.stamp.sec, b.header.stamp.nanosec, b.header.frame_id, b.name)
+            and all(getattr(a, f).tobytes() == getattr(b, f).tobytes() for f in ("position", "velocity", "effort")))
+
+
+def test_decoder_with_a_remembered_layout_equals_the_checked_decoder():
+    """The remembered layout's fast path returns decode_joint_state's message; any other byte takes the checked path."""
+    encode, decode = JointStateEncoder(), JointStateDecoder()
+    for n, frame_id, nv, ne in ((1, "run/abc", 0, 0), (2, "", 2, 0), (3, "r", 3, 2), (1, "run/abc", 0, 0)):
+        msg = _message(n, frame_id, nv, ne)
+        for k in range(3):  # the first message teaches the layout, the next ones take the fast path
+            msg.header.stamp.sec, msg.header.stamp.nanosec = -k, 999_999_999 - k
+            msg.position = array.array("d", [np.nan if k == 2 else 0.5 * k - i for i in range(n)])
+            data = encode(msg)
+            out = decode(data)
+            assert _same(out, decode_joint_state(data))
+            assert out.name is not decode(data).name  # a list of its own: a callback may keep or change it
+        assert decode._length == len(data)
+    good = data
+    # a changed byte anywhere but the stamp: the same message or the same WireError as the checked decoder
+    for i in (i for i in range(len(good)) if not 4 <= i < 12):
+        flipped = good[:i] + bytes([good[i] ^ 0x41]) + good[i + 1:]
+        try:
+            want = decode_joint_state(flipped)
+        except WireError as exc:
+            with pytest.raises(WireError) as got:
+                decode(flipped)
+            assert str(got.value) == str(exc)
+            continue
+        assert _same(decode(flipped), want)
+        decode(good)  # the loop's layout again (a flipped name or frame_id byte made its own layout the remembered one)
+    # rclpy's own bytes (padding garbage, trailing bytes) decode the same, through the checked path
+    msg = _message(2, "run", 1, 0)
+    assert _same(decode(bytes(serialize_message(msg))), decode_joint_state(bytes(serialize_message(msg))))
+    for data, _ in _hostile():
+        with pytest.raises(WireError):
+            decode(data)

@@ -231,5 +231,5 @@ def loop_subscription(node: Node, msg_type, topic: str, callback: Callable, qos,
     elif raw:
         node.create_subscription(msg_type, topic, callback, qos, raw=True)
     else:
-        node.create_subscription(msg_type, topic, _from_wire(node, topic, DECODERS[msg_type.__name__], callback), qos,
+        node.create_subscription(msg_type, topic, _from_wire(node, topic, DECODERS[msg_type.__name__](), callback), qos,
                                  raw=True)

@@ -25,7 +25,7 @@ import sys
 
 
 __all__ = ["WireError", "Stamp", "Header", "WireJointState", "WireClock", "decode_joint_state", "decode_clock",
-           "JointStateEncoder", "encode_clock", "MAX_WIRE_BYTES", "DECODERS", "ENCODERS"]
+           "JointStateDecoder", "JointStateEncoder", "encode_clock", "MAX_WIRE_BYTES", "DECODERS", "ENCODERS"]
 
 #: Largest loop message accepted from the wire [bytes] (a 1000-state plant's state is 16 kB).
 MAX_WIRE_BYTES = 1 << 22
@@ -149,6 +149,66 @@ def decode_joint_state(data: bytes) -> WireJointState:
     return msg
 
 
+class JointStateDecoder:
+    """:func:`decode_joint_state` of one subscription, with the last layout of its messages remembered.
+
+    A loop topic carries the same layout sample after sample (frame_id, names, array lengths:
+    :class:`JointStateEncoder`'s template); only the stamp and the float64 values change. Bytes of
+    exactly the remembered layout's length whose every other byte (header, counts, strings,
+    padding, all but the stamp and the value slots) equals the layout's are decoded by slicing the
+    value slots: the message :func:`decode_joint_state` would return, for a fraction of its cost
+    (bench/bench_ros_hotpath.py). Anything else (another layout, big-endian or rclpy-serialised
+    bytes with non-zero padding, trailing bytes) goes through :func:`decode_joint_state` with all its
+    checks, and a well-formed little-endian message becomes the remembered layout.
+    """
+
+    __slots__ = ("_length", "_fixed", "_slots", "_frame_id", "_names")
+
+    def __init__(self) -> None:
+        self._length = -1
+        self._fixed: tuple[tuple[int, int, bytes], ...] = ()
+        self._slots: tuple[tuple[str, int, int], ...] = ()
+        self._frame_id = ""
+        self._names: tuple[str, ...] = ()
+
+    def __call__(self, data: bytes) -> WireJointState:
+        if type(data) is bytes and len(data) == self._length:
+            for start, end, part in self._fixed:
+                if data[start:end] != part:
+                    break
+            else:
+                msg = WireJointState()
+                sec, nanosec = _STAMP.unpack_from(data, 4)
+                msg.header = Header(Stamp(sec, nanosec), self._frame_id)
+                msg.name = list(self._names)
+                for field, start, end in self._slots:
+                    values = array.array("d")
+                    values.frombytes(data[start:end])
+                    setattr(msg, field, values)
+                return msg
+        msg = decode_joint_state(data)
+        if _NATIVE_LE and data[1] == 1:
+            self._remember(bytes(data), msg)
+        return msg
+
+    def _remember(self, data: bytes, msg: WireJointState) -> None:
+        """Make the layout of ``msg`` the remembered one if ``data`` is exactly its template's bytes."""
+        encoder = JointStateEncoder()
+        key = (msg.header.frame_id, tuple(msg.name), (len(msg.position), len(msg.velocity), len(msg.effort)))
+        encoder._layout(key)
+        template = encoder._template
+        if len(template) != len(data):
+            return  # trailing bytes (rmw's padding): always the checked path
+        slots = tuple((field, slot, slot + 8 * n) for field, slot, n in zip(("position", "velocity", "effort"),
+                                                                           encoder._slots, key[2]))
+        bounds = [0, 4, 12] + [b for _, start, end in slots for b in (start, end)] + [len(template)]
+        fixed = tuple((a, b, bytes(template[a:b])) for a, b in zip(bounds[::2], bounds[1::2]) if b > a)
+        if any(data[a:b] != part for a, b, part in fixed):
+            return  # non-zero padding (rclpy's serialiser): always the checked path
+        self._length, self._fixed, self._slots = len(data), fixed, slots
+        self._frame_id, self._names = msg.header.frame_id, tuple(msg.name)
+
+
 def decode_clock(data: bytes) -> WireClock:
     """The ``rosgraph_msgs/Clock`` of CDR ``data``; :class:`WireError` if malformed."""
     r = _Reader(data)
@@ -228,6 +288,6 @@ def encode_clock(msg) -> bytes:
     return _LE_HEADER + _STAMP.pack(clock._sec, clock._nanosec)
 
 
-#: Message type name -> decoder of its bytes / factory of its encoder (the loop's two message types).
-DECODERS = {"JointState": decode_joint_state, "Clock": decode_clock}
+#: Message type name -> factory of the decoder of one subscription's bytes / of its encoder (the loop's two message types).
+DECODERS = {"JointState": JointStateDecoder, "Clock": lambda: decode_clock}
 ENCODERS = {"JointState": JointStateEncoder, "Clock": lambda: encode_clock}
