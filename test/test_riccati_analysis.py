@@ -1,15 +1,21 @@
 """The Riccati route of the analysis with several parameters: the factored Hessian-vector products
-of :mod:`lpv_reduction_ros.core.analysis.riccati_barrier` and the n_rho = 10 benchmark bound."""
+of :mod:`lpv_reduction_ros.core.analysis.riccati_barrier`, the truncated Newton directions with the
+curvature-pair preconditioner (:mod:`lpv_reduction_ros.core.kyp.krylov`) and the n_rho = 10
+benchmark bound."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from lpv_reduction_ros.core.analysis import bound_from_certificate, certified_l2_bound
+from lpv_reduction_ros.core.analysis import RiccatiSettings, bound_from_certificate, certified_l2_bound
 from lpv_reduction_ros.core.analysis.riccati_barrier import AnalysisBarrier, AnalysisLinearization
 from lpv_reduction_ros.core.benchmark import mass_spring_damper
+from lpv_reduction_ros.core.errors import ModelValidationError
 from lpv_reduction_ros.core.kyp import GapBarrier, LMIFamily
+from lpv_reduction_ros.core.kyp.krylov import CurvatureMemory, truncated_cg
+from lpv_reduction_ros.core.kyp.path import group_diagonal
+from lpv_reduction_ros.core.linalg import LBFGSInverse, lbfgs_direction
 
 
 @pytest.fixture(scope="module")
@@ -59,12 +65,65 @@ def test_factored_products_are_not_used_with_trace_caps(sdp_certificate):
     assert lin is not None and not isinstance(lin, AnalysisLinearization)
 
 
+def test_compact_lbfgs_inverse_equals_the_two_loop_recursion():
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((40, 40))
+    H = A @ A.T + np.eye(40)
+    S = [rng.standard_normal(40) for _ in range(9)]
+    Y = [H @ s for s in S]
+    h0 = rng.uniform(0.5, 3.0, 40)
+    for r in rng.standard_normal((3, 40)):
+        np.testing.assert_allclose(LBFGSInverse(S, Y, h0=h0)(r), -lbfgs_direction(r, S, Y, h0=h0), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(LBFGSInverse(S[:1], Y[:1])(r), -lbfgs_direction(r, S[:1], Y[:1]), rtol=1e-10, atol=1e-12)
+
+
+def test_preconditioned_truncated_newton_direction_is_the_newton_direction(sdp_certificate):
+    """The conjugate gradients with the curvature pairs of a previous solve as preconditioner solve
+    the Newton system of the exact Hessian (the generic one, column by column from the family), in
+    fewer products than with the diagonal alone; their pairs are the factored products."""
+    fam, y = _family(sdp_certificate, False)
+    mu = 1e-3
+    bar = AnalysisBarrier(fam, objective=fam.i_gamma, scale=10.0, penalty=1.0)
+    lin = bar.linearize(y, mu)
+    H = lin.hessian()
+    g = lin.gradient
+    exact = -np.linalg.solve(H, g)
+    M = group_diagonal(bar, y, mu, g, samples=4, hvp=lin.hvp)
+    pairs = []
+    d0, n0 = truncated_cg(lin.hvp, g, M, lam=0.0, maxit=10 * fam.p, tol=1e-10, pairs=pairs)
+    np.testing.assert_allclose(d0, exact, rtol=1e-6, atol=1e-8 * np.abs(exact).max())
+    s, hs = pairs[len(pairs) // 2]
+    np.testing.assert_allclose(hs, H @ s, rtol=1e-8, atol=1e-10 * np.abs(hs).max())
+    memory = CurvatureMemory(100, 30)
+    memory.add(pairs)
+    assert len(memory.S) == min(30, len(pairs))
+    g2 = g + 0.1 * np.abs(g).max() * np.random.default_rng(0).standard_normal(fam.p)   # another right-hand side
+    d1, n1 = truncated_cg(lin.hvp, g2, M, lam=0.0, maxit=10 * fam.p, tol=1e-10, precondition=memory.preconditioner(M))
+    np.testing.assert_allclose(d1, -np.linalg.solve(H, g2), rtol=1e-6, atol=1e-8 * np.abs(d1).max())
+    _, n2 = truncated_cg(lin.hvp, g2, M, lam=0.0, maxit=10 * fam.p, tol=1e-10)
+    assert n1 < n2, (n1, n2)
+
+
+@pytest.mark.parametrize("field, value", [("centring", 0.0), ("centring", float("nan")), ("cg_memory", -1),
+                                          ("cg_memory", 1.5), ("cg_pairs", 0)])
+def test_riccati_settings_reject_bad_preconditioner_options(field, value):
+    with pytest.raises(ModelValidationError, match=field):
+        RiccatiSettings(**{field: value})
+
+
 def test_ten_parameter_benchmark_bound_equals_the_sdp_bound():
     G = mass_spring_damper(n_masses=10, n_rho=10)
     ric = certified_l2_bound(G, method="riccati")
     sdp = certified_l2_bound(G, method="sdp")
     assert ric.solver.solver == "riccati"
     assert ric.gamma == pytest.approx(sdp.gamma, rel=5e-3), (ric.gamma, sdp.gamma)
+    # the truncated Newton steps with the curvature-pair preconditioner (the route above 300
+    # multiplier entries: N >= 25 with ten parameters) reach the same bound
+    cg = certified_l2_bound(G, method="riccati", riccati=RiccatiSettings(steps="newton-cg"))
+    assert cg.gamma == pytest.approx(sdp.gamma, rel=5e-3), (cg.gamma, sdp.gamma)
+    assert cg.gamma >= 3.0901699 * (1 - 1e-7)
+    again_cg = bound_from_certificate(G, cg.certificate, margin=cg.margin)
+    assert again_cg.gamma == pytest.approx(cg.gamma, rel=1e-4) and again_cg.max_eigenvalue < 0
     # never below the frozen lower bound: every spring softest is the n_rho = 1 chain at rho = -1
     assert ric.gamma >= 3.0901699 * (1 - 1e-7)
     # the certificate verifies again from scratch (numpy, in the coordinates it balances: its LMI

@@ -71,6 +71,16 @@ class RiccatiSettings:
         stage (re-centred so that ``D = I``, ``X = I``): without them the barrier's minimiser at a
         large weight lies far out along directions that barely cost gamma (trace of D grew from 10
         to 7e5 on the benchmark), where the Riccati solutions lose accuracy. ``None``: no caps.
+    centring : float or None
+        Adaptive centring of the path (:class:`..kyp.path.PathSettings`): a stage also ends once its
+        Newton decrement is at most ``centring * mu`` (near enough to the central path for the
+        next weight); ``None``: every stage until ``decrement_tol`` (engine revision 6).
+    cg_memory, cg_pairs : int
+        Truncated Newton steps: curvature pairs of the stage's earlier conjugate gradients kept as
+        an L-BFGS preconditioner over the diagonal one, ``cg_pairs`` of each solve
+        (:mod:`..kyp.krylov`); ``cg_memory = 0``: the diagonal alone (engine revision 6).
+        Measured with ten parameters (docs/analysis.md): N = 25: 3287 -> 2167 Hessian-vector
+        products with ``centring = 0.1``, the bound 3.369122 -> 3.369108.
     blas_threads : int or None
         BLAS threads during the route (``None``: the library's default). Threads only added
         synchronisation here: 10x slower at nx = 24 and 100x at nx = 100 with two threads on a
@@ -90,6 +100,9 @@ class RiccatiSettings:
     cg_tol: float = 0.05
     cap: float | None = None
     penalty: float | None = 1.0
+    centring: float | None = 0.1
+    cg_memory: int = 100
+    cg_pairs: int = 30
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -101,7 +114,13 @@ class RiccatiSettings:
             raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
         if self.steps not in ("auto", "newton", "newton-cg", "lbfgs"):
             raise ModelValidationError(f"steps: must be 'auto', 'newton', 'newton-cg' or 'lbfgs', got {self.steps!r}")
-        for name in ("newton_max_variables", "newton_iterations", "lbfgs_iterations", "lbfgs_memory", "cg_iterations"):
+        if self.centring is not None and (isinstance(self.centring, bool) or not isinstance(self.centring, (int, float))
+                                          or not math.isfinite(self.centring) or self.centring <= 0.0):
+            raise ModelValidationError(f"centring: must be a positive number or None, got {self.centring!r}")
+        if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
+            raise ModelValidationError(f"cg_memory: must be a non-negative integer, got {self.cg_memory!r}")
+        for name in ("newton_max_variables", "newton_iterations", "lbfgs_iterations", "lbfgs_memory", "cg_iterations",
+                     "cg_pairs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ModelValidationError(f"{name}: must be a positive integer, got {v!r}")
@@ -130,7 +149,7 @@ class RiccatiSettings:
                             stage_iterations=self.lbfgs_iterations if steps == "lbfgs" else self.newton_iterations,
                             first_stage_factor=2, tol=self.gap_tol, decrement_tol=self.decrement_tol, stop_below=stop_below,
                             steps=steps, lbfgs_memory=self.lbfgs_memory, cg_iterations=self.cg_iterations,
-                            cg_tol=self.cg_tol)
+                            cg_tol=self.cg_tol, cg_memory=self.cg_memory, cg_pairs=self.cg_pairs, centring=self.centring)
 
 
 def barrier_parameter(fam: LMIFamily) -> float:

@@ -21,6 +21,7 @@ import scipy.linalg as sla
 from ..errors import ModelValidationError, VerificationError
 from ..linalg import lbfgs_direction
 from .barrier import GapBarrier
+from .krylov import CurvatureMemory, truncated_cg
 
 __all__ = ["PathSettings", "StageRecord", "PathResult", "follow_path", "central_mu", "group_diagonal", "STEP_METHODS"]
 
@@ -56,6 +57,12 @@ class PathSettings:
         Conjugate-gradient iterations per truncated Newton step at most.
     cg_tol : float
         Relative residual at which the conjugate gradients stop.
+    cg_memory : int
+        Truncated Newton steps: curvature pairs of the stage's earlier conjugate gradients kept as
+        an L-BFGS preconditioner on top of the diagonal (:class:`.krylov.CurvatureMemory`; reset at
+        every stage). ``0``: the diagonal alone (the behaviour before, and the reductions').
+    cg_pairs : int
+        Pairs kept of each solve (evenly spaced over its iterations).
     centring : float or None
         Adaptive centring: a stage also ends once the Newton decrement is at most ``centring * mu``
         (the decrement of ``f / mu`` below ``centring``: the point is near enough to the central
@@ -81,6 +88,8 @@ class PathSettings:
     lbfgs_memory: int = 20
     cg_iterations: int = 60
     cg_tol: float = 0.05
+    cg_memory: int = 0
+    cg_pairs: int = 30
     centring: float | None = None
     certified_tol: float | None = None
     predict_gain: bool = False
@@ -100,7 +109,9 @@ class PathSettings:
                 raise ModelValidationError(f"{name}: must be a positive finite number or None, got {c!r}")
         if not (isinstance(self.mu_factor, (int, float)) and 0 < self.mu_factor < 1):
             raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
-        for name in ("max_stages", "stage_iterations", "first_stage_factor"):
+        if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
+            raise ModelValidationError(f"cg_memory: must be a non-negative integer, got {self.cg_memory!r}")
+        for name in ("max_stages", "stage_iterations", "first_stage_factor", "cg_pairs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ModelValidationError(f"{name}: must be a positive integer, got {v!r}")
@@ -232,7 +243,7 @@ def central_mu(barrier: GapBarrier, y: np.ndarray, *, lo: float, hi: float, kryl
     g = lin.gradient - c
     if krylov:
         M = group_diagonal(barrier, y, 1.0, lin.gradient, samples=4, hvp=lin.hvp)
-        solve = lambda rhs: _truncated_cg(lin.hvp, -rhs, M, lam=0.0, maxit=100, tol=1e-3, convex=True)[0]
+        solve = lambda rhs: truncated_cg(lin.hvp, -rhs, M, lam=0.0, maxit=100, tol=1e-3)[0]
         a, d = float(c @ solve(c)), float(g @ solve(g))
     else:
         H1 = lin.hessian()
@@ -334,43 +345,14 @@ def _stage_lbfgs(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, s
     return y, it, decrement
 
 
-def _truncated_cg(hvp, g: np.ndarray, M: np.ndarray, *, lam: float, maxit: int, tol: float, convex: bool):
-    """Approximate ``(H + lam M) d = -g`` by preconditioned conjugate gradients (preconditioner ``M``,
-    diagonal); stops at a relative residual ``tol``, after ``maxit`` products, or at negative
-    curvature (Steihaug), returning the last iterate (or the preconditioned gradient direction)."""
-    d = np.zeros_like(g)
-    r = -g.copy()
-    z = r / M
-    pdir = z.copy()
-    rz = float(r @ z)
-    gnorm = math.sqrt(max(float(g @ (g / M)), 0.0))
-    products = 0
-    for _ in range(maxit):
-        Hp = hvp(pdir) + lam * M * pdir
-        products += 1
-        curv = float(pdir @ Hp)
-        if curv <= 0.0:
-            if not d.any():
-                d = z.copy()
-            break
-        alpha = rz / curv
-        d += alpha * pdir
-        r -= alpha * Hp
-        z = r / M
-        rz_new = float(r @ z)
-        if math.sqrt(max(rz_new, 0.0)) <= tol * gnorm:
-            break
-        pdir = z + (rz_new / rz) * pdir
-        rz = rz_new
-    return d, products
-
-
 def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, settings: PathSettings,
                      convex: bool, counter: list) -> tuple[np.ndarray, int, float]:
-    """Truncated Newton steps of one stage: exact Hessian-vector products, diagonal preconditioner."""
+    """Truncated Newton steps of one stage: exact Hessian-vector products, the diagonal preconditioner
+    and, with ``settings.cg_memory``, the stage's curvature pairs on top of it (:mod:`.krylov`)."""
     lam = 1e-8
     decrement = math.inf
     M = None
+    memory = CurvatureMemory(settings.cg_memory, settings.cg_pairs) if settings.cg_memory else None
     it = 0
     for it in range(1, maxit + 1):
         lin = barrier.linearize(y, mu)
@@ -380,8 +362,11 @@ def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: in
         f, g = lin.value, lin.gradient
         if M is None or it % 10 == 1:
             M = group_diagonal(barrier, y, mu, g, samples=4, hvp=lin.hvp)
-        d, products = _truncated_cg(lin.hvp, g, M, lam=lam, maxit=settings.cg_iterations, tol=settings.cg_tol,
-                                    convex=convex)
+        pairs = [] if memory is not None else None
+        d, products = truncated_cg(lin.hvp, g, M, lam=lam, maxit=settings.cg_iterations, tol=settings.cg_tol,
+                                   precondition=memory.preconditioner(M) if memory is not None else None, pairs=pairs)
+        if memory is not None:
+            memory.add(pairs)
         counter[0] += products
         decrement = -float(g @ d)
         if decrement <= 0.0:

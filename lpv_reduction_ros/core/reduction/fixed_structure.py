@@ -61,8 +61,10 @@ DEFAULT_SCHEDULE = "auto"
 # optimiser's own certificate checked again (issue 15). 5: the adaptive schedule of the Riccati
 # method (schedule="auto": adaptive with exact Newton steps; "fixed" is revision 3's path). 6: the
 # Riccati method without SDPs (analysis="auto": the baseline by the Riccati route, the final closed
-# loop warm-started at the optimiser's certificate) and its faster path (issue 11).
-ENGINE_REVISION = 6
+# loop warm-started at the optimiser's certificate) and its faster path (issue 11). 7: the Riccati route of
+# the analysis with adaptive centring and the curvature-pair preconditioner of its truncated Newton steps
+# (RiccatiSettings.centring, cg_memory; issue 11, ten parameters).
+ENGINE_REVISION = 7
 
 
 def choose_method(cl_map, structure: Structure) -> str:
