@@ -105,7 +105,8 @@ def test_preconditioned_truncated_newton_direction_is_the_newton_direction(sdp_c
 
 
 @pytest.mark.parametrize("field, value", [("centring", 0.0), ("centring", float("nan")), ("cg_memory", -1),
-                                          ("cg_memory", 1.5), ("cg_pairs", 0)])
+                                          ("cg_memory", 1.5), ("cg_pairs", 0),
+                                          ("phase_one_depth", 0.0), ("phase_one_depth", True)])
 def test_riccati_settings_reject_bad_preconditioner_options(field, value):
     with pytest.raises(ModelValidationError, match=field):
         RiccatiSettings(**{field: value})

@@ -71,6 +71,11 @@ class RiccatiSettings:
         stage (re-centred so that ``D = I``, ``X = I``): without them the barrier's minimiser at a
         large weight lies far out along directions that barely cost gamma (trace of D grew from 10
         to 7e5 on the benchmark), where the Riccati solutions lose accuracy. ``None``: no caps.
+    phase_one_depth : float
+        Phase one (multipliers without a certificate at ``D = I, G = 0``) stops once the slack is below
+        ``-phase_one_depth`` times its start (at least 1): a start deeper inside the domain for the
+        gamma path. Engine revision 6: ``1e-3`` (N = 50, ten parameters: 3754 -> 2974 Hessian-vector
+        products with 0.3; at N = 25 about even, 1912 -> 2067).
     centring : float or None
         Adaptive centring of the path (:class:`..kyp.path.PathSettings`): a stage also ends once its
         Newton decrement is at most ``centring * mu`` (near enough to the central path for the
@@ -100,6 +105,7 @@ class RiccatiSettings:
     cg_tol: float = 0.05
     cap: float | None = None
     penalty: float | None = 1.0
+    phase_one_depth: float = 0.3
     centring: float | None = 0.1
     cg_memory: int = 100
     cg_pairs: int = 30
@@ -114,6 +120,9 @@ class RiccatiSettings:
             raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
         if self.steps not in ("auto", "newton", "newton-cg", "lbfgs"):
             raise ModelValidationError(f"steps: must be 'auto', 'newton', 'newton-cg' or 'lbfgs', got {self.steps!r}")
+        if isinstance(self.phase_one_depth, bool) or not isinstance(self.phase_one_depth, (int, float)) \
+                or not math.isfinite(self.phase_one_depth) or self.phase_one_depth <= 0.0:
+            raise ModelValidationError(f"phase_one_depth: must be a positive finite number, got {self.phase_one_depth!r}")
         if self.centring is not None and (isinstance(self.centring, bool) or not isinstance(self.centring, (int, float))
                                           or not math.isfinite(self.centring) or self.centring <= 0.0):
             raise ModelValidationError(f"centring: must be a positive number or None, got {self.centring!r}")
@@ -193,7 +202,7 @@ def _phase_one(msys: LFTSystem, settings: RiccatiSettings) -> tuple[np.ndarray, 
     if y is None:
         raise InfeasibleError("certified bound (riccati): no starting point for phase one was found")
     barrier = AnalysisBarrier(fam, objective=fam.i_slack, scale=max(s, 1.0), cap=settings.cap, penalty=settings.penalty)
-    path = settings.path_settings(fam.p, barrier_parameter(fam), stop_below=-1e-3 * max(s, 1.0), gap0=1.0)
+    path = settings.path_settings(fam.p, barrier_parameter(fam), stop_below=-settings.phase_one_depth * max(s, 1.0), gap0=1.0)
     res = follow_path(barrier, y, settings=path, convex=True)
     if res.y[fam.i_slack] >= 0.0:
         # not a proof: the path can stall on ill-conditioned problems (docs/analysis.md, "Limits")
@@ -231,14 +240,16 @@ def recentre_step(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scali
 def minimal_gamma(fam: LMIFamily, y: np.ndarray, *, rel_tol: float = 1e-9) -> float:
     """Smallest gamma (multipliers and controller fixed) for which the Riccati test passes."""
     hi = float(y[fam.i_gamma])
-    if not _feasible(fam, y):
+    # one barrier for the bisection: it checks the (gamma-independent) stability of A once
+    barrier = GapBarrier(fam, objective=fam.i_gamma)
+    if barrier.state(y, 1.0) is None:
         raise VerificationError("minimal gamma: the given point has no certificate")
     lo = 0.0
     z = np.array(y, dtype=float)
     while hi - lo > rel_tol * hi:
         mid = 0.5 * (lo + hi)
         z[fam.i_gamma] = mid
-        if _feasible(fam, z):
+        if barrier.state(z, 1.0) is not None:
             hi = mid
         else:
             lo = mid
