@@ -64,7 +64,10 @@ DEFAULT_SCHEDULE = "auto"
 # loop warm-started at the optimiser's certificate) and its faster path (issue 11). 7: on that route
 # the Gramian SDPs given to Clarabel directly (gramians="auto": "sdp-direct"), a start that is not
 # the baseline's analysed by the Riccati route, STAGE_GAIN_TOL 3e-3 (was 1e-3) (issue 11, N = 10).
-ENGINE_REVISION = 7
+# 8: the Riccati route of the analysis with adaptive centring, a deeper phase one and the curvature-pair
+# preconditioner of its truncated Newton steps (RiccatiSettings.centring, phase_one_depth, cg_memory; issue 11,
+# ten parameters): the reductions' final analysis runs it.
+ENGINE_REVISION = 8
 
 
 def choose_method(cl_map, structure: Structure) -> str:
