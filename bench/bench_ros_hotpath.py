@@ -148,6 +148,8 @@ def main(argv=None) -> int:
         rows["take y: wire.decode_joint_state + read_loop_sample"] = per_call_us(
             lambda: read_loop_sample(_Counts, decode_joint_state(data_y), "position", ["y"], "m", 10_000_000), n)
         decoder = JointStateDecoder()  # a subscription's decoder: the layout of the first message remembered
+        rows["decode y: wire.decode_joint_state (every length checked)"] = per_call_us(lambda: decode_joint_state(data_y), n)
+        rows["decode y: wire.JointStateDecoder (remembered layout)"] = per_call_us(lambda: decoder(data_y), n)
         rows["take y: wire.JointStateDecoder (remembered layout) + read_loop_sample"] = per_call_us(
             lambda: read_loop_sample(_Counts, decoder(data_y), "position", ["y"], "m", 10_000_000), n)
         rows["publish y to no subscriber as a message (rclpy converts and serialises)"] = per_call_us(
