@@ -132,3 +132,36 @@ def test_ten_parameter_benchmark_bound_equals_the_sdp_bound():
     # coordinates is not met although the raw LMI is negative definite)
     again = bound_from_certificate(G, ric.certificate, margin=ric.margin)
     assert again.gamma == pytest.approx(ric.gamma, rel=1e-4) and again.max_eigenvalue < 0
+
+
+def test_curvature_pairs_are_carried_exactly_through_a_recentring(sdp_certificate):
+    """A re-centring (``D~ = S^-T D S^-1``) changes the barrier only by a constant: its gradient and
+    Hessian-vector products in the new coordinates are the old ones mapped by
+    ``LMIFamily.congruence`` (directions primal, products dual), which is how the path carries the
+    curvature pairs of one stage into the next (``RiccatiSettings.cg_carry``)."""
+    from lpv_reduction_ros.core.analysis.certificate import Scaling
+    from lpv_reduction_ros.core.analysis.riccati import recentre_step
+
+    G, _ = sdp_certificate
+    fam, y = _family(sdp_certificate, False)
+    mu = 0.01
+    bar = AnalysisBarrier(fam, objective=fam.i_gamma, scale=10.0, penalty=1.0)
+    rng = np.random.default_rng(11)
+    lin = bar.linearize(y, mu)    # the SDP's multipliers: D far from I, so the map is not the identity
+    assert lin is not None
+    scaling = Scaling(T=np.eye(G.nx), S=[np.eye(b.size) for b in G.blocks])
+    _, fam2, y2, _, step = recentre_step(G, fam, y, scaling)
+    lin2 = bar.with_family(fam2, step.T, step.S).linearize(y2, mu)
+    assert lin2 is not None
+    np.testing.assert_allclose(lin2.gradient, fam2.congruence(lin.gradient, step.S, dual=True)[0], rtol=1e-7,
+                               atol=1e-9 * np.abs(lin2.gradient).max())
+    V = rng.standard_normal((3, fam.p))
+    moved = fam2.congruence(V, step.S, dual=False)
+    assert not np.allclose(moved, V)
+    np.testing.assert_allclose(fam2.congruence(lin.gradient, step.S, dual=True)[0] @ moved.T, lin.gradient @ V.T, rtol=1e-10)
+    for v, v2 in zip(V, moved):
+        hv2 = lin2.hvp(v2)
+        np.testing.assert_allclose(hv2, fam2.congruence(lin.hvp(v), step.S, dual=True)[0], rtol=1e-6,
+                                   atol=1e-8 * np.abs(hv2).max())
+    with pytest.raises(ModelValidationError, match="cg_carry"):
+        RiccatiSettings(cg_carry=1)

@@ -86,6 +86,10 @@ class RiccatiSettings:
         (:mod:`..kyp.krylov`); ``cg_memory = 0``: the diagonal alone (engine revision 6).
         Measured with ten parameters (docs/analysis.md): N = 25: 3287 -> 2167 Hessian-vector
         products with ``centring = 0.1``, the bound 3.369122 -> 3.369108.
+    cg_carry : bool
+        Carry the curvature pairs from stage to stage (mapped through every re-centring,
+        :meth:`..kyp.family.LMIFamily.congruence`) instead of starting each stage with an empty
+        memory (``False``: engine revision 8).
     blas_threads : int or None
         BLAS threads during the route (``None``: the library's default). Threads only added
         synchronisation here: 10x slower at nx = 24 and 100x at nx = 100 with two threads on a
@@ -109,6 +113,7 @@ class RiccatiSettings:
     centring: float | None = 0.1
     cg_memory: int = 100
     cg_pairs: int = 30
+    cg_carry: bool = True
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -128,6 +133,8 @@ class RiccatiSettings:
             raise ModelValidationError(f"centring: must be a positive number or None, got {self.centring!r}")
         if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
             raise ModelValidationError(f"cg_memory: must be a non-negative integer, got {self.cg_memory!r}")
+        if not isinstance(self.cg_carry, bool):
+            raise ModelValidationError(f"cg_carry: must be true or false, got {self.cg_carry!r}")
         for name in ("newton_max_variables", "newton_iterations", "lbfgs_iterations", "lbfgs_memory", "cg_iterations",
                      "cg_pairs"):
             v = getattr(self, name)
@@ -158,7 +165,8 @@ class RiccatiSettings:
                             stage_iterations=self.lbfgs_iterations if steps == "lbfgs" else self.newton_iterations,
                             first_stage_factor=2, tol=self.gap_tol, decrement_tol=self.decrement_tol, stop_below=stop_below,
                             steps=steps, lbfgs_memory=self.lbfgs_memory, cg_iterations=self.cg_iterations,
-                            cg_tol=self.cg_tol, cg_memory=self.cg_memory, cg_pairs=self.cg_pairs, centring=self.centring)
+                            cg_tol=self.cg_tol, cg_memory=self.cg_memory, cg_pairs=self.cg_pairs, centring=self.centring,
+                            cg_carry=self.cg_carry)
 
 
 def barrier_parameter(fam: LMIFamily) -> float:
@@ -319,15 +327,20 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
 
         def recentre(b: GapBarrier, z: np.ndarray):
             sys2, fam2, z2, sc2, step = recentre_step(frame["sys"], b.family, z, frame["scaling"])
-            frame.update(sys=sys2, scaling=sc2)
+            frame.update(sys=sys2, scaling=sc2, step=step, family=fam2)
             return b.with_family(fam2, step.T, step.S), z2
+
+        def transport(S: np.ndarray, Y: np.ndarray):
+            # the curvature pairs (s, H s) into the re-centred coordinates: s as directions, H s as gradients
+            fam2, step = frame["family"], frame["step"]
+            return fam2.congruence(S, step.S, dual=False), fam2.congruence(Y, step.S, dual=True)
 
         nu = barrier_parameter(fam)
         path = settings.path_settings(fam.p, nu)
         # start where the initial point is nearly central (at most a relative gap of 10)
         mu0 = central_mu(barrier, y, lo=settings.gap_tol / nu, hi=10.0 / nu, krylov=path.steps != "newton")
         res = follow_path(barrier, y, settings=path, convex=True, mu0=mu0, recentre=recentre, progress=progress,
-                          barrier_parameter=nu)
+                          barrier_parameter=nu, transport=transport)
         newton += res.newton_iterations
         # the check runs in re-centred coordinates, where the LMI is well scaled
         work2, fam2, y2, total = _recentre(frame["sys"], res.barrier.family, res.y, frame["scaling"])

@@ -163,6 +163,41 @@ class LMIFamily:
             parts.append(np.array([slack], float))
         return np.concatenate(parts)
 
+    def congruence(self, V: np.ndarray, S: list[np.ndarray], *, dual: bool) -> np.ndarray:
+        """Rows of ``V`` in the coordinates ``D~_j = S_j^-T D_j S_j^-1``, ``G~_j = S_j^-T G_j S_j^-1`` (gamma,
+        slack unchanged): the re-centring of :func:`..analysis.riccati.recentre_step`.
+
+        ``dual=False``: directions (``dD~ = S^-T dD S^-1``); ``dual=True``: gradients, the derivatives
+        of a function with respect to ``y`` (matrix gradient ``S Gamma S'``), so that the pairing
+        ``g' s`` and curvature pairs ``(s, H s)`` are carried exactly (a change of coordinates does
+        not change the barrier but by a constant). Fixed systems only (no controller entries).
+        """
+        if self.n_theta:
+            raise ModelValidationError("family congruence: only for families without controller entries")
+        V = np.atleast_2d(np.asarray(V, float))
+        out = V.copy()
+        for j, (Sj, r) in enumerate(zip(S, self.sizes)):
+            T = np.asarray(Sj, float) if dual else np.linalg.inv(np.asarray(Sj, float)).T
+            sl, _, iu = self.d_blocks[j]
+            off = iu[0] != iu[1]
+            M = np.zeros((len(V), r, r))
+            vals = V[:, sl] / np.where(off, 2.0, 1.0) if dual else V[:, sl]
+            M[:, iu[0], iu[1]] = vals
+            M[:, iu[1], iu[0]] = vals
+            Mt = T @ M @ T.T
+            out[:, sl] = Mt[:, iu[0], iu[1]] * (np.where(off, 2.0, 1.0) if dual else 1.0)
+            ig = self.iu_g[j]
+            if len(ig[0]):
+                k = self.sl_g.start + sum(len(u[0]) for u in self.iu_g[:j])
+                gs = slice(k, k + len(ig[0]))
+                vals = 0.5 * V[:, gs] if dual else V[:, gs]
+                M = np.zeros((len(V), r, r))
+                M[:, ig[0], ig[1]] = vals
+                M[:, ig[1], ig[0]] = -vals
+                Mt = T @ M @ T.T
+                out[:, gs] = Mt[:, ig[0], ig[1]] * (2.0 if dual else 1.0)
+        return out
+
     def variable_groups(self) -> list[np.ndarray]:
         """Index groups of variables of one kind (for diagonal scaling): each matrix of ``Theta``,
         per block the diagonal and off-diagonal entries of ``D_j`` and the entries of ``G_j``,

@@ -97,6 +97,23 @@ class CurvatureMemory:
             self.Y.append(y)
         del self.S[:-self.size], self.Y[:-self.size]
 
+    def carry(self, factor: float, transport: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None) -> None:
+        """Keep the pairs for the next barrier stage: the products scaled by ``factor`` (the Hessian
+        of ``c'y + mu phi`` is ``mu`` times the barrier's, so ``factor = mu_new / mu_old``) and, after a
+        change of coordinates, ``transport(S, Y)`` (pairs as rows) maps both into the new ones
+        (:meth:`.family.LMIFamily.congruence`). Pairs that lose positive curvature are dropped."""
+        if not self.S:
+            return
+        Sm, Ym = np.array(self.S), factor * np.array(self.Y)
+        if transport is not None:
+            Sm, Ym = transport(Sm, Ym)
+        keep = np.einsum("ij,ij->i", Sm, Ym) > 0.0
+        self.S, self.Y = list(Sm[keep]), list(Ym[keep])
+
+    def clear(self) -> None:
+        self.S.clear()
+        self.Y.clear()
+
     def preconditioner(self, M: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
         if not self.S:
             return lambda r: r / M

@@ -63,6 +63,11 @@ class PathSettings:
         every stage). ``0``: the diagonal alone (the behaviour before, and the reductions').
     cg_pairs : int
         Pairs kept of each solve (evenly spaced over its iterations).
+    cg_carry : bool
+        With ``cg_memory``: carry the curvature pairs from one stage to the next (scaled by the weight's
+        decrease and, after a re-centring, mapped by :func:`follow_path`'s ``transport``; without a
+        ``transport`` a re-centring clears them). ``False``: every stage starts with an empty memory
+        (engine revision 8, and the reductions').
     centring : float or None
         Adaptive centring: a stage also ends once the Newton decrement is at most ``centring * mu``
         (the decrement of ``f / mu`` below ``centring``: the point is near enough to the central
@@ -90,6 +95,7 @@ class PathSettings:
     cg_tol: float = 0.05
     cg_memory: int = 0
     cg_pairs: int = 30
+    cg_carry: bool = False
     centring: float | None = None
     certified_tol: float | None = None
     predict_gain: bool = False
@@ -107,6 +113,8 @@ class PathSettings:
             c = getattr(self, name)
             if c is not None and (isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0):
                 raise ModelValidationError(f"{name}: must be a positive finite number or None, got {c!r}")
+        if not isinstance(self.cg_carry, bool):
+            raise ModelValidationError(f"cg_carry: must be true or false, got {self.cg_carry!r}")
         if not (isinstance(self.mu_factor, (int, float)) and 0 < self.mu_factor < 1):
             raise ModelValidationError(f"mu_factor: must be in (0, 1), got {self.mu_factor!r}")
         if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
@@ -346,13 +354,15 @@ def _stage_lbfgs(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, s
 
 
 def _stage_newton_cg(barrier: GapBarrier, y: np.ndarray, mu: float, *, maxit: int, settings: PathSettings,
-                     convex: bool, counter: list) -> tuple[np.ndarray, int, float]:
+                     convex: bool, counter: list, memory: CurvatureMemory | None = None) -> tuple[np.ndarray, int, float]:
     """Truncated Newton steps of one stage: exact Hessian-vector products, the diagonal preconditioner
-    and, with ``settings.cg_memory``, the stage's curvature pairs on top of it (:mod:`.krylov`)."""
+    and, with ``settings.cg_memory``, the stage's curvature pairs on top of it (:mod:`.krylov`;
+    ``memory``: the pairs carried from the earlier stages, else a new memory)."""
     lam = 1e-8
     decrement = math.inf
     M = None
-    memory = CurvatureMemory(settings.cg_memory, settings.cg_pairs) if settings.cg_memory else None
+    if memory is None and settings.cg_memory:
+        memory = CurvatureMemory(settings.cg_memory, settings.cg_pairs)
     it = 0
     for it in range(1, maxit + 1):
         lin = barrier.linearize(y, mu)
@@ -391,7 +401,8 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
                 progress: Callable[[StageRecord], None] | None = None, barrier_parameter: float | None = None,
                 mu0: float | None = None,
                 recentre: Callable[[GapBarrier, np.ndarray], tuple[GapBarrier, np.ndarray]] | None = None,
-                certify: Callable[[GapBarrier, np.ndarray], float] | None = None) -> PathResult:
+                certify: Callable[[GapBarrier, np.ndarray], float] | None = None,
+                transport: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None) -> PathResult:
     """Minimise ``y[objective]`` over the barrier's domain from the strictly feasible ``y0``.
 
     ``barrier_parameter`` (the sum of the sizes of the log-determinants) lets the path stop early
@@ -401,6 +412,8 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
     ``certify``, called with every stage's end point, returns its certified bound (``inf`` if none
     verifies); it is recorded in the history, and with ``settings.certified_tol`` the path stops
     once it no longer decreases by that much (the caller keeps the best certified point).
+    ``transport``, with ``settings.cg_carry``: called after every ``recentre`` with the carried
+    curvature pairs (directions and products as rows), returns them in the new coordinates.
     """
     mu = settings.mu0 if mu0 is None else float(mu0)
     if not np.isfinite(barrier.value(y0, mu)):
@@ -415,13 +428,15 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
     last = float(y[barrier.objective])
     last_cert = math.inf
     last_gain = 0.0
+    carried = CurvatureMemory(settings.cg_memory, settings.cg_pairs) \
+        if settings.cg_carry and settings.cg_memory and settings.steps == "newton-cg" else None
     for stage in range(settings.max_stages):
         budget = settings.stage_iterations * (settings.first_stage_factor if stage == 0 else 1)
         if settings.steps == "lbfgs":
             y, its, decrement = _stage_lbfgs(barrier, y, mu, maxit=budget, settings=settings, counter=counter)
         elif settings.steps == "newton-cg":
             y, its, decrement = _stage_newton_cg(barrier, y, mu, maxit=budget, settings=settings, convex=convex,
-                                                 counter=counter)
+                                                 counter=counter, memory=carried)
         else:
             y, its, decrement = _stage(barrier, y, mu, maxit=budget, settings=settings, convex=convex, counter=counter)
         newton += its
@@ -460,5 +475,10 @@ def follow_path(barrier: GapBarrier, y0: np.ndarray, *, settings: PathSettings =
         mu *= settings.mu_factor
         if recentre is not None:
             barrier, y = recentre(barrier, y)
+        if carried is not None:
+            if recentre is not None and transport is None:
+                carried.clear()
+            else:
+                carried.carry(settings.mu_factor, transport if recentre is not None else None)
     return PathResult(y=y, barrier=barrier, history=tuple(history), evaluations=counter[0], newton_iterations=newton,
                       converged=converged, notes=tuple(notes))
