@@ -71,13 +71,16 @@ def run_case(N: int, n_rho: int, repeats: int) -> dict:
         generic = GapBarrier(fam, objective=fam.i_gamma, scale=scale, penalty=1.0).linearize(y, mu)
         factored = AnalysisBarrier(fam, objective=fam.i_gamma, scale=scale, penalty=1.0).linearize(y, mu)
         v = np.random.default_rng(0).standard_normal(fam.p)
-        h1, h2 = generic.hvp(v), factored.hvp(v)
+        h1, h2, h3 = generic.hvp(v), factored.hvp_dense(v), factored.hvp_structured(v)
         rel = float(np.linalg.norm(h1 - h2) / np.linalg.norm(h1))
+        rel_s = float(np.linalg.norm(h3 - h2) / np.linalg.norm(h2))
         t_generic = _cpu(lambda: generic.hvp(v), repeats)
-        t_factored = _cpu(lambda: factored.hvp(v), repeats)
+        t_factored = _cpu(lambda: factored.hvp_dense(v), repeats)
+        t_structured = _cpu(lambda: factored.hvp_structured(v), repeats)
     return {"N": N, "n_rho": n_rho, "nx": fam.nx, "q": fam.q, "variables": fam.p, "lmi_order": fam.NL,
             "generic_ms": 1e3 * t_generic, "factored_ms": 1e3 * t_factored, "ratio": t_generic / t_factored,
-            "relative_difference": rel, "load": os.getloadavg()[0]}
+            "structured_ms": 1e3 * t_structured, "structured_ratio": t_factored / t_structured,
+            "relative_difference": rel, "structured_difference": rel_s, "load": os.getloadavg()[0]}
 
 
 def main(argv=None) -> int:
@@ -97,14 +100,18 @@ def main(argv=None) -> int:
     (RESULTS / "riccati_hvp.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = ["# One Hessian-vector product of the analysis barrier (`bench/bench_riccati_hvp.py`)", "",
              "CPU time (one BLAS thread, median of repeats) at the Riccati route's re-centred starting point; "
-             "generic = `kyp.barrier.Linearization.hvp`, factored = `analysis.riccati_barrier.AnalysisLinearization.hvp`, "
-             "both in the same process; load = 1-min load average after the case (2 cores, shared machine).", "",
-             "| N | n_rho | nx | q | variables | LMI order | generic | factored | ratio | rel. difference | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "generic = `kyp.barrier.Linearization.hvp`, factored = `analysis.riccati_barrier.AnalysisLinearization.hvp_dense` "
+             "(engine revision 8), structured = `AnalysisLinearization.hvp_structured` (revision 9's default), "
+             "all in the same process; differences relative to the generic / the factored product; "
+             "load = 1-min load average after the case (2 cores, shared machine).", "",
+             "| N | n_rho | nx | q | variables | LMI order | generic | factored | ratio | rel. difference "
+             "| structured | factored / structured | rel. difference | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['N']} | {r['n_rho']} | {r['nx']} | {r['q']} | {r['variables']} | {r['lmi_order']} | "
                      f"{r['generic_ms']:.1f} ms | {r['factored_ms']:.1f} ms | {r['ratio']:.2f} | "
-                     f"{r['relative_difference']:.1e} | {r['load']:.1f} |")
+                     f"{r['relative_difference']:.1e} | {r['structured_ms']:.1f} ms | {r['structured_ratio']:.2f} | "
+                     f"{r['structured_difference']:.1e} | {r['load']:.1f} |")
     (RESULTS / "riccati_hvp.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -165,3 +165,36 @@ def test_curvature_pairs_are_carried_exactly_through_a_recentring(sdp_certificat
                                    atol=1e-8 * np.abs(hv2).max())
     with pytest.raises(ModelValidationError, match="cg_carry"):
         RiccatiSettings(cg_carry=1)
+
+
+@pytest.mark.parametrize("dvw", [0.0, 0.1], ids=["affine", "rational"])
+def test_structured_products_equal_the_dense_ones_with_feedthrough(dvw):
+    """The structured product (``RiccatiSettings.structured_products``) uses the non-zero columns of
+    ``[Dvw, Dvd]`` (here Dvd != 0, and Dvw != 0 in the rational case) and a dense ``R^-1`` where
+    ``Dzw != 0`` couples the channels with the gamma slots: it equals the dense factored product and
+    the generic one."""
+    from lpv_reduction_ros.core import Block, LFTSystem, Parameter
+
+    rng = np.random.default_rng(7)
+    nx, q, nu, ny = 6, 5, 2, 2
+    A = rng.standard_normal((nx, nx)) / np.sqrt(nx)
+    A -= (np.max(np.linalg.eigvals(A).real) + 1.0) * np.eye(nx)
+    params = (Parameter("a", -1.0, 1.0), Parameter("b", -1.0, 1.0))
+    G = LFTSystem(A=A, Bw=0.3 * rng.standard_normal((nx, q)) / np.sqrt(nx), Bu=rng.standard_normal((nx, nu)),
+                  Cv=0.3 * rng.standard_normal((q, nx)) / np.sqrt(nx), Dvw=dvw * rng.standard_normal((q, q)),
+                  Dvu=0.3 * rng.standard_normal((q, nu)), Cy=rng.standard_normal((ny, nx)) / np.sqrt(nx),
+                  Dyw=0.3 * rng.standard_normal((ny, q)), Dyu=0.1 * rng.standard_normal((ny, nu)),
+                  parameters=params, blocks=(Block("a", 2), Block("b", 3))).merged()
+    b = certified_l2_bound(G, method="sdp")
+    fam = LMIFamily.for_system(G)
+    y = fam.pack(np.zeros((0, 0)), list(b.certificate.D), list(b.certificate.G), 1.2 * b.gamma)
+    mu = 0.05
+    lin = AnalysisBarrier(fam, objective=fam.i_gamma, scale=10.0, penalty=1.0).linearize(y, mu)
+    generic = GapBarrier(fam, objective=fam.i_gamma, scale=10.0, penalty=1.0).linearize(y, mu)
+    assert isinstance(lin, AnalysisLinearization) and lin._cols.size >= nu and not lin._ri_blocks
+    assert AnalysisBarrier(fam, objective=fam.i_gamma, structured=False).with_family(fam, np.eye(nx), [np.eye(2), np.eye(3)]) \
+        .structured is False
+    for v in rng.standard_normal((3, fam.p)):
+        hv = lin.hvp_structured(v)
+        np.testing.assert_allclose(hv, lin.hvp_dense(v), rtol=1e-9, atol=1e-11 * np.abs(hv).max())
+        np.testing.assert_allclose(hv, generic.hvp(v), rtol=1e-8, atol=1e-10 * np.abs(hv).max())

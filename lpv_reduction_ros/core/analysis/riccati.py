@@ -90,6 +90,11 @@ class RiccatiSettings:
         Carry the curvature pairs from stage to stage (mapped through every re-centring,
         :meth:`..kyp.family.LMIFamily.congruence`) instead of starting each stage with an empty
         memory (``False``: engine revision 8).
+    structured_products : bool
+        Hessian-vector products by :meth:`.riccati_barrier.AnalysisLinearization.hvp_structured`
+        (zero feedthrough columns skipped, block-diagonal ``R^-1`` and ``dR`` used, two products with
+        ``dY`` instead of four; the same product to rounding); ``False``: the dense factored form of
+        engine revision 8 (:meth:`~.riccati_barrier.AnalysisLinearization.hvp_dense`).
     blas_threads : int or None
         BLAS threads during the route (``None``: the library's default). Threads only added
         synchronisation here: 10x slower at nx = 24 and 100x at nx = 100 with two threads on a
@@ -114,6 +119,7 @@ class RiccatiSettings:
     cg_memory: int = 100
     cg_pairs: int = 30
     cg_carry: bool = True
+    structured_products: bool = True
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -133,8 +139,9 @@ class RiccatiSettings:
             raise ModelValidationError(f"centring: must be a positive number or None, got {self.centring!r}")
         if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
             raise ModelValidationError(f"cg_memory: must be a non-negative integer, got {self.cg_memory!r}")
-        if not isinstance(self.cg_carry, bool):
-            raise ModelValidationError(f"cg_carry: must be true or false, got {self.cg_carry!r}")
+        for name in ("cg_carry", "structured_products"):
+            if not isinstance(getattr(self, name), bool):
+                raise ModelValidationError(f"{name}: must be true or false, got {getattr(self, name)!r}")
         for name in ("newton_max_variables", "newton_iterations", "lbfgs_iterations", "lbfgs_memory", "cg_iterations",
                      "cg_pairs"):
             v = getattr(self, name)
@@ -209,7 +216,8 @@ def _phase_one(msys: LFTSystem, settings: RiccatiSettings) -> tuple[np.ndarray, 
         gamma, s = 4.0 * gamma, 4.0 * s
     if y is None:
         raise InfeasibleError("certified bound (riccati): no starting point for phase one was found")
-    barrier = AnalysisBarrier(fam, objective=fam.i_slack, scale=max(s, 1.0), cap=settings.cap, penalty=settings.penalty)
+    barrier = AnalysisBarrier(fam, objective=fam.i_slack, scale=max(s, 1.0), cap=settings.cap, penalty=settings.penalty,
+                              structured=settings.structured_products)
     path = settings.path_settings(fam.p, barrier_parameter(fam), stop_below=-settings.phase_one_depth * max(s, 1.0), gap0=1.0)
     res = follow_path(barrier, y, settings=path, convex=True)
     if res.y[fam.i_slack] >= 0.0:
@@ -322,7 +330,7 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
         setup = time.perf_counter() - t_setup
         t_solve = time.perf_counter()
         barrier = AnalysisBarrier(fam, objective=fam.i_gamma, scale=float(y[fam.i_gamma]), cap=settings.cap,
-                                  penalty=settings.penalty)
+                                  penalty=settings.penalty, structured=settings.structured_products)
         frame = {"sys": work, "scaling": scaling}
 
         def recentre(b: GapBarrier, z: np.ndarray):

@@ -41,6 +41,10 @@ class AnalysisBarrier(GapBarrier):
     otherwise the generic linearisation is returned (same results, generic cost).
     """
 
+    def __init__(self, family: LMIFamily, *, structured: bool = True, **kwargs):
+        super().__init__(family, **kwargs)
+        self.structured = bool(structured)
+
     @property
     def factored(self) -> bool:
         return self.family.n_theta == 0 and self.cap is None
@@ -48,7 +52,7 @@ class AnalysisBarrier(GapBarrier):
     def with_family(self, family: LMIFamily, T: np.ndarray, S: list[np.ndarray]) -> "AnalysisBarrier":
         b = super().with_family(family, T, S)
         return AnalysisBarrier(family, objective=b.objective, scale=b.scale, cap=b.cap, penalty=b.penalty,
-                               cap_weights=b.cap_weights)
+                               cap_weights=b.cap_weights, structured=self.structured)
 
     def linearize(self, y: np.ndarray, mu: float, *, batch: bool = False):
         st = self.state(y, mu)
@@ -85,6 +89,15 @@ class AnalysisLinearization(Linearization):
         offs = np.cumsum([0] + fam.sizes)
         self._channels = [slice(int(a), int(b)) for a, b in zip(offs[:-1], offs[1:])]
         self._wd = np.where(fam.da == fam.db, 1.0, 2.0)
+        # the structured products: the columns of Lm that are not zero (none for an affine model:
+        # Dvw = 0, Dvd = 0) and whether R^-1 is block diagonal (one block per parameter, one for the
+        # gamma slots), exactly, as the Cholesky factors of such an R are
+        self._cols = np.flatnonzero(np.any(self.Lm != 0.0, axis=0))
+        self.Lmc = self.Lm[:, self._cols]
+        mask = np.ones(self.Ri.shape, dtype=bool)
+        for sl in self._channels + [slice(q, self.Ri.shape[0])]:
+            mask[sl, sl] = False
+        self._ri_blocks = not np.any(self.Ri[mask])
 
     def _multipliers(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
         fam = self.barrier.family
@@ -124,7 +137,112 @@ class AnalysisLinearization(Linearization):
         out[fam.i_gamma] -= trace_g
 
     def hvp(self, v: np.ndarray) -> np.ndarray:
-        """The exact Hessian-vector product ``H v`` (equal to the generic one, fewer operations)."""
+        """The exact Hessian-vector product ``H v`` (equal to the generic one, fewer operations): by
+        :meth:`hvp_structured`, or :meth:`hvp_dense` when the barrier's ``structured`` is off."""
+        return self.hvp_structured(v) if self.barrier.structured else self.hvp_dense(v)
+
+    def _ri(self, M: np.ndarray) -> np.ndarray:
+        """``R^-1 M``, block by block when ``R^-1`` is block diagonal."""
+        if not self._ri_blocks:
+            return self.Ri @ M
+        q = self.barrier.family.q
+        out = np.empty_like(M)
+        for sl in self._channels:
+            out[sl] = self.Ri[sl, sl] @ M[sl]
+        out[q:] = self.Ri[q:, q:] @ M[q:]
+        return out
+
+    def hvp_structured(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`hvp_dense` with the structure of the factors used (the same product to rounding):
+
+        - ``Lm`` (``[Dvw, Dvd]`` of the channels) enters only through its non-zero columns (none for
+          affine models);
+        - ``R^-1`` is applied block by block where it is block diagonal;
+        - of ``dW`` only the diagonal blocks of ``Lv dW Lv'``, ``dW_ww`` and ``(dW Lv')_w`` are needed:
+          with ``Y V' Pa' = (Pa Y)'`` stored, they take two products with ``dY`` (``Pv dY``, ``Pw dY``)
+          instead of four; ``Y dK' B'`` is the transpose of ``B dK Y``;
+        - of ``dW_R = (-R)^-1 dR (-R)^-1`` only the diagonal blocks, the columns of ``Lm`` and the
+          trace of the gamma slots are needed, and ``dR`` is block diagonal but for those columns.
+        """
+        fam = self.barrier.family
+        q = fam.q
+        pt = self.state.point
+        v = np.asarray(v, float)
+        nRi, B = self.nRi, pt.B
+        cols, Lmc = self._cols, self.Lmc
+        bd, blk = self._bd, self._blockdiag
+        dD, dG, dgam, ds = self._multipliers(v)
+        out = np.zeros(fam.p)
+        first = {}
+        for sgn, (X, K, V, lyap, Y, W) in self.sides.items():
+            Pv, Pw, Pg, PvY, PwY, PgY, PgPg, PwPw = self.fac[sgn]
+            E1 = bd(dD, Pv) + bd(dG.T, Pw)   # (dD Lv + dG' Ew) V
+            E2 = bd(dG, Pv) - bd(dD, Pw)     # (dG Lv - dD Ew) V
+            Mk = Pv.T @ E1 + Pw.T @ E2 - dgam * PgPg - ds * PwPw
+            dX = lyap.solve(Mk[None])[0]
+            dX = 0.5 * (dX + dX.T)
+            rhs = B.T @ dX                   # dF V + B' dX on the slots after x
+            rhs[:q] += E2 - ds * Pw
+            rhs[q:] -= dgam * Pg
+            if cols.size:
+                rhs[cols] += Lmc.T @ E1
+            first[sgn] = (dX, self._ri(rhs))
+        dgap = first[+1][0] - first[-1][0]
+        dP_gap = -self.P_gap @ dgap @ self.P_gap
+        for sgn, (X, K, V, lyap, Y, W) in self.sides.items():
+            Pv, Pw, Pg, PvY, PwY, PgY, PgPg, PwPw = self.fac[sgn]
+            dX, dK = first[sgn]
+            T1 = (B @ dK) @ Y
+            dY = lyap.adjoint(sgn * dP_gap + T1 + T1.T)
+            dY = 0.5 * (dY + dY.T)
+            dPw, dPg = -dK[:q], -dK[q:]
+            Cv, Cw = Pv @ dY, Pw @ dY
+            Zw = blk(dPw, PwY)
+            Zw += Zw.T + blk(Cw, Pw)
+            Yg = blk(dPw, PvY) + blk(Cw, Pv)
+            Zv = blk(Cv, Pv)
+            if cols.size:
+                dPv = -(Lmc @ dK[cols])
+                Z1 = blk(dPv, PvY)
+                Zv += Z1 + Z1.T
+                Yg += blk(PwY, dPv)
+            trace_g = 2.0 * float(np.sum(dPg * PgY)) + float(np.sum((Pg @ dY) * Pg))
+            self._add_contraction(out, Zv, Zw, Yg, trace_g)
+        # -log det(-R): dW_R = (-R)^{-1} dR (-R)^{-1} on the slots after x; X1 = (-R)^{-1} dR
+        m = nRi.shape[0]
+        X1 = np.empty((m, m))
+        for sl in self._channels:
+            X1[:, sl] = -(nRi[:, sl] @ dD[sl, sl])
+        if ds:
+            X1[:, :q] -= ds * nRi[:, :q]
+        X1[:, q:] = -dgam * nRi[:, q:]
+        if cols.size:
+            GL = bd(dG, Lmc)                 # dR[:q, cols] += GL, dR[cols, :q] += GL'
+            E = np.zeros((m, len(cols)))
+            E[:q] = GL
+            E[cols] += Lmc.T @ bd(dD, Lmc)
+            X1[:, cols] += nRi @ E
+            X1[:, :q] += nRi[:, cols] @ GL.T
+        # the diagonal blocks of dW_R's w slots, its columns of Lm, the trace of its gamma slots
+        Zw = np.zeros((q, q))
+        for sl in self._channels:
+            b = X1[sl] @ nRi[:, sl]
+            Zw[sl, sl] = 0.5 * (b + b.T)
+        Zv, Yg = np.zeros((q, q)), np.zeros((q, q))
+        if cols.size:
+            Wc = 0.5 * (X1 @ nRi[:, cols] + (X1[cols] @ nRi).T)      # dW_R[:, cols], symmetrised
+            Zv = blk(Lmc @ Wc[cols], Lmc)
+            Yg = blk(Wc[:q], Lmc)
+        self._add_contraction(out, Zv, Zw, Yg, float(np.sum(X1[q:] * nRi[q:])))
+        # -log det D_j (the blocks of dD, not unpacked again)
+        for (sl, _, iu), Di, ch in zip(fam.d_blocks, self.D_inv, self._channels):
+            dd = 2.0 * (Di @ dD[ch, ch] @ Di)[iu]
+            dd[iu[0] == iu[1]] *= 0.5
+            out[sl] += dd
+        return self.mu * out
+
+    def hvp_dense(self, v: np.ndarray) -> np.ndarray:
+        """The exact Hessian-vector product in the factored form of engine revision 8 (dense factors)."""
         fam = self.barrier.family
         q = fam.q
         pt = self.state.point
