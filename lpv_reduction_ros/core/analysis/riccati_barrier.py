@@ -44,6 +44,18 @@ class AnalysisBarrier(GapBarrier):
     def __init__(self, family: LMIFamily, *, structured: bool = True, **kwargs):
         super().__init__(family, **kwargs)
         self.structured = bool(structured)
+        self._last: tuple | None = None
+
+    def state(self, y: np.ndarray, mu: float):
+        """:meth:`GapBarrier.state`, the last one remembered: the line search's accepted trial point is
+        the next Newton step's linearisation point (one Schur form of the Hamiltonian instead of two;
+        the same state object, so the same numbers)."""
+        key = (float(mu), np.asarray(y, float).tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        st = super().state(y, mu)
+        self._last = (key, st)
+        return st
 
     @property
     def factored(self) -> bool:
