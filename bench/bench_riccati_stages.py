@@ -32,8 +32,8 @@ RESULTS = REPO / "bench" / "results"
 #: RiccatiSettings keyword arguments per variant name ("default": the package's defaults)
 VARIANTS = {
     "default": {},
-    "revision8": {"cg_carry": False},
-    "revision6": {"cg_carry": False, "centring": None, "cg_memory": 0, "phase_one_depth": 1e-3},
+    "revision8": {"cg_carry": False, "structured_products": False},
+    "revision6": {"cg_carry": False, "structured_products": False, "centring": None, "cg_memory": 0, "phase_one_depth": 1e-3},
 }
 
 
