@@ -198,3 +198,17 @@ def test_structured_products_equal_the_dense_ones_with_feedthrough(dvw):
         hv = lin.hvp_structured(v)
         np.testing.assert_allclose(hv, lin.hvp_dense(v), rtol=1e-9, atol=1e-11 * np.abs(hv).max())
         np.testing.assert_allclose(hv, generic.hvp(v), rtol=1e-8, atol=1e-10 * np.abs(hv).max())
+
+
+def test_carried_pairs_and_structured_products_give_the_revision_8_bound(sdp_certificate):
+    """The truncated Newton path with the pairs carried and the structured products (engine revision 9)
+    and with both off (revision 8) certify the same bound as the SDP within 0.5 %, each certificate
+    verified again from scratch."""
+    G, sdp = sdp_certificate
+    for settings in (RiccatiSettings(steps="newton-cg"),
+                     RiccatiSettings(steps="newton-cg", cg_carry=False, structured_products=False)):
+        b = certified_l2_bound(G, method="riccati", riccati=settings)
+        assert b.solver.solver == "riccati"
+        assert b.gamma == pytest.approx(sdp.gamma, rel=5e-3) and b.gamma >= sdp.gamma * (1 - 1e-4), (b.gamma, sdp.gamma)
+        again = bound_from_certificate(G, b.certificate, margin=b.margin)
+        assert again.gamma == pytest.approx(b.gamma, rel=1e-4) and again.max_eigenvalue < 0

@@ -153,14 +153,72 @@ class AnalysisLinearization(Linearization):
         :meth:`hvp_structured`, or :meth:`hvp_dense` when the barrier's ``structured`` is off."""
         return self.hvp_structured(v) if self.barrier.structured else self.hvp_dense(v)
 
+    # ---------------------------------------------------------------- padded blocks
+    def _setup_blocks(self) -> None:
+        """The per-parameter blocks as one padded stack ``(nb, r_max, .)`` (zero rows where ``r_j < r_max``),
+        so that the block-diagonal products are batched matrix products instead of a loop per block."""
+        fam = self.barrier.family
+        q = fam.q
+        nb, rmax = len(fam.sizes), max(fam.sizes)
+        self._nb, self._rmax = nb, rmax
+        self._prow = np.concatenate([j * rmax + np.arange(r) for j, r in enumerate(fam.sizes)]).astype(int)
+
+        def flat(a, b):
+            pa, pb = self._prow[a], self._prow[b]
+            return (pa // rmax) * rmax * rmax + (pa % rmax) * rmax + pb % rmax
+        self._fd, self._fdt = flat(fam.da, fam.db), flat(fam.db, fam.da)
+        self._fg, self._fgt = flat(fam.ga, fam.gb), flat(fam.gb, fam.ga)
+        self.pfac = {sgn: tuple(self._pad(fac[i]) for i in (0, 1, 3, 4)) for sgn, fac in self.fac.items()}  # Pv, Pw, PvY, PwY
+        m = self.nRi.shape[0]
+        cols_p = np.zeros((m, nb * rmax))
+        cols_p[:, self._prow] = self.nRi[:, :q]
+        self._nRi_cols = np.ascontiguousarray(cols_p.reshape(m, nb, rmax).transpose(1, 0, 2))    # (nb, m, rmax)
+        D_inv, Ri = np.zeros((nb, rmax, rmax)), np.zeros((nb, rmax, rmax))
+        for j, (Di, sl) in enumerate(zip(self.D_inv, self._channels)):
+            D_inv[j, :len(Di), :len(Di)] = Di
+            Ri[j, :len(Di), :len(Di)] = self.Ri[sl, sl]
+        self._D_inv_p = D_inv
+        self._Ri_p = Ri if self._ri_blocks else None
+        self._Lmc_p = self._pad(self.Lmc)
+
+    def _pad(self, P: np.ndarray) -> np.ndarray:
+        out = np.zeros((self._nb * self._rmax, P.shape[1]))
+        out[self._prow] = P
+        return out.reshape(self._nb, self._rmax, P.shape[1])
+
+    def _unpad(self, Pp: np.ndarray) -> np.ndarray:
+        return Pp.reshape(self._nb * self._rmax, Pp.shape[2])[self._prow]
+
+    def _padded_multipliers(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fam = self.barrier.family
+        size = self._nb * self._rmax * self._rmax
+        dD, dG = np.zeros(size), np.zeros(size)
+        dD[self._fd] = v[fam.sl_d]
+        dD[self._fdt] = v[fam.sl_d]
+        dG[self._fg] = v[fam.sl_g]
+        dG[self._fgt] = -v[fam.sl_g]
+        shape = (self._nb, self._rmax, self._rmax)
+        return dD.reshape(shape), dG.reshape(shape)
+
+    def _add_padded_contraction(self, out: np.ndarray, Zv, Zw, Yg, trace_g: float) -> None:
+        """:meth:`_add_contraction` from padded diagonal blocks (``(nb, r_max, r_max)``; ``None``: zero)."""
+        fam = self.barrier.family
+        if fam.has_slack:
+            out[fam.i_slack] -= float(np.einsum("kii->", Zw))
+        Zd = -Zw.ravel()[self._fd] if Zv is None else (Zv - Zw).ravel()[self._fd]
+        out[fam.sl_d] += self._wd * Zd
+        if len(fam.ga) and Yg is not None:
+            yg = Yg.ravel()
+            out[fam.sl_g] += 2.0 * (yg[self._fg] - yg[self._fgt])
+        out[fam.i_gamma] -= trace_g
+
     def _ri(self, M: np.ndarray) -> np.ndarray:
         """``R^-1 M``, block by block when ``R^-1`` is block diagonal."""
-        if not self._ri_blocks:
+        if self._Ri_p is None:
             return self.Ri @ M
         q = self.barrier.family.q
         out = np.empty_like(M)
-        for sl in self._channels:
-            out[sl] = self.Ri[sl, sl] @ M[sl]
+        out[:q] = self._unpad(self._Ri_p @ self._pad(M[:q]))
         out[q:] = self.Ri[q:, q:] @ M[q:]
         return out
 
@@ -174,26 +232,33 @@ class AnalysisLinearization(Linearization):
           with ``Y V' Pa' = (Pa Y)'`` stored, they take two products with ``dY`` (``Pv dY``, ``Pw dY``)
           instead of four; ``Y dK' B'`` is the transpose of ``B dK Y``;
         - of ``dW_R = (-R)^-1 dR (-R)^-1`` only the diagonal blocks, the columns of ``Lm`` and the
-          trace of the gamma slots are needed, and ``dR`` is block diagonal but for those columns.
+          trace of the gamma slots are needed, and ``dR`` is block diagonal but for those columns;
+        - the block-diagonal products run on the blocks padded to one stack (batched products).
         """
         fam = self.barrier.family
         q = fam.q
         pt = self.state.point
         v = np.asarray(v, float)
+        if not hasattr(self, "_prow"):
+            self._setup_blocks()
         nRi, B = self.nRi, pt.B
         cols, Lmc = self._cols, self.Lmc
-        bd, blk = self._bd, self._blockdiag
-        dD, dG, dgam, ds = self._multipliers(v)
+        pad, unpad = self._pad, self._unpad
+        dgam = float(v[fam.i_gamma])
+        ds = float(v[fam.i_slack]) if fam.has_slack else 0.0
+        dD, dG = self._padded_multipliers(v)
+        dGt = dG.transpose(0, 2, 1)
         out = np.zeros(fam.p)
         first = {}
         for sgn, (X, K, V, lyap, Y, W) in self.sides.items():
             Pv, Pw, Pg, PvY, PwY, PgY, PgPg, PwPw = self.fac[sgn]
-            E1 = bd(dD, Pv) + bd(dG.T, Pw)   # (dD Lv + dG' Ew) V
-            E2 = bd(dG, Pv) - bd(dD, Pw)     # (dG Lv - dD Ew) V
+            Pvp, Pwp, _, _ = self.pfac[sgn]
+            E1 = unpad(dD @ Pvp + dGt @ Pwp)    # (dD Lv + dG' Ew) V
+            E2 = unpad(dG @ Pvp - dD @ Pwp)     # (dG Lv - dD Ew) V
             Mk = Pv.T @ E1 + Pw.T @ E2 - dgam * PgPg - ds * PwPw
             dX = lyap.solve(Mk[None])[0]
             dX = 0.5 * (dX + dX.T)
-            rhs = B.T @ dX                   # dF V + B' dX on the slots after x
+            rhs = B.T @ dX                      # dF V + B' dX on the slots after x
             rhs[:q] += E2 - ds * Pw
             rhs[q:] -= dgam * Pg
             if cols.size:
@@ -203,54 +268,50 @@ class AnalysisLinearization(Linearization):
         dP_gap = -self.P_gap @ dgap @ self.P_gap
         for sgn, (X, K, V, lyap, Y, W) in self.sides.items():
             Pv, Pw, Pg, PvY, PwY, PgY, PgPg, PwPw = self.fac[sgn]
+            Pvp, Pwp, PvYp, PwYp = self.pfac[sgn]
             dX, dK = first[sgn]
             T1 = (B @ dK) @ Y
             dY = lyap.adjoint(sgn * dP_gap + T1 + T1.T)
             dY = 0.5 * (dY + dY.T)
-            dPw, dPg = -dK[:q], -dK[q:]
-            Cv, Cw = Pv @ dY, Pw @ dY
-            Zw = blk(dPw, PwY)
-            Zw += Zw.T + blk(Cw, Pw)
-            Yg = blk(dPw, PvY) + blk(Cw, Pv)
-            Zv = blk(Cv, Pv)
+            dPwp, dPg = pad(-dK[:q]), -dK[q:]
+            Cvp, Cwp = pad(Pv @ dY), pad(Pw @ dY)
+            Zw = dPwp @ PwYp.transpose(0, 2, 1)
+            Zw = Zw + Zw.transpose(0, 2, 1) + Cwp @ Pwp.transpose(0, 2, 1)
+            Yg = dPwp @ PvYp.transpose(0, 2, 1) + Cwp @ Pvp.transpose(0, 2, 1)
+            Zv = Cvp @ Pvp.transpose(0, 2, 1)
             if cols.size:
-                dPv = -(Lmc @ dK[cols])
-                Z1 = blk(dPv, PvY)
-                Zv += Z1 + Z1.T
-                Yg += blk(PwY, dPv)
+                dPvp = pad(-(Lmc @ dK[cols]))
+                Z1 = dPvp @ PvYp.transpose(0, 2, 1)
+                Zv = Zv + Z1 + Z1.transpose(0, 2, 1)
+                Yg = Yg + PwYp @ dPvp.transpose(0, 2, 1)
             trace_g = 2.0 * float(np.sum(dPg * PgY)) + float(np.sum((Pg @ dY) * Pg))
-            self._add_contraction(out, Zv, Zw, Yg, trace_g)
+            self._add_padded_contraction(out, Zv, Zw, Yg, trace_g)
         # -log det(-R): dW_R = (-R)^{-1} dR (-R)^{-1} on the slots after x; X1 = (-R)^{-1} dR
         m = nRi.shape[0]
         X1 = np.empty((m, m))
-        for sl in self._channels:
-            X1[:, sl] = -(nRi[:, sl] @ dD[sl, sl])
+        X1[:, :q] = -unpad((self._nRi_cols @ dD).transpose(0, 2, 1)).T
         if ds:
             X1[:, :q] -= ds * nRi[:, :q]
         X1[:, q:] = -dgam * nRi[:, q:]
         if cols.size:
-            GL = bd(dG, Lmc)                 # dR[:q, cols] += GL, dR[cols, :q] += GL'
+            GL = unpad(dG @ self._Lmc_p)        # dR[:q, cols] += GL, dR[cols, :q] += GL'
             E = np.zeros((m, len(cols)))
             E[:q] = GL
-            E[cols] += Lmc.T @ bd(dD, Lmc)
+            E[cols] += Lmc.T @ unpad(dD @ self._Lmc_p)
             X1[:, cols] += nRi @ E
             X1[:, :q] += nRi[:, cols] @ GL.T
         # the diagonal blocks of dW_R's w slots, its columns of Lm, the trace of its gamma slots
-        Zw = np.zeros((q, q))
-        for sl in self._channels:
-            b = X1[sl] @ nRi[:, sl]
-            Zw[sl, sl] = 0.5 * (b + b.T)
-        Zv, Yg = np.zeros((q, q)), np.zeros((q, q))
+        b = pad(X1[:q]) @ self._nRi_cols
+        Zw = 0.5 * (b + b.transpose(0, 2, 1))
+        Zv = Yg = None
         if cols.size:
             Wc = 0.5 * (X1 @ nRi[:, cols] + (X1[cols] @ nRi).T)      # dW_R[:, cols], symmetrised
-            Zv = blk(Lmc @ Wc[cols], Lmc)
-            Yg = blk(Wc[:q], Lmc)
-        self._add_contraction(out, Zv, Zw, Yg, float(np.sum(X1[q:] * nRi[q:])))
-        # -log det D_j (the blocks of dD, not unpacked again)
-        for (sl, _, iu), Di, ch in zip(fam.d_blocks, self.D_inv, self._channels):
-            dd = 2.0 * (Di @ dD[ch, ch] @ Di)[iu]
-            dd[iu[0] == iu[1]] *= 0.5
-            out[sl] += dd
+            Lp = self._Lmc_p
+            Zv = pad(Lmc @ Wc[cols]) @ Lp.transpose(0, 2, 1)
+            Yg = pad(Wc[:q]) @ Lp.transpose(0, 2, 1)
+        self._add_padded_contraction(out, Zv, Zw, Yg, float(np.sum(X1[q:] * nRi[q:])))
+        # -log det D_j
+        out[fam.sl_d] += self._wd * (self._D_inv_p @ dD @ self._D_inv_p).ravel()[self._fd]
         return self.mu * out
 
     def hvp_dense(self, v: np.ndarray) -> np.ndarray:
