@@ -15,6 +15,10 @@ be below ``-margin``) and the ratio of the times. Tasks:
 (or a method name) adds the second pass ``ReductionSettings.polish`` to the new route's reductions, keyed and
 shown apart (task ``affine8 (polish: other)``).
 
+``--settings JSON`` adds further ``ReductionSettings`` fields to the new route's reductions (e.g.
+``'{"stage_gain_tol": 1e-5, "tol": 1e-6}'``), keyed and shown apart (task ``lft4 (adaptive schedule, stage_gain_tol=1e-05,
+tol=1e-06)``).
+
 ``--schedule fixed`` runs the reductions' new route with the Riccati method's fixed barrier schedule
 (engine revision 3) instead of the default adaptive one; those rows are keyed and shown apart
 (task ``affine4 (fixed schedule)``), so that both can be compared from one run. ``--schedule auto``
@@ -77,7 +81,8 @@ def _child(spec: dict) -> dict:
             structure, order = task[:-1], int(task[-1])
             method = NEW_ROUTE["reduction"] if route == "new" else SDP_ROUTE["reduction"]
             settings = ReductionSettings(structure=structure, method=method, maxit=60,
-                                         schedule=spec.get("schedule", "adaptive"), polish=spec.get("polish", "none"))
+                                         schedule=spec.get("schedule", "adaptive"), polish=spec.get("polish", "none"),
+                                         **spec.get("settings", {}))
             r = FixedStructureReductor(G).reduce(order, settings=settings)
             b = r.bound
             extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
@@ -126,7 +131,13 @@ def _migrate(results: dict) -> dict:
 def _key(spec: dict) -> str:
     extra = f" schedule={spec['schedule']}" if "schedule" in spec else ""
     extra += f" polish={spec['polish']}" if spec.get("polish", "none") != "none" else ""
+    extra += f" settings={_settings_label(spec)}" if spec.get("settings") else ""
     return f"N={spec['N']} n_rho={spec['n_rho']} {spec['task']} {spec['route']}{extra}"
+
+
+def _settings_label(spec: dict) -> str:
+    """``--settings`` of a case as ``key=value, ...`` (sorted; empty for none)."""
+    return ", ".join(f"{k}={v}" for k, v in sorted(spec.get("settings", {}).items()))
 
 
 def _fmt(r: dict | None, what: str) -> str:
@@ -178,12 +189,15 @@ def _table(results: dict) -> str:
              "bound rel. diff | time ratio SDP/new | load | engine |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     specs = sorted({(v["spec"]["N"], v["spec"]["n_rho"], v["spec"]["task"], v["spec"].get("schedule", ""),
-                     v["spec"].get("polish", "none")) for v in results.values()},
-                   key=lambda t: (t[1], t[0], TASKS.index(t[2]), SCHEDULE_ORDER.index(t[3]), t[4] != "none", t[4]))
-    for N, n_rho, task, schedule, polish in specs:
+                     v["spec"].get("polish", "none"), json.dumps(v["spec"].get("settings", {}), sort_keys=True))
+                    for v in results.values()},
+                   key=lambda t: (t[1], t[0], TASKS.index(t[2]), SCHEDULE_ORDER.index(t[3]), t[4] != "none", t[4], t[5] != "{}", t[5]))
+    for N, n_rho, task, schedule, polish, extra in specs:
         sched = {"schedule": schedule} if schedule else {}
         if polish != "none":
             sched["polish"] = polish
+        if json.loads(extra):
+            sched["settings"] = json.loads(extra)
         new = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "new", **sched}))
         old = results.get(_key({"N": N, "n_rho": n_rho, "task": task, "route": "sdp"}))
         if new is None:
@@ -204,6 +218,7 @@ def _table(results: dict) -> str:
             _fmt(old_r, "gamma") if old_r and old_r["status"] == "error" else "-")
         notes = [SCHEDULE_LABELS[schedule]] if schedule else []
         notes += [f"polish: {polish}"] if polish != "none" else []
+        notes += [_settings_label(sched)] if sched.get("settings") else []
         label = f"{task} ({', '.join(notes)})" if notes else task
         lines.append(f"| {N} | {2 * N} | {n_rho} | {label} | {_fmt(new_r, 'time')} | {peak} | {gamma} | {check} | "
                      f"{_fmt(old_r, 'time')} | {old_gamma} | {diff} | {ratio} | {load} | {_engine(new)} |")
@@ -223,6 +238,8 @@ def main(argv=None) -> int:
                     help="barrier schedules of the Riccati method for the reductions' new route (both: one after the other)")
     ap.add_argument("--polish", default="none", choices=("none", "other", "riccati", "barrier"),
                     help="ReductionSettings.polish of the new route's reductions (a second pass from the best result)")
+    ap.add_argument("--settings", type=json.loads, default={},
+                    help="further ReductionSettings fields of the new route's reductions, as JSON (keyed and shown apart)")
     ap.add_argument("--results", type=Path, default=RESULTS / "scale.json")
     ap.add_argument("--table", action="store_true", help="only rewrite the table (scale.md) from the results; run no case")
     args = ap.parse_args(argv)
@@ -252,6 +269,8 @@ def main(argv=None) -> int:
                         spec["schedule"] = sched
                         if args.polish != "none":
                             spec["polish"] = args.polish
+                        if args.settings:
+                            spec["settings"] = dict(args.settings)
                     res = _run(spec, args.timeout if route == "new" else args.sdp_timeout)
                     results[_key(spec)] = {"spec": spec, "result": res, "date": time.strftime("%Y-%m-%d %H:%M"), "run": run,
                                            "engine_revision": ENGINE_REVISION}

@@ -79,3 +79,14 @@ def test_table_option_rewrites_the_table_from_the_results_only(bench, tmp_path):
     rows = _rows((tmp_path / "scale.md").read_text())
     assert len(rows) == 1 and "| modal4 (fixed schedule) | > 900 s | - |" in rows[0] and rows[0].endswith("| rev. 6, 2026-12-18 08:50 |")
     assert json.loads(path.read_text()) == results  # the results file is left as it was
+
+
+def test_settings_are_keyed_and_labelled_apart(bench):
+    base = {"N": 10, "n_rho": 10, "route": "new", "task": "lft4", "schedule": "adaptive"}
+    longer = dict(base, settings={"tol": 1e-6, "stage_gain_tol": 1e-5})
+    results = dict([_record(bench, base, _ok(0.1120362, 109.5), date="2026-12-18 10:33", revision=8),
+                    _record(bench, longer, _ok(0.1119548, 120.0), date="2026-12-18 12:40", revision=11)])
+    assert len(results) == 2 and bench._key(longer) == "N=10 n_rho=10 lft4 new schedule=adaptive settings=stage_gain_tol=1e-05, tol=1e-06"
+    cells = [[c.strip() for c in row.strip("|").split("|")] for row in _rows(bench._table(results))]
+    assert [c[3] for c in cells] == ["lft4 (adaptive schedule)", "lft4 (adaptive schedule, stage_gain_tol=1e-05, tol=1e-06)"]
+    assert [c[6] for c in cells] == ["0.112036", "0.111955"]

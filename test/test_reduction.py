@@ -15,7 +15,8 @@ from lpv_reduction_ros.core import LFTSystem, mass_spring_damper
 from lpv_reduction_ros.core.analysis import certified_l2_bound
 from lpv_reduction_ros.core.errors import ConfigError, ModelValidationError, UnstableSystemError
 from lpv_reduction_ros.core.interconnections import difference, lower_lft
-from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, reduction_generalized_plant,
+from lpv_reduction_ros.core.reduction import (ClosedLoopMap, FixedStructureReductor, FixedStructureSynthesis, ReductionSettings,
+                                              reduction_generalized_plant,
                                               structure_from_mapping, to_structure, unstructured)
 from lpv_reduction_ros.core.linalg import psd_sqrt
 from lpv_reduction_ros.core.reduction.optimisers import joint_barrier_terms as jbt
@@ -307,3 +308,19 @@ def test_structured_gramians_are_verified_in_numpy():
         _check_gramian(args, 1e-3 * g.P, list(g.Pd), "controllability Gramian")
     with pytest.raises(VerificationError):
         _check_gramian(args, -g.P, list(g.Pd), "controllability Gramian")
+
+
+def test_further_starts_are_analysed_by_the_riccati_route_unless_sdp_is_asked():
+    """Engine revision 11: a start after the first is analysed by the reduction's route (no SDP on the Riccati route)."""
+    G = mass_spring_damper(n_masses=3)
+    opts = dict(structure="affine", method="riccati", schedule="adaptive", maxit=8, frozen_points=5, starts=2, tv_max_steps=0)
+    red = FixedStructureReductor(G)
+    new, old = red.reduce(2, **opts), red.reduce(2, starts_analysis="sdp", **opts)
+    (first, second), (_, second_old) = new.timings["starts"], old.timings["starts"]
+    assert first["kind"] == "baseline" and second["kind"].startswith("frozen balancing")
+    assert second["initial_analysis"] == "riccati" and second_old["initial_analysis"] == "engine"
+    # the same start, analysed by either route: the same bound to the routes' agreement (0.5 %)
+    assert second["initial_bound"] == pytest.approx(second_old["initial_bound"], rel=5e-3)
+    assert new.bound.gamma == pytest.approx(min(first["final_bound"], second["final_bound"]))
+    with pytest.raises(ModelValidationError, match="starts_analysis"):
+        ReductionSettings(starts_analysis="riccati")

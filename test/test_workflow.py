@@ -28,7 +28,7 @@ _OTHER_STRINGS = {("ReductionSettings", "structure"): ("lft", "affine"), ("Reduc
                   ("ReductionSettings", "steps"): ("newton", "auto"),
                   ("ReductionSettings", "schedule"): ("fixed", "adaptive"), ("ReductionSettings", "analysis"): ("sdp", "riccati"),
                   ("ReductionSettings", "gramians"): ("riccati", "sdp"), ("ReductionSettings", "final_multipliers"): ("full-block", "dg"),
-                  ("ReductionSettings", "polish"): ("other", "none"),
+                  ("ReductionSettings", "polish"): ("other", "none"), ("ReductionSettings", "starts_analysis"): ("sdp", "route"),
                   ("SynthesisOptions", "method"): ("lmi", "riccati"),
                   ("SolverAttempt", "solver"): ("scs", "clarabel"), ("SolverAttempt", "label"): ("other", "another")}
 

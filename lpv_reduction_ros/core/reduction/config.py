@@ -57,6 +57,10 @@ SETTINGS_LIMITS = MappingProxyType({"order": 1000, "channels": 1000, "maxit": 10
                                     "frozen_points": 2000, "tv_max_steps": 200_000, "perturbation": 10.0, "first_stage_factor": 1000})
 
 
+#: ``ReductionSettings.starts_analysis``: how the further starts are analysed (the reduction's route, or the SDP).
+STARTS_ANALYSES = ("route", "sdp")
+
+
 def _positive_int(name: str, value, minimum: int = 1) -> None:
     top = SETTINGS_LIMITS.get(name)
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum or (top is not None and value > top):
@@ -122,6 +126,11 @@ class ReductionSettings:
         Number of starts: the structured baseline, then (affine models) frozen balancing
         projections, then seeded random perturbations of relative size ``perturbation``; the
         lowest verified bound is kept.
+    starts_analysis : {"route", "sdp"}
+        How the starts after the first are analysed before their optimisation: ``"route"`` (default,
+        engine revision 11) by the reduction's analysis route (``analysis``; the Riccati route for
+        ``method: riccati``, no SDP), ``"sdp"`` by ``certified_l2_bound``'s automatic route, the SDP
+        where it is affordable (the revisions before 11; with ten parameters an SDP of more than 20 minutes).
     seed : int
         Seed of the perturbations.
     perturbation : float
@@ -162,6 +171,7 @@ class ReductionSettings:
     stage_gain_tol: float = field(default=STAGE_GAIN_TOL, metadata=ENGINE)
     gramians: str = "auto"
     starts: int = 1
+    starts_analysis: str = "route"
     seed: int = 0
     perturbation: float = 0.05
     polish: str = "none"
@@ -197,6 +207,8 @@ class ReductionSettings:
         if self.gramians != "auto":
             resolve_gramian_method(self.gramians, 0)
         _positive_int("starts", self.starts)
+        if self.starts_analysis not in STARTS_ANALYSES:
+            raise ModelValidationError(f"starts_analysis: must be one of {STARTS_ANALYSES}, got {self.starts_analysis!r}")
         _positive_int("seed", self.seed, 0)
         _positive_int("first_stage_factor", self.first_stage_factor)
         if not isinstance(self.polish, str) or self.polish not in POLISH_CHOICES:

@@ -66,8 +66,10 @@ DEFAULT_SCHEDULE = "auto"
 # the baseline's analysed by the Riccati route, STAGE_GAIN_TOL 3e-3 (was 1e-3) (issue 11, N = 10).
 # 8: the Riccati route of the analysis with adaptive centring, a deeper phase one and the curvature-pair
 # preconditioner of its truncated Newton steps (RiccatiSettings.centring, phase_one_depth, cg_memory; issue 11,
-# ten parameters): the reductions' final analysis runs it.
-ENGINE_REVISION = 8
+# ten parameters): the reductions' final analysis runs it. 11 (9 and 10 are other branches' of the same day):
+# the starts after the first analysed by the reduction's route, the Riccati route for method riccati
+# (ReductionSettings.starts_analysis; "sdp" is the earlier SDP analysis; issue 11, ten parameters).
+ENGINE_REVISION = 11
 
 
 def choose_method(cl_map, structure: Structure) -> str:

@@ -303,11 +303,16 @@ class FixedStructureReductor:
                 noise = rng.standard_normal(theta0.shape) * np.abs(theta0) * s.perturbation
                 trial = system_from_theta(struct.project(theta0 + np.where(struct.free, noise, 0.0)), struct.shape)
             try:
-                cand = engine.optimise(trial, progress=progress, **engine_options)
+                # engine revision 11: on the Riccati route a further start is analysed by that route too (its SDP
+                # took > 20 min with ten parameters); ``starts_analysis: sdp`` is the SDP analysis of earlier revisions
+                b_trial = (baseline_bound(engine.closed_loop(trial).merged(), route)
+                           if route == "riccati" and s.starts_analysis == "route" else None)
+                cand = engine.optimise(trial, progress=progress, initial_bound=b_trial, **engine_options)
             except LPVError as exc:
                 start_log.append({"start": i, "kind": kind, "error": str(exc)})
                 continue
-            start_log.append({"start": i, "kind": kind, "initial_bound": cand.initial_gamma, "final_bound": cand.bound.gamma})
+            start_log.append({"start": i, "kind": kind, "initial_bound": cand.initial_gamma, "final_bound": cand.bound.gamma,
+                              "initial_analysis": b_trial.solver.solver if b_trial is not None else "engine"})
             if cand.bound.gamma < syn.bound.gamma:
                 syn = cand
         if s.polish != "none":
