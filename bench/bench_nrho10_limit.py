@@ -180,10 +180,12 @@ def main(argv=None) -> int:
     ap.add_argument("--merge", action="store_true", help="keep other models' rows of nrho10_limit.json")
     args = ap.parse_args(argv)
     path = RESULTS / "nrho10_limit.json"
-    rows = json.loads(path.read_text()) if args.merge and path.exists() else {}
+    done = {}
     for name in args.variants:
-        rows[name] = r = measure(name, interior=args.interior, all_vertices=not args.no_all_vertices)
+        done[name] = r = measure(name, interior=args.interior, all_vertices=not args.no_all_vertices)
         print(json.dumps(r), flush=True)
+    # read at the end: variants may run in processes of their own
+    rows = {**(json.loads(path.read_text()) if args.merge and path.exists() else {}), **done}
     atomic_write_text(path, json.dumps(rows, indent=1, sort_keys=True) + "\n")
     atomic_write_text(RESULTS / "nrho10_limit.md", table(rows))
     print(table(rows))
