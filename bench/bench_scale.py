@@ -79,14 +79,23 @@ def _child(spec: dict) -> dict:
             settings = ReductionSettings(structure=structure, method=method, maxit=60,
                                          schedule=spec.get("schedule", "adaptive"), polish=spec.get("polish", "none"))
             r = FixedStructureReductor(G).reduce(order, settings=settings)
+            # the reduce() call; where it did not need the baseline's certificate (a start that is not
+            # the baseline: modal), that is computed when first asked for, here, after the timed call
+            wall_reduce, cpu_reduce = time.perf_counter() - t0, time.process_time() - cpu0
+            deferred = not r.baseline_certificate.computed
             b = r.bound
             extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
+                     "baseline_deferred": deferred,
                      "starts": [{k: v for k, v in e.items() if k != "error"} for e in r.timings["starts"]],
                      "notes": list(r.synthesis.notes),
                      "timings": {k: v for k, v in r.timings.items() if isinstance(v, float)},
                      "gramians": r.baseline.gramians.solver_status[0] or "sdp"}
     wall = time.perf_counter() - t0
     extra["cpu_time"] = time.process_time() - cpu0
+    if task != "bound":
+        # "time"/"cpu_time": the reduce() call; "*_with_baseline": and the baseline's certificate after it
+        extra.update(time_with_baseline=wall, cpu_time_with_baseline=extra["cpu_time"], cpu_time=cpu_reduce)
+        wall = wall_reduce
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {"gamma": float(b.gamma), "max_eigenvalue": float(b.max_eigenvalue), "margin": float(b.margin),
             "time": wall, "peak_mb": peak_mb, "states": 2 * spec["N"], "verified": bool(b.max_eigenvalue < -b.margin)
@@ -162,10 +171,14 @@ def _table(results: dict) -> str:
              "in a child process with a time limit; peak = the child's peak resident memory; check = largest eigenvalue of the "
              "bound LMI at the reported bound in numpy (negative beyond a margin of 1e-9 relative to the LMI's norm: "
              "verified); load = 1-min load average at start/end of the new-route case (2 cores, shared machine); CPU = the "
-             "child's process time, where recorded. Reductions on the new route: the Riccati method; the task names the "
-             "barrier schedule it ran with (`--schedule`): \"auto schedule, default\" is `ReductionSettings`' default "
-             "(adaptive where the path takes exact Newton steps, at most `NEWTON_MAX_VARIABLES` = 600 unknowns, fixed where it "
-             "takes truncated ones; engine revision 5 on), \"adaptive schedule\" the adaptive one throughout (the bench's "
+             "child's process time, where recorded; for a reduction the time of the `reduce()` call: from engine revision 10 a "
+             "reduction whose start is not the baseline (modal) certifies the baseline when first asked for, which the bench "
+             "does after the timed call (scale.json: `baseline_deferred`, `time_with_baseline`). Reductions on the new route: "
+             "the Riccati method; the task names the barrier schedule it ran with (`--schedule`): \"auto schedule, default\" "
+             "is `ReductionSettings`' default (adaptive where the path takes exact Newton steps, at most "
+             "`NEWTON_MAX_VARIABLES` = 600 unknowns, fixed where it takes truncated ones on one parameter block; engine "
+             "revision 5 on; with several blocks adaptive from revision 10), \"adaptive schedule\" the adaptive one throughout "
+             "(the bench's "
              "`--schedule` default), \"fixed schedule\" engine revision 3's schedule; the SDP-route columns of these rows are "
              "the same joint-barrier run, and the time ratio is shown only where both routes ran in the same bench run (rows "
              "recorded before runs were tagged count as one run). Tasks lft4/lft8: the rational structure `lft`; \"(polish: "

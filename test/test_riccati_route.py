@@ -21,6 +21,7 @@ from lpv_reduction_ros.core.reduction import (FixedStructureReductor, FixedStruc
                                               balanced_truncation, reduction_generalized_plant, riccati_gramians,
                                               structured_gramians, to_structure)
 from lpv_reduction_ros.core.reduction.gramians_riccati import _gramian_at, _raise
+from lpv_reduction_ros.core.reduction.optimisers.base import resolve_schedule
 from lpv_reduction_ros.core.reduction.starts import refactor_affine
 
 
@@ -381,11 +382,32 @@ def test_adaptive_schedule_ends_certified_and_no_worse_than_the_fixed_schedule()
 
 def test_auto_schedule_is_fixed_with_truncated_newton_steps():
     """``schedule="auto"`` (default) is adaptive with exact Newton steps (test above) and the fixed
-    schedule with truncated Newton steps: no stage is certified along the way."""
-    reductor = FixedStructureReductor(mass_spring_damper(n_masses=4, n_rho=1))
-    res = reductor.reduce(2, settings=ReductionSettings(method="riccati", steps="newton-cg", maxit=10))
+    schedule with truncated Newton steps on one parameter block: no stage is certified along the way."""
+    reductor = FixedStructureReductor(mass_spring_damper(n_masses=3, n_rho=1))
+    res = reductor.reduce(1, settings=ReductionSettings(method="riccati", steps="newton-cg", maxit=10))
     assert res.history and all(np.isnan([h.certified for h in res.history]))
     assert res.bound.max_eigenvalue < -res.bound.margin
+
+
+def test_auto_schedule_is_adaptive_with_several_parameter_blocks():
+    """With several parameter blocks ``schedule="auto"`` is adaptive even with truncated Newton steps
+    (engine revision 10): every stage is certified, and the best one starts the final analysis by the
+    Riccati route (no SDP); before, the fixed schedule ran there and a ten-parameter reduction could
+    end in the SDP of its final closed loop (docs/reduction.md)."""
+    assert resolve_schedule("auto", steps="newton-cg", n_blocks=2) == "adaptive"
+    assert resolve_schedule("auto", steps="newton-cg", n_blocks=1) == "fixed"
+    assert resolve_schedule("auto", steps="newton", n_blocks=1) == "adaptive"
+    assert resolve_schedule("fixed", steps="newton", n_blocks=10) == "fixed"
+    with pytest.raises(ModelValidationError, match="schedule"):
+        resolve_schedule("fast", steps="newton", n_blocks=1)
+    reductor = FixedStructureReductor(mass_spring_damper(n_masses=3, n_rho=2))
+    res = reductor.reduce(1, settings=ReductionSettings(method="riccati", steps="newton-cg", maxit=10))
+    certified = [h.certified for h in res.history]
+    assert certified and np.all(np.isfinite(certified))
+    assert res.synthesis.n_sdp == 0 and res.bound.solver.solver == "riccati"
+    assert res.bound.gamma <= min(certified) * (1 + 1e-9)
+    assert res.bound.max_eigenvalue < -res.bound.margin
+    assert res.bound.gamma >= res.frozen_error.max
 
 
 def bound_lmi_of(result):

@@ -101,6 +101,7 @@ def test_riccati_reduction_without_sdp_agrees_with_the_sdp_analysis():
     red = FixedStructureReductor(G)
     res = red.reduce(2, settings=ReductionSettings(method="riccati", maxit=10))
     assert res.synthesis.n_sdp == 0
+    assert res.baseline_certificate.computed   # the affine start is the baseline: its certificate was needed
     assert res.baseline_bound.solver.solver == "riccati"
     b = res.bound
     assert b.max_eigenvalue < -b.margin
@@ -125,6 +126,16 @@ def test_riccati_modal_reduction_solves_no_sdp_and_takes_the_direct_gramians():
     assert set(red._gramians) == {"sdp-direct"}
     assert res.bound.max_eigenvalue < -res.bound.margin and res.bound.gamma >= res.frozen_error.max
     assert res.bound.gamma <= res.synthesis.initial_gamma * (1 + 1e-9)
+    # engine revision 10: the modal start is not the baseline, so the baseline's certificate is
+    # computed when first asked for, the same value as computed before the optimisation
+    assert not res.baseline_certificate.computed and "baseline_certification" not in res.timings
+    base = res.baseline_bound
+    assert res.baseline_certificate.computed and res.timings["baseline_certification"] > 0
+    assert res.baseline_bound is base and base.max_eigenvalue < -base.margin
+    from lpv_reduction_ros.core.reduction.reductor import baseline_bound
+    from lpv_reduction_ros.core.reduction.starts import refactor_affine
+    assert base.gamma == baseline_bound(difference(red.G, refactor_affine(res.baseline.reduced)), "riccati").gamma
+    assert res.summary()["baseline_bound"] == base.gamma
     red.baseline(2, gramians="sdp")
     assert set(red._gramians) == {"sdp-direct", "sdp"}
     with pytest.raises(ModelValidationError, match="stage_gain_tol"):

@@ -91,8 +91,9 @@ class ReductionSettings:
         Riccati method: weight of the linear terms bounding the multipliers (None: none).
     schedule : {"auto", "adaptive", "fixed"}
         Riccati method: the barrier schedule. ``"auto"`` (default) is ``"adaptive"`` where the path
-        takes exact Newton steps and ``"fixed"`` where it takes truncated Newton steps (large
-        models, where the adaptive schedule was not faster). ``"adaptive"`` ends each stage once it is
+        takes exact Newton steps or the model has several parameter blocks, and ``"fixed"`` where it
+        takes truncated Newton steps with one block (large one-parameter models, where the adaptive
+        schedule was not faster; ``resolve_schedule``). ``"adaptive"`` ends each stage once it is
         centred relative to the barrier weight, certifies every stage's end point and stops when the
         certified bound decreased by less than ``tol`` over a stage; ``"fixed"`` runs every stage
         to its decrement tolerance or budget (the schedule of engine revision 3).

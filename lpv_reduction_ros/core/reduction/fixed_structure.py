@@ -50,8 +50,8 @@ AUTO_JOINT_UNKNOWNS = 1050
 #: Weight of the multiplier terms of the Riccati method's barrier (EngineOptions.penalty).
 PENALTY = 1.0
 #: The Riccati method's barrier schedule when none is named (EngineOptions.schedule); ``"fixed"``
-#: reproduces engine revision 3; ``"auto"`` is adaptive with exact Newton steps, fixed with
-#: truncated Newton steps (optimisers/base.py, SCHEDULES).
+#: reproduces engine revision 3; ``"auto"`` is adaptive with exact Newton steps or several parameter
+#: blocks, fixed with truncated Newton steps on one block (optimisers/base.py, resolve_schedule).
 DEFAULT_SCHEDULE = "auto"
 
 # Bumped whenever a change of the optimisers changes their results. It is part of every reduction
@@ -66,8 +66,11 @@ DEFAULT_SCHEDULE = "auto"
 # the baseline's analysed by the Riccati route, STAGE_GAIN_TOL 3e-3 (was 1e-3) (issue 11, N = 10).
 # 8: the Riccati route of the analysis with adaptive centring, a deeper phase one and the curvature-pair
 # preconditioner of its truncated Newton steps (RiccatiSettings.centring, phase_one_depth, cg_memory; issue 11,
-# ten parameters): the reductions' final analysis runs it.
-ENGINE_REVISION = 8
+# ten parameters): the reductions' final analysis runs it. 9: issue-11-tenparam's analysis (another branch).
+# 10: schedule="auto" adaptive with several parameter blocks whatever the steps (optimisers/base.py,
+# resolve_schedule; before: fixed with truncated Newton steps, which left ten-parameter reductions to a final
+# SDP); schedule="fixed" with analysis="riccati" starts as auto does (revision 9's auto there) (issue 11).
+ENGINE_REVISION = 10
 
 
 def choose_method(cl_map, structure: Structure) -> str:

@@ -29,8 +29,8 @@ from .starts import frozen_projection_starts, modal_start, polish, refactor_affi
 from .structure import Structure, structure_from_mapping
 from ..tightness import TightnessSettings, TimeVaryingLowerBound, time_varying_lower_bound
 
-__all__ = ["reduction_generalized_plant", "FixedStructureReductor", "ReductionResult", "STRUCTURES", "to_structure",
-           "error_time_varying_bound"]
+__all__ = ["reduction_generalized_plant", "FixedStructureReductor", "ReductionResult", "BaselineCertificate", "STRUCTURES",
+           "to_structure", "error_time_varying_bound"]
 
 # the starts' former private names, used by the engine's benches and tests
 _refactor_affine = refactor_affine
@@ -65,22 +65,66 @@ def _without_channels(sys: LFTSystem, drop: list[int]) -> LFTSystem:
                      blocks=tuple(b for b in blocks if b.size > 0))
 
 
-def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline_error: LFTSystem, baseline_certified: L2Bound,
+class BaselineCertificate:
+    """The certified bound of the baseline's error ``G - G_bt``, computed once, when first needed.
+
+    The reduction needs it where the start is the baseline (the affine structure: the baseline's
+    certificate is the optimiser's start); otherwise (the modal structure) only the caller does, as
+    the bound reported beside the result (``ReductionResult.baseline_bound``), so it is not computed
+    before it is asked for (engine revision 10; on the N = 10 chain, order 4, modal: 106 Newton steps,
+    about 2.5 s, that the reduction itself does not need). The value is the same whenever it is
+    computed (:func:`baseline_bound` of the same system by the same route); its time goes into the
+    reduction's ``timings["baseline_certification"]``.
+
+    Parameters
+    ----------
+    error : LFTSystem
+        ``G - G_bt`` (merged).
+    route : {"sdp", "riccati"}
+        The analysis route (:func:`baseline_bound`).
+    timings : dict
+        The reduction's timings, where the time of the computation is recorded.
+    """
+
+    def __init__(self, error: LFTSystem, route: str, timings: dict):
+        self.error = error
+        self.route = route
+        self._timings = timings
+        self._bound: L2Bound | None = None
+
+    @property
+    def computed(self) -> bool:
+        """Whether the bound has been computed."""
+        return self._bound is not None
+
+    @property
+    def bound(self) -> L2Bound:
+        """The verified bound (computed at the first call)."""
+        if self._bound is None:
+            t = time.perf_counter()
+            self._bound = baseline_bound(self.error, self.route)
+            self._timings["baseline_certification"] = time.perf_counter() - t
+        return self._bound
+
+
+def start_bound(engine: FixedStructureSynthesis, start: LFTSystem, baseline: BaselineCertificate,
                 route: str = "sdp") -> L2Bound:
     """The verified bound of the closed loop with ``start``, without an SDP where the baseline's carries over.
 
-    ``baseline_certified`` certifies ``baseline_error`` (``G - baseline``, merged). If the start's closed loop
+    ``baseline`` certifies ``baseline.error`` (``G - baseline``, merged). If the start's closed loop
     is that system with unused delta channels added (the affine start pads the minimal
     factorisation of the baseline), the baseline's certificate extended by ``D = 1, G = 0`` on those
     channels satisfies the same LMI with an extra ``-w'w`` term; it is verified on the closed loop
     in numpy (:func:`~..analysis.bound_from_certificate`). Otherwise (or if that check fails) the
     closed loop is analysed by the analysis ``route`` (:func:`baseline_bound`; ``"riccati"``: no SDP,
     engine revision 7; the modal start of the N = 10 chain: 0.060279 in 63 Newton steps, the SDP's
-    about 2 s of CPU time saved).
+    about 2 s of CPU time saved), and the baseline's bound is not computed here.
     """
     cl = engine.closed_loop(start).merged()
     drop = _unused_channels(cl)
+    baseline_error = baseline.error.merged()
     if drop and len(cl.blocks) == len(baseline_error.blocks) and _without_channels(cl, drop).equals(baseline_error):
+        baseline_certified = baseline.bound
         cert = baseline_certified.certificate
         Dm, Gm = cert.D_matrix(), cert.G_matrix()
         n = cl.nw
@@ -138,7 +182,8 @@ class ReductionResult:
     bound: L2Bound
     frozen_error: FrozenNorms
     baseline: BalancedTruncation
-    baseline_bound: L2Bound
+    #: the baseline's certified error bound, computed when first needed (:attr:`baseline_bound`)
+    baseline_certificate: BaselineCertificate
     synthesis: SynthesisResult
     structure: Structure
     wall_time: float
@@ -154,6 +199,12 @@ class ReductionResult:
     @property
     def history(self) -> tuple[IterationRecord, ...]:
         return self.synthesis.history
+
+    @property
+    def baseline_bound(self) -> L2Bound:
+        """The verified bound of the baseline's error ``G - G_bt`` (computed at the first access where
+        the reduction did not need it, :class:`BaselineCertificate`)."""
+        return self.baseline_certificate.bound
 
     def summary(self) -> dict:
         return {
@@ -276,9 +327,8 @@ class FixedStructureReductor:
             # The truncated model is affine; its minimal re-factorisation (at most order + min(nu, ny)
             # channels per parameter) is the same system with a smaller LMI, so certify that one.
             certified_bt = source = refactor_affine(bt.reduced)
-        t = time.perf_counter()
-        bt_bound = baseline_bound(difference(G, certified_bt), route)
-        timings["baseline_certification"] = time.perf_counter() - t
+        # certified where the start needs it (below), else when the caller asks (BaselineCertificate)
+        baseline_cert = BaselineCertificate(difference(G, certified_bt), route, timings)
         start = start_for(source, struct)
         # the final certificate's multiplier class must fit the error system: say so before optimising
         MULTIPLIER_CLASSES[s.final_multipliers].check(difference(G, start).merged())
@@ -286,10 +336,12 @@ class FixedStructureReductor:
         # with unused channels), its certificate is reused (one SDP less)
         t = time.perf_counter()
         engine_options = s.engine_options()
-        b_start = bt_bound if start.equals(certified_bt) else None
-        if b_start is None and method == "riccati" and s.schedule != "fixed":
-            # engine revision 4 (the fixed schedule reproduces revision 3, which analysed the start)
-            b_start = start_bound(engine, start, difference(G, certified_bt).merged(), bt_bound, route)
+        b_start = baseline_cert.bound if start.equals(certified_bt) else None
+        if b_start is None and method == "riccati" and (s.schedule != "fixed" or s.analysis == "riccati"):
+            # engine revision 4 (the fixed schedule reproduces revision 3, which analysed the start);
+            # with analysis: riccati (engine revision 10) the fixed schedule has the start of schedule: auto,
+            # so schedule: fixed, analysis: riccati is revision 9's auto where the path takes truncated Newton steps
+            b_start = start_bound(engine, start, baseline_cert, route)
         syn = engine.optimise(start, progress=progress, initial_bound=b_start, **engine_options)
         start_log = [{"start": 0, "kind": "baseline", "initial_bound": syn.initial_gamma, "final_bound": syn.bound.gamma}]
         rng = np.random.default_rng(s.seed)
@@ -335,7 +387,8 @@ class FixedStructureReductor:
             if final.gamma < frozen.max * (1 - 1e-6):
                 raise VerificationError(f"internal consistency: {s.final_multipliers} bound {final.gamma} is below the frozen "
                                         f"lower bound {frozen.max}")
-        return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt, baseline_bound=bt_bound,
+        return ReductionResult(reduced=syn.controller, bound=syn.bound, frozen_error=frozen, baseline=bt,
+                               baseline_certificate=baseline_cert,
                                synthesis=syn, structure=struct, wall_time=time.perf_counter() - t0, timings=timings,
                                final_bound=final, final_multipliers=s.final_multipliers, well_posedness_margin=wp_margin)
 

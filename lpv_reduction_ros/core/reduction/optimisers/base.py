@@ -13,7 +13,7 @@ from ...analysis import L2Bound
 from ...errors import ModelValidationError
 
 __all__ = ["IterationRecord", "EngineOptions", "OptimiserOutcome", "Optimiser", "STEP_CHOICES", "SCHEDULES", "ANALYSIS_ROUTES",
-           "analysis_route"]
+           "analysis_route", "resolve_schedule"]
 
 #: Inner step choices (``steps=``); each optimiser documents which it uses.
 STEP_CHOICES = ("auto", "newton", "newton-cg", "lbfgs")
@@ -21,9 +21,12 @@ STEP_CHOICES = ("auto", "newton", "newton-cg", "lbfgs")
 #: decrement tolerance or budget (engine revision 3); ``"adaptive"`` ends a stage once it is
 #: centred relative to ``mu`` and stops the path when the certified bound stops decreasing;
 #: ``"auto"`` is adaptive where the steps are exact Newton steps and fixed where they are truncated
-#: Newton steps (large models): the adaptive schedule halved the CPU time on the N = 10 chain at
-#: the same bound, but at N = 50 (truncated Newton) it did not finish where the fixed one had
-#: (bench/results/scale.md), so it is not the default there until that is understood.
+#: Newton steps on a model with one parameter block (large one-parameter models): the adaptive
+#: schedule halved the CPU time on the N = 10 chain at the same bound, but at N = 50 (truncated
+#: Newton) it did not finish where the fixed one had and at N = 25 it ended four times higher
+#: (bench/results/scale.md), so it is not the default there until that is understood. With several
+#: parameter blocks ``"auto"`` is adaptive whatever the steps (engine revision 10,
+#: :func:`resolve_schedule`).
 SCHEDULES = ("auto", "fixed", "adaptive")
 #: How the reduction's baseline and final closed loop are analysed (``analysis=``): ``"sdp"`` is
 #: ``certified_l2_bound``'s ``"auto"`` route (the SDP where it is affordable; engine revision 5),
@@ -42,6 +45,27 @@ ANALYSIS_ROUTES = ("auto", "sdp", "riccati")
 #: at 3e-3 (the same at 5e-3 and 1e-2), the affine one three to 0.0033615 at 1e-3 and two to
 #: 0.0033646 at 3e-3 (docs/reduction.md).
 STAGE_GAIN_TOL = 3e-3
+
+
+def resolve_schedule(schedule: str, *, steps: str, n_blocks: int) -> str:
+    """The barrier schedule (``"adaptive"`` or ``"fixed"``) that ``schedule`` stands for on the Riccati path.
+
+    ``"auto"`` is ``"adaptive"`` where the path takes exact Newton steps (``steps="newton"``) or the
+    closed loop has more than one parameter block, and ``"fixed"`` where it takes truncated Newton
+    steps (``"newton-cg"``) with one block. Why the blocks (engine revision 10; before it, truncated
+    Newton steps meant the fixed schedule whatever the blocks): with ten parameters (N = 10, order 4)
+    the adaptive schedule ends the ``lft`` reduction at 0.1120362 in 109.5 s and the affine one at
+    0.125001 in 85.6 s, where the fixed schedule took 501.6 s for the affine one (0.124667, engine
+    revision 3) and, on the ``lft`` one, left the final analysis to an SDP that held 1.2 GB and had
+    not ended after 20 minutes (docs/reduction.md, "Ten parameters under ``schedule: auto``"); the
+    adaptive schedule certifies every stage, so its best stage is always a verified start for the
+    final analysis by the Riccati route.
+    """
+    if schedule not in SCHEDULES:
+        raise ModelValidationError(f"schedule: must be one of {SCHEDULES}, got {schedule!r}")
+    if schedule != "auto":
+        return schedule
+    return "adaptive" if steps == "newton" or n_blocks > 1 else "fixed"
 
 
 def analysis_route(method: str, schedule: str, analysis: str) -> str:

@@ -28,7 +28,7 @@ from ...kyp import GapBarrier, LMIFamily
 from ...kyp.path import PathSettings, follow_path
 from ...lft import LFTSystem
 from ...linalg import psd_sqrt
-from .base import STAGE_GAIN_TOL, EngineOptions, IterationRecord, Optimiser, OptimiserOutcome
+from .base import STAGE_GAIN_TOL, EngineOptions, IterationRecord, Optimiser, OptimiserOutcome, resolve_schedule
 from .joint_barrier import BARRIER_MU0, BARRIER_MU_FACTOR, BARRIER_STAGES
 
 __all__ = ["RiccatiOptimiser", "NEWTON_MAX_VARIABLES", "DECREMENT_TOL", "CENTRING", "STAGE_GAIN_TOL"]
@@ -92,7 +92,7 @@ class RiccatiOptimiser(Optimiser):
             steps = options.steps
             if steps in ("auto", "lbfgs"):
                 steps = "newton" if fam.p <= NEWTON_MAX_VARIABLES else "newton-cg"
-            adaptive = options.schedule == "adaptive" or (options.schedule == "auto" and steps == "newton")
+            adaptive = resolve_schedule(options.schedule, steps=steps, n_blocks=len(m.blocks)) == "adaptive"
             settings = PathSettings(mu0=BARRIER_MU0, mu_factor=BARRIER_MU_FACTOR, max_stages=BARRIER_STAGES,
                                     stage_iterations=options.stage_budget, first_stage_factor=options.first_stage_factor,
                                     tol=options.tol, decrement_tol=DECREMENT_TOL, steps=steps,
