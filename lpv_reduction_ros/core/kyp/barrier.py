@@ -119,6 +119,9 @@ class GapBarrier:
             cap_weights = (np.eye(family.nx), [np.eye(r) for r in family.sizes])
         self.cap_weights = (np.asarray(cap_weights[0], float), [np.asarray(w, float) for w in cap_weights[1]])
         self._fixed_hurwitz: bool | None = None
+        # the last state computed, by (mu, y): a Newton step's linearisation is at the point its line
+        # search accepted last, so it is not computed twice (the same arithmetic, the same numbers)
+        self._last: tuple | None = None
 
     def with_family(self, family: LMIFamily, T: np.ndarray, S: list[np.ndarray]) -> "GapBarrier":
         """The same barrier for ``family``, the coordinates ``x = T x~``, ``(v, w)~ = S_j (v, w)`` of this one's.
@@ -143,6 +146,15 @@ class GapBarrier:
     # -------------------------------------------------------------- value
     def state(self, y: np.ndarray, mu: float) -> BarrierState | None:
         """The barrier's state at ``y``; ``None`` outside its domain (no certificate there)."""
+        y = np.array(y, dtype=float)
+        key = (float(mu), y.tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        st = self._state(y, mu)
+        self._last = (key, st)
+        return st
+
+    def _state(self, y: np.ndarray, mu: float) -> BarrierState | None:
         fam = self.family
         nx = fam.nx
         pt = fam.evaluate(y)
