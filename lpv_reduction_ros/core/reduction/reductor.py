@@ -366,7 +366,8 @@ class FixedStructureReductor:
             # a second pass from the best result's certificate (starts.polish, docs/reduction.md)
             syn, entry = polish(engine, syn, method=method, polish_method=s.polish, engine_options=engine_options, progress=progress)
             start_log.append(entry)
-        timings["optimisation"] = time.perf_counter() - t
+        # without the baseline's certificate where the start needed it (it has its own entry)
+        timings["optimisation"] = time.perf_counter() - t - timings.get("baseline_certification", 0.0)
         timings["starts"] = start_log
         t = time.perf_counter()
         frozen = frozen_hinf_grid(difference(G, syn.controller), points_per_parameter=s.frozen_points)
