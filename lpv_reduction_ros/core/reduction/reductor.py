@@ -79,7 +79,7 @@ class BaselineCertificate:
     Parameters
     ----------
     error : LFTSystem
-        ``G - G_bt`` (merged).
+        ``G - G_bt`` (the certified baseline's error system).
     route : {"sdp", "riccati"}
         The analysis route (:func:`baseline_bound`).
     timings : dict
