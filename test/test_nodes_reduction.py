@@ -57,8 +57,9 @@ def test_precomputed_controller_must_match_the_design_model(tmp_path, publicatio
         load_precomputed(_cfg(controller_file=str(model)))
 
 
-def _node(start_node, params: str, *extra: str):
-    return start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file", params, *extra))
+def _node(start_node, params: str, *extra: str, **kwargs):
+    return start_node(rosproc.module_command(node_module("reduction_node"), "--ros-args", "--params-file", params, *extra),
+                      **kwargs)
 
 
 @pytest.mark.ros
@@ -119,15 +120,32 @@ def test_node_rejects_inconsistent_settings_at_start(tmp_path, start_node):
 @pytest.mark.timeout(900)
 def test_shipped_parameter_files_give_the_controllers_of_lpv_synthesise(tmp_path, ros_domain_id, start_node):
     """reduction_node with config/reduced.yaml and config/modal.yaml (the paper's settings, empty cache),
-    then lpv-synthesise on the same reduction and synthesis configs: a cache hit, the same matrices."""
+    then lpv-synthesise on the same reduction and synthesis configs: a cache hit, the same matrices.
+
+    The three computations (the two nodes, each on its own domain, and this process's own design of the
+    reduced controller with no cache) run at the same time: each pins its BLAS threads, so they share the
+    cores without changing each other's rounding, and the test takes about half of their sum."""
     cache = tmp_path / "cache"
-    published = {}
-    for name in ("reduced", "modal"):
-        node = _node(start_node, str(CONFIG / f"{name}.yaml"), "-p", f"cache_dir:={cache}")
-        rosproc.wait_for_output(node, "published controller", timeout=800)
-        assert "from computation" in node.output()
-        published[name] = loads_system(receive_latched(ros_domain_id, ["/lpv/controller"])["/lpv/controller"]).system
-        assert node.stop() == 0
+    modal_lease = rosproc.acquire_domain_id()
+    try:
+        domains = {"reduced": ros_domain_id, "modal": modal_lease.domain_id}
+        nodes = {name: _node(start_node, str(CONFIG / f"{name}.yaml"), "-p", f"cache_dir:={cache}",
+                             env=rosproc.make_ros_env(domain, tmp_path / f"roslog-{name}"))
+                 for name, domain in domains.items()}
+        # computed independently here (no cache, this process's BLAS threads) while the nodes compute
+        red = load_reduction_config(CONFIG / "reduction_affine.yaml")
+        with DesignWorkflow(cache=None) as wf:
+            design = wf.design(red.model, reduction=red, synthesis=load_synthesis_settings(CONFIG / "synthesis.yaml"))
+        published = {}
+        for name, node in nodes.items():
+            rosproc.wait_for_output(node, "published controller", timeout=800)
+            assert "from computation" in node.output()
+            got = receive_latched(domains[name], ["/lpv/controller"])
+            published[name] = loads_system(got["/lpv/controller"]).system
+            assert node.stop() == 0
+    finally:
+        modal_lease.release()
+    assert design.controller.system.equals(published["reduced"])
     syn = yaml.safe_load((CONFIG / "synthesis.yaml").read_text())
     syn["controllers"] = {"K_red": {"design_model": {"reduction": str(CONFIG / "reduction_affine.yaml")}},
                           "K_red_modal": {"design_model": {"reduction": str(CONFIG / "reduction_modal.yaml")}}}
@@ -144,11 +162,6 @@ def test_shipped_parameter_files_give_the_controllers_of_lpv_synthesise(tmp_path
         assert load_system(tmp_path / "out" / "controllers" / f"{cname}.json").system.equals(published[name]), cname
     rows = json.loads((tmp_path / "out" / "metrics.json").read_text())["controllers"]
     assert rows["K_red"]["cached"] is True and rows["K_red_modal"]["cached"] is True
-    # and computed independently here (another empty cache, this process's BLAS threads): the same controller
-    red = load_reduction_config(CONFIG / "reduction_affine.yaml")
-    with DesignWorkflow(cache=None) as wf:
-        design = wf.design(red.model, reduction=red, synthesis=load_synthesis_settings(CONFIG / "synthesis.yaml"))
-    assert design.controller.system.equals(published["reduced"])
 
 
 # ------------------------------------------------------------- the generalized-plant route (issue 15 item 1)
