@@ -250,13 +250,14 @@ def mimo_chain(n_masses: int, n_rho: int, seed: int = 0) -> LFTSystem:
 
 
 def test_lpv_analyse_takes_a_mimo_document_with_three_parameters_on_the_riccati_route(tmp_path):
-    """30 states, 3 parameters, 2 inputs, 3 outputs, through the document and the CLI; equal to the SDP."""
+    """20 states, 3 parameters, 2 inputs, 3 outputs, through the document and the CLI; equal to the SDP
+    (20 rather than 30 states: the SDP of the comparison takes a quarter of the time)."""
     import json
     import subprocess
     import sys
 
     from lpv_reduction_ros.core import save_system
-    G = mimo_chain(15, 3)
+    G = mimo_chain(10, 3)
     path = save_system(tmp_path / "model.json", G, name="mimo_chain")
     out = subprocess.run([sys.executable, "-m", "lpv_reduction_ros.tools.analyse", "--model", str(path), "--json",
                           "--method", "riccati", "--grid-points", "3", "--no-time-varying"], capture_output=True, text=True, timeout=600)

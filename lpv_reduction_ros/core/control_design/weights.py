@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal as ssig
 
 from ..errors import ConfigError
 from ..lft import LFTSystem
@@ -167,6 +166,10 @@ def weight_from_spec(spec, *, name: str = "W") -> LFTSystem:
     if den.size == 1:
         return LFTSystem.from_lti(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[num[0] / den[0]]])
     # coefficients far apart in magnitude (1e300 next to 1) overflow in the realisation: a config error
+    # scipy.signal is imported here, not at the top: it costs about 1 s of every node's start (scipy.stats
+    # comes with it), and only a weight given by its coefficients needs it
+    import scipy.signal as ssig
+
     with np.errstate(all="ignore"):
         try:
             A, B, C, D = ssig.tf2ss(num, den)
