@@ -276,6 +276,18 @@ def _children(pid: int) -> set[int]:
     return found
 
 
+def _node_processes(pids: set[int]) -> set[int]:
+    """Those of ``pids`` that run a node of the package (their command line names its nodes module)."""
+    found = set()
+    for pid in pids:
+        try:
+            if b"lpv_reduction_ros.nodes." in Path(f"/proc/{pid}/cmdline").read_bytes():
+                found.add(pid)
+        except OSError:
+            continue
+    return found
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -307,10 +319,10 @@ def test_sigterm_during_the_ros_stage_stops_every_node_and_removes_the_temp_fold
         while time.monotonic() < deadline and demo.poll() is None:
             if "lockstep loop over ROS" in log.read_text(errors="replace"):
                 nodes = _children(demo.pid)
-                if len(nodes) >= 3:  # recorder, reduction and scheduling node at least
+                if _node_processes(nodes):  # the composed loop's loop_node (or the separate nodes) running
                     break
             time.sleep(0.2)
-        assert len(nodes) >= 3, log.read_text()[-3000:]
+        assert _node_processes(nodes), log.read_text()[-3000:]
         demo.send_signal(getattr(signal, sig))
         assert demo.wait(timeout=90) == code, log.read_text()[-3000:]
     finally:

@@ -43,6 +43,29 @@ def test_weight_transfer_function_is_realised_exactly():
         assert H == pytest.approx((0.5j * w + 0.3) / (1j * w + 1e-3), rel=1e-10)
 
 
+def test_weight_realisation_is_scipys_tf2ss_bit_for_bit():
+    """The weights' own controller canonical form (no scipy.signal import at a node's start) equals
+    scipy.signal.tf2ss exactly, also for leading zeros, tiny leading terms and coefficients 1e-6..1e6."""
+    import scipy.signal
+
+    from lpv_reduction_ros.core.control_design.weights import _controller_canonical
+    rng = np.random.default_rng(0)
+    cases = [([0.5, 0.3], [1.0, 1e-2]), ([1e-15, 1.0, 2.0], [1.0, 2.0, 3.0]), ([0.0, 0.0, 1.0], [0.0, 2.0, 3.0, 4.0]),
+             ([3.0], [2.0])]
+    for _ in range(300):
+        K = int(rng.integers(1, 6))
+        den = rng.normal(size=K) * 10.0 ** rng.integers(-6, 6, size=K)
+        num = rng.normal(size=int(rng.integers(1, K + 1))) * 10.0 ** rng.integers(-6, 6, size=1)
+        cases.append((np.r_[0.0, num] if rng.random() < 0.2 else num, np.r_[0.0, den] if rng.random() < 0.1 else den))
+    for num, den in cases:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            want = scipy.signal.tf2ss(num, den)
+        got = _controller_canonical(np.asarray(num, float), np.asarray(den, float))
+        for a, b in zip(want, got):
+            assert a.shape == b.shape and np.array_equal(a, b), (num, den)
+
+
 @pytest.mark.parametrize("spec, match", [
     ({"num": [1.0, 0.0], "den": [1.0, 0.0]}, "exact integrator"),
     ({"num": [1.0], "den": [1.0, -0.1]}, "left half-plane"),

@@ -13,7 +13,8 @@ from lpv_reduction_ros.core.benchmark import MassSpringDamperSpec
 from lpv_reduction_ros.core.cache import ResultCache
 from lpv_reduction_ros.core.control_design import EvaluationSettings, SynthesisOptions, SynthesisSettings
 from lpv_reduction_ros.core.control_design.weights import WeightSpec
-from lpv_reduction_ros.core.errors import ConfigError, InfeasibleError, ModelValidationError, SolverError
+from lpv_reduction_ros.core.design_process import DesignProcess
+from lpv_reduction_ros.core.errors import CacheMissError, ConfigError, InfeasibleError, ModelValidationError, SolverError
 from lpv_reduction_ros.core.reduction import STRUCTURES, FixedStructureReductor, ReductionSettings
 from lpv_reduction_ros.core.reduction.config import reduction_config_from_mapping
 from lpv_reduction_ros.core.scheduling import ProfileSpec
@@ -210,6 +211,17 @@ def test_second_run_hits_the_cache_with_the_same_matrices(tmp_path, small):
     other = dataclasses.replace(reduction, settings=dataclasses.replace(reduction.settings, maxit=4))
     with DesignWorkflow(cache=cache) as wf:
         assert not wf.design(source, reduction=other, synthesis=synthesis).reduction.cached
+    # cache_only reads and never computes; DesignProcess reads a cached design without its child process
+    with DesignWorkflow(cache=cache, cache_only=True) as wf:
+        assert wf.design(source, reduction=reduction, synthesis=synthesis).controller.system.equals(first.controller.system)
+        unseen = dataclasses.replace(reduction, settings=dataclasses.replace(reduction.settings, maxit=5))
+        with pytest.raises(CacheMissError, match=r"reduction: reduction \w+ is not in the cache"):
+            wf.design(source, reduction=unseen, synthesis=synthesis)
+    with pytest.raises(ConfigError, match="cache_only needs a cache"):
+        DesignWorkflow(cache=None, cache_only=True)
+    job, said = DesignProcess(cache.root, source, reduction=reduction, synthesis=synthesis), []
+    assert job.run(progress=said.append).controller.system.equals(first.controller.system)
+    assert job._process is None and not job.computed and sum("cache hit" in line for line in said) == 2
     # the evaluation is cached too: the second one is read back bit for bit
     cheap = EvaluationSettings(stability_points=5, omega=(0.1, 1.0), t_final=4.0, dt=0.1, sample_time=0.05,
                                profiles=(("sine", ProfileSpec(kind="sine", amplitude=0.5, period=2.0)),))

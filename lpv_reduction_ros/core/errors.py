@@ -40,6 +40,10 @@ class DocumentError(LPVError, ValueError):
     """A model document (file or message) is malformed, of an unknown version, or missing."""
 
 
+class CacheMissError(LPVError, LookupError):
+    """A stage's result is not in the cache, and the caller asked to read the cache only, not to compute."""
+
+
 class ConfigError(LPVError, ValueError):
     """A configuration file or option is malformed."""
 

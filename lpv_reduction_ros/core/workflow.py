@@ -52,7 +52,7 @@ from .cache import CacheKey, ResultCache, cache_key
 from .control_design import (EVALUATION_REVISION, SYNTHESIS_REVISION, ControllerEvaluation, EvaluationSettings,
                              GeneralizedPlantSettings, SynthesisSettings, evaluate_controller)
 from .document import SystemDocument, atomic_write_text, dumps_system, load_system, loads_system
-from .errors import ConfigError, LPVError, SolverError
+from .errors import CacheMissError, ConfigError, LPVError, SolverError
 from .lft import LFTSystem
 from .reduction import ENGINE_REVISION, FixedStructureReductor, ReductionConfig, ReductionResult, ReductionSettings
 from .reduction.reductor import error_time_varying_bound
@@ -61,7 +61,7 @@ from .settings import settings_data
 from .sources import ModelSource, model_document_text, model_sha256
 
 __all__ = ["BLAS_THREADS", "DESIGN_MODELS", "PlantModel", "ReducedModel", "DesignedController", "ControllerDesign", "DesignWorkflow",
-           "reduction_key", "controller_key", "evaluation_key", "check_reduction_model", "DesignProcess"]
+           "reduction_key", "controller_key", "evaluation_key", "check_reduction_model"]
 
 #: BLAS threads of every computing stage (module docstring); part of every cache key. 2: what the
 #: tools used on the 2-core machines the committed results were measured on.
@@ -246,10 +246,17 @@ class DesignWorkflow:
         then go to a scratch folder removed by :meth:`close` (use the workflow as a context manager).
     progress : callable, optional
         Receives one-line progress messages.
+    cache_only : bool
+        Read the cache, never compute: a reduction or controller not in it raises
+        :class:`~lpv_reduction_ros.core.errors.CacheMissError` (needs a cache).
     """
 
-    def __init__(self, *, cache: ResultCache | None, progress: Callable[[str], None] | None = None) -> None:
+    def __init__(self, *, cache: ResultCache | None, progress: Callable[[str], None] | None = None,
+                 cache_only: bool = False) -> None:
+        if cache_only and cache is None:
+            raise ConfigError("DesignWorkflow: cache_only needs a cache")
         self.cache = cache
+        self.cache_only = cache_only
         self.say = progress or (lambda msg: None)
         self._scratch: Path | None = None
 
@@ -271,6 +278,10 @@ class DesignWorkflow:
         folder.mkdir(parents=True, exist_ok=True)
         return folder
 
+    def _computing(self, name: str, key: CacheKey) -> None:
+        if self.cache_only:
+            raise CacheMissError(f"{name}: {key.stage} {key.short} is not in the cache")
+
     # ------------------------------------------------------------------ stages
     def plant(self, source: ModelSource) -> PlantModel:
         """The model of ``source`` with its canonical document and hash."""
@@ -287,6 +298,7 @@ class DesignWorkflow:
             if folder is not None:
                 self.say(f"{name}: cache hit {key.short} ({folder})")
                 return _read_reduction(folder, key, cached=True)
+            self._computing(name, key)
             self.say(f"{name}: cache miss {key.short}; reducing")
 
         def progress(rec):
@@ -327,11 +339,13 @@ class DesignWorkflow:
                     return DesignedController(document=doc, summary=doc.provenance["synthesis"],
                                               certificate=_load_certificate(folder / "certificate.npz"), key=key, cached=True)
                 except (LPVError, KeyError) as exc:
+                    self._computing(name, key)
                     self.say(f"{name}: damaged cache entry {folder} ({exc}); synthesising again")
             failure = self.cache.failure(key)
             if failure is not None:
                 raise SolverError(f"{failure} (cached failure of the same key {key.short}; delete "
                                   f"{self.cache.entry(key)} to retry)")
+            self._computing(name, key)
             self.say(f"{name}: cache miss {key.short}; synthesising on a design model of order {model.nx}")
         t0 = time.perf_counter()
         try:
@@ -397,82 +411,6 @@ class DesignWorkflow:
         text = red.document_text if red is not None else plant.document_text
         ctrl = self.synthesise(text, synthesis, label=f"{label} controller".strip())
         return ControllerDesign(plant=plant, reduction=red, controller=ctrl)
-
-
-class DesignProcess:
-    """:meth:`DesignWorkflow.design` in a fresh process, for a caller that must not compute in its own
-    (the reduction node: its design runs beside the executor, in a worker thread).
-
-    Why a process: the results depend on the BLAS thread count (module docstring), and OpenBLAS takes
-    a thread count only from a process's main thread, so neither the node's one BLAS thread nor the
-    engine's own single-thread setting for its barrier would hold in a worker thread (measured: a
-    worker-thread design took 210 s instead of 30 s and ended at another bound). The child (spawned,
-    no ROS) computes in its main thread exactly as the tools do and stores the results in the cache
-    at ``cache_root``; :meth:`run` then reads them from there (cache hits) and returns the design.
-    """
-
-    def __init__(self, cache_root: str | Path, source: ModelSource, *, reduction: ReductionConfig | None,
-                 synthesis: SynthesisSettings, label: str = "") -> None:
-        self.cache_root = Path(cache_root)
-        self.args = (source, reduction, synthesis, label)
-        self._process = None
-        self.computed = False  # whether the child computed a stage (False: everything was in the cache)
-
-    def run(self, progress: Callable[[str], None]) -> ControllerDesign:
-        """Start the child, forward its progress lines, wait; the design read from the cache (typed errors re-raised)."""
-        import multiprocessing
-        import queue
-
-        from . import errors
-
-        ctx = multiprocessing.get_context("spawn")
-        messages = ctx.Queue()
-        self._process = ctx.Process(target=_design_job, args=(str(self.cache_root), *self.args, messages),
-                                    name="lpv-design", daemon=True)
-        self._process.start()
-        failure = None
-        while True:
-            try:
-                kind, text = messages.get(timeout=0.2)
-            except queue.Empty:
-                if self._process.is_alive():
-                    continue
-                break
-            if kind == "done":
-                self.computed = bool(text)
-                break
-            if kind == "error":
-                failure = text
-            else:
-                progress(text)
-        self._process.join()
-        if failure is not None:
-            name, message = failure
-            cls = getattr(errors, name, None)
-            raise (cls if isinstance(cls, type) and issubclass(cls, LPVError) else LPVError)(message)
-        if self._process.exitcode != 0:
-            raise LPVError(f"the design process ended with exit code {self._process.exitcode}")
-        source, reduction, synthesis, label = self.args
-        with DesignWorkflow(cache=ResultCache(self.cache_root)) as wf:  # read back: cache hits only, silent
-            return wf.design(source, reduction=reduction, synthesis=synthesis, label=label)
-
-    def stop(self) -> None:
-        """End the child (SIGTERM) if it still runs."""
-        if self._process is not None and self._process.is_alive():
-            self._process.terminate()
-            self._process.join(timeout=10.0)
-
-
-def _design_job(cache_root: str, source, reduction, synthesis, label, messages) -> None:
-    """The child of :class:`DesignProcess`: the design into the cache, progress and errors as messages."""
-    computed = False
-    try:
-        with DesignWorkflow(cache=ResultCache(cache_root), progress=lambda m: messages.put(("progress", m))) as wf:
-            d = wf.design(source, reduction=reduction, synthesis=synthesis, label=label)
-        computed = not (d.controller.cached and (d.reduction is None or d.reduction.cached))
-    except LPVError as exc:
-        messages.put(("error", (type(exc).__name__, str(exc))))
-    messages.put(("done", computed))
 
 
 def check_reduction_model(plant: PlantModel, config_model: ModelSource, *, where: str) -> None:

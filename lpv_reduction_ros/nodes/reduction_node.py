@@ -12,8 +12,9 @@ Three sources, chosen by parameters:
    ``design_model_file`` / ``bounds_file`` if set). If the document's provenance names a
    ``design_model``, it must equal the ``design_model`` parameter (so a parameter file cannot
    silently publish the controller of another design model).
-2. otherwise the design workflow of the core (:class:`~lpv_reduction_ros.core.workflow.DesignWorkflow`)
-   in a child process (:class:`~lpv_reduction_ros.core.workflow.DesignProcess`: its main thread computes
+2. otherwise the design workflow of the core (:class:`~lpv_reduction_ros.core.workflow.DesignWorkflow`):
+   a design found complete in the cache is read in the node's process; one to compute runs in a child
+   process (:class:`~lpv_reduction_ros.core.design_process.DesignProcess`: its main thread computes
    exactly as the tools do; the node waits in a worker thread and stays responsive to SIGINT/SIGTERM,
    which end the child too), with the settings of the same
    YAML files the tools read: ``reduction_config`` (an ``lpv-reduce`` config; not for the full
@@ -60,7 +61,8 @@ from ..core.integrity import check_integrity, read_key_file, sign_document
 from ..core.reduction.config import ReductionConfig, load_reduction_config
 from ..core.results import check_writable_folder
 from ..core.sources import ModelSource
-from ..core.workflow import DESIGN_MODELS, DesignProcess
+from ..core.design_process import DesignProcess
+from ..core.workflow import DESIGN_MODELS
 from ..resources import find_config
 from .common import (LATCHED_QOS, TOPIC_BOUNDS, TOPIC_CONTROLLER, TOPIC_DESIGN_MODEL, NodeConfigError, declare, declare_plant_source,
                      warn_unknown_parameters)

@@ -109,6 +109,31 @@ def _parse_spec(spec, name: str) -> WeightSpec:
     )
 
 
+def _controller_canonical(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``scipy.signal.tf2ss(num, den)`` of a SISO transfer function, operation for operation (the test
+    compares them bit for bit): importing scipy.signal (and scipy.stats with it) cost about 1 s of CPU,
+    3 s on a loaded machine, of the start of every node and tool that reads a synthesis config."""
+    den = np.trim_zeros(np.asarray(den, float), "f")
+    if den.size == 0:
+        raise ValueError("the denominator is identically zero")
+    num, den = np.asarray(num, float) / den[0], den / den[0]
+    lead = 0
+    while lead < num.size - 1 and abs(num[lead]) <= 1e-14:  # tf2ss drops such leading terms too
+        lead += 1
+    num = num[lead:]
+    K = den.size
+    if num.size > K:
+        raise ValueError("improper transfer function: num is longer than den")
+    num = np.hstack((np.zeros(K - num.size), num))
+    D = np.array([[num[0]]])
+    if K == 1:
+        return np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), D
+    A = np.vstack((-den[np.newaxis, 1:], np.eye(K - 2, K - 1)))
+    B = np.eye(K - 1, 1)
+    C = num[np.newaxis, 1:] - np.outer(num[:1], den[1:])
+    return A, B, C, D
+
+
 def _balanced(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Balanced realisation of a stable minimal SISO system (square-root method)."""
     Wc = sla.solve_continuous_lyapunov(A, -B @ B.T)
@@ -166,13 +191,9 @@ def weight_from_spec(spec, *, name: str = "W") -> LFTSystem:
     if den.size == 1:
         return LFTSystem.from_lti(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[num[0] / den[0]]])
     # coefficients far apart in magnitude (1e300 next to 1) overflow in the realisation: a config error
-    # scipy.signal is imported here, not at the top: it costs about 1 s of every node's start (scipy.stats
-    # comes with it), and only a weight given by its coefficients needs it
-    import scipy.signal as ssig
-
     with np.errstate(all="ignore"):
         try:
-            A, B, C, D = ssig.tf2ss(num, den)
+            A, B, C, D = _controller_canonical(num, den)
             A, B, C = _balanced(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise ConfigError(f"weight {name}: no finite realisation of these coefficients ({exc})") from None
