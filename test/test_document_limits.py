@@ -48,6 +48,30 @@ def test_deep_nesting_is_rejected_before_parsing(depth):
     rejects(json.dumps(data).replace('"@@"', "{\"a\": " * depth + "1" + "}" * depth), "nested deeper")
 
 
+def test_nesting_depth_counts_brackets_outside_strings_across_chunks():
+    """The vectorised depth scan equals a bracket-by-bracket count, brackets in strings (escaped quotes
+    too) not counted, also where the depth peaks across the scan's megabyte chunks."""
+    import re
+
+    from lpv_reduction_ros.core.document_limits import nesting_depth
+
+    def reference(text):
+        depth = deepest = 0
+        for tok in re.finditer(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', text, re.DOTALL):
+            depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(tok.group(), 0)
+            deepest = max(deepest, depth)
+        return deepest
+
+    rng = np.random.default_rng(1)
+    pieces = ["[", "]", "{", "}", '"[[{"', '"a\\"[["', " ", "1,", "\u00e9"]
+    for _ in range(200):
+        text = "".join(rng.choice(pieces, size=int(rng.integers(0, 60))))
+        assert nesting_depth(text, 10**6) == reference(text), text
+    pad = " " * ((1 << 20) - 3)
+    assert nesting_depth(pad + "[[[[[" + "]" * 5, 100) == 5 and nesting_depth("[[[" + pad + "[[]]]]]", 100) == 5
+    assert nesting_depth("[" * 40 + "]" * 40, 32) > 32
+
+
 def test_moderate_provenance_nesting_is_accepted():
     data = small_doc()
     data["provenance"] = {"p": "@@"}

@@ -29,6 +29,8 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from .errors import DocumentError
 
 __all__ = ["DocumentLimits", "DEFAULT_LIMITS", "OutOfRangeNumber", "parse_strict_json", "check_text",
@@ -123,24 +125,31 @@ class OutOfRangeNumber(str):
         return f"integer of {digits} digits is out of range"
 
 
-# A JSON string (with escapes) or one bracket. Strings are skipped as a whole, so brackets inside
-# them do not count; the pattern is linear in the text.
-_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', re.DOTALL)
+# A JSON string (with escapes). Strings are blanked as a whole, so brackets inside them do not
+# count; the pattern is linear in the text.
+_STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_DEPTH_STEP = np.zeros(256, dtype=np.int8)
+_DEPTH_STEP[[ord("["), ord("{")]] = 1
+_DEPTH_STEP[[ord("]"), ord("}")]] = -1
+_DEPTH_CHUNK = 1 << 20
 
 
 def nesting_depth(text: str, limit: int) -> int:
-    """Largest nesting depth of ``[``/``{`` in JSON ``text``, counting only up to ``limit + 1``."""
+    """Largest nesting depth of ``[``/``{`` in JSON ``text``, counting only up to ``limit + 1``.
+
+    Vectorised over the bytes, a megabyte at a time: a hostile document of two million brackets
+    (4 MB) is scanned in milliseconds, not the seconds of a token-by-token loop.
+    """
+    # brackets are ASCII, and no byte of a multi-byte UTF-8 character is one ("replace": lone surrogates)
+    raw = np.frombuffer(_STRINGS.sub('""', text).encode("utf-8", "replace"), dtype=np.uint8)
     depth = deepest = 0
-    for match in _TOKENS.finditer(text):
-        token = match.group()
-        if token in "[{":
-            depth += 1
-            if depth > deepest:
-                deepest = depth
-                if deepest > limit:
-                    return deepest
-        elif token in "]}":
-            depth -= 1
+    for start in range(0, raw.size, _DEPTH_CHUNK):
+        levels = np.cumsum(_DEPTH_STEP[raw[start:start + _DEPTH_CHUNK]], dtype=np.int64) + depth
+        if levels.size:
+            deepest = max(deepest, int(levels.max()))
+            if deepest > limit:
+                return deepest
+            depth = int(levels[-1])
     return deepest
 
 
@@ -188,12 +197,13 @@ def _walk(value: Any, where: str) -> None:
                 check_text(key, key_path)
                 stack.append((sub, key_path))
         elif isinstance(item, list):
-            # Rows of numbers are the bulk of a document: check them without a stack entry each.
+            # Rows of numbers are the bulk of a document: check them without a stack entry each; an
+            # empty list or object holds nothing to check (a million empty rows cost no entries).
             for i, sub in enumerate(item):
                 if isinstance(sub, float):
                     if not math.isfinite(sub):
                         raise DocumentError(f"{path}[{i}]: non-finite value {sub!r}")
-                elif isinstance(sub, (str, dict, list)):
+                elif isinstance(sub, str) or (isinstance(sub, (dict, list)) and sub):
                     stack.append((sub, f"{path}[{i}]"))
 
 
