@@ -83,7 +83,7 @@ def test_text_output_and_model_document(three_masses, tmp_path, capsys):
 def test_benchmark_options_reach_the_model(capsys):
     assert analyse.main(["--json", "--n-masses", "3", "--n-rho", "2", "--coupling", "symmetric", "--mass", "2",
                          "--damping", "0.5", "--k0", "1", "--k-rho", "0.25", "--rho-range", "0", "2",
-                         "--grid-points", "3"]) == 0
+                         "--grid-points", "3", "--no-time-varying"]) == 0  # (its lower bound: 9 of the 10 s)
     report = json.loads(capsys.readouterr().out)
     spec = report["model"]["benchmark"]
     assert spec == {"n_masses": 3, "n_rho": 2, "mass": 2.0, "damping": 0.5, "k0": 1.0, "k_rho": 0.25,
