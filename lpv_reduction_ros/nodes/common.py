@@ -179,6 +179,7 @@ class LockstepBuffer(dict):
         super().__init__()
         self.capacity = int(capacity)
         self.dropped = 0
+        self.low = 0  # no key is below it (samples are added by put only)
 
     def put(self, k: int, values) -> bool:
         """Keep ``values`` of sample ``k``; False when it was the one dropped."""
@@ -189,7 +190,23 @@ class LockstepBuffer(dict):
                 return False
             del self[farthest]
         self[k] = values
+        if k < self.low:
+            self.low = k
         return True
+
+    def drop_before(self, k: int) -> None:
+        """Remove every sample before ``k`` (a lockstep node at sample ``k``: one key to look at per sample)."""
+        low = self.low
+        if k - low > len(self):
+            for j in [j for j in self if j < k]:
+                del self[j]
+        else:
+            pop = self.pop
+            while low < k:
+                pop(low, None)
+                low += 1
+        if k > self.low:
+            self.low = k
 
 
 def declare(node: Node, name: str, default, description: str, *, min_value: float | int | None = None,

@@ -49,8 +49,8 @@ from ..core.errors import DocumentError, LPVError
 from ..core.integrity import read_key_file
 from ..core.scheduling import sample_time_ns
 from .common import (LATCHED_QOS, LOOP_QOS, MODES, TOPIC_CONTROL, TOPIC_CONTROLLER, TOPIC_MEASUREMENT, TOPIC_REFERENCE, TOPIC_SCHEDULING,
-                     JointStateWriter, LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError, declare, declare_loop_channels,
-                     declare_plant_source, declare_string_array, load_plant, loop_channels, read_loop_sample, warn_unknown_parameters)
+                     LOCKSTEP_BUFFER, LockstepBuffer, NodeConfigError, declare, declare_loop_channels,
+                     declare_plant_source, declare_string_array, load_plant, loop_channels, warn_unknown_parameters)
 from .runner import run_node
 from ..core.loop_signals import CONTROLLER_INPUTS
 from .controller_guard import (AcceptedController, ControllerContract, OutputGuard, persist_document,
@@ -58,7 +58,8 @@ from .controller_guard import (AcceptedController, ControllerContract, OutputGua
 from .loop_identity import PublisherWatch, control_frame_id, new_instance_id
 from .controller_switch import SWITCH_QOS, TOPIC_SWITCH, ControllerLibrary, SwitchingMixin, controller_key
 from .diagnostics import ERROR, OK, WARN, Health, NodeDiagnostics
-from .local_bus import LocalBus, loop_publisher, loop_subscription
+from .local_bus import LocalBus, loop_publisher
+from .hot_path import sample_sender, sample_subscription
 from .realtime import SampleCpu, declare_realtime
 
 NODE_NAME = "controller_node"
@@ -173,7 +174,7 @@ class ControllerNode(SwitchingMixin, Node):
                                output_limit=output_limit, state_limit=state_limit, safe_output=safe_output,
                                persist_file=persist_file, contract=contract, controller_files=controller_files)
         self.ts_ns = sample_time_ns(cfg.sample_time)
-        self.realtime = cfg.mode == "free_running"  # dedicated executor thread, gc frozen (realtime.py)
+        self.realtime = self.free_running = cfg.mode == "free_running"  # dedicated executor thread, gc frozen (realtime.py)
         self.realtime_settings = p["realtime"]  # opt-in SCHED_FIFO / mlockall / affinity (realtime.py)
         self.cfg = cfg
         self.names = cfg.parameter_names
@@ -199,8 +200,8 @@ class ControllerNode(SwitchingMixin, Node):
         self.cpu = SampleCpu()
         self.measurement_names = list(ch.measurements)
         self.reference_names = list(ch.references)
-        self.write_u = JointStateWriter(ch.controls)
         self.pub_u = loop_publisher(self, JointState, TOPIC_CONTROL, LOOP_QOS, bus)
+        self.send_u = sample_sender(self.pub_u, ch.controls, ("effort",))  # nodes/hot_path.py
         self.pub_switch = self.create_publisher(String, TOPIC_SWITCH, SWITCH_QOS)
         if cfg.persist_file:
             self._restore()
@@ -208,9 +209,11 @@ class ControllerNode(SwitchingMixin, Node):
             self._load_file(path)
         self.create_subscription(String, TOPIC_CONTROLLER, self._on_document, LATCHED_QOS)
         self.add_on_set_parameters_callback(self._on_parameters)  # active_controller (controller_switch.py)
-        loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
-        loop_subscription(self, JointState, TOPIC_REFERENCE, self._on_reference, LOOP_QOS, bus)
-        loop_subscription(self, JointState, TOPIC_MEASUREMENT, self._on_measurement, LOOP_QOS, bus)
+        for topic, names, what, callback in ((TOPIC_SCHEDULING, self.names, "scheduling", self._on_scheduling),
+                                             (TOPIC_REFERENCE, self.reference_names, "reference", self._on_reference),
+                                             (TOPIC_MEASUREMENT, self.measurement_names, "measurement", self._on_measurement)):
+            sample_subscription(self, topic, LOOP_QOS, bus, field="position", names=names, what=what, ts_ns=self.ts_ns,
+                                callback=callback)
         self.doc_watch = PublisherWatch(self, TOPIC_CONTROLLER, what="the last document to arrive replaces the "
                                         "controller; run one producer")
         self.diagnostics = NodeDiagnostics(self, self.health)
@@ -305,16 +308,13 @@ class ControllerNode(SwitchingMixin, Node):
             return False
         return buf.put(k, values)
 
-    def _on_scheduling(self, msg: JointState) -> None:
-        got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)
-        if got is None:
-            return
-        if self.cfg.mode == "free_running":
-            self.latest_rho = got[1]
-        elif self._store(self.rho, *got, self.past_rho):
-            if got[0] not in self.meas:
-                self._prepare(got[1])
-            self._try_sample(got[0])
+    def _on_scheduling(self, k: int, rho: np.ndarray, _frame_id: str) -> None:
+        if self.free_running:
+            self.latest_rho = rho
+        elif self._store(self.rho, k, rho, self.past_rho):
+            if k not in self.meas:
+                self._prepare(rho)
+            self._try_sample(k)
 
     def _prepare(self, rho: np.ndarray) -> None:
         """Discretise at ``rho`` now, before ``y_k`` arrives (rho_k comes one sample ahead).
@@ -330,20 +330,17 @@ class ControllerNode(SwitchingMixin, Node):
             except (LPVError, ArithmeticError, ValueError):
                 pass
 
-    def _on_reference(self, msg: JointState) -> None:
-        got = read_loop_sample(self, msg, "position", self.reference_names, "reference", self.ts_ns)
-        if got is None:
-            return
-        if self.cfg.mode == "free_running":
-            self.latest_r = got[1]
-        elif self._store(self.ref, *got, self.past_ref):
-            self._try_sample(got[0])
+    def _on_reference(self, k: int, r: np.ndarray, _frame_id: str) -> None:
+        if self.free_running:
+            self.latest_r = r
+        elif self._store(self.ref, k, r, self.past_ref):
+            self._try_sample(k)
 
     def _new_run(self, run: str) -> None:
         """A measurement of another plant run: start over at its samples (logged)."""
         old = self.run
         self.run = run
-        self.write_u.msg.header.frame_id = control_frame_id(run, self.instance)
+        self.send_u.set_frame_id(control_frame_id(run, self.instance))
         if old is None:
             return
         self.counts["new_runs"] += 1
@@ -364,22 +361,17 @@ class ControllerNode(SwitchingMixin, Node):
             self.xk = np.zeros(self.active.document.system.nx)
         self.guard.reset()
 
-    def _on_measurement(self, msg: JointState) -> None:
-        got = read_loop_sample(self, msg, "position", self.measurement_names, "measurement", self.ts_ns)
-        if got is None:
-            return
-        run = msg.header.frame_id
+    def _on_measurement(self, k: int, y: np.ndarray, run: str) -> None:
         if run != self.run:
             self._new_run(run)
-        k, y = got
-        if self.cfg.mode == "free_running":
+        if self.free_running:
             if self.latest_rho is not None and self.latest_r is not None:
                 self._compute(k, self.latest_rho, self.latest_r, y)
             return
         if k == self.last_k and self.last_u is not None:
             # The plant re-sent y_k: it did not get u_k. Answer again, without stepping the state.
             self.counts["repeats"] += 1
-            self.pub_u.publish(self.write_u(k * self.ts_ns, effort=self.last_u))
+            self.send_u(k * self.ts_ns, self.last_u)
             return
         if self._store(self.meas, k, y):
             self._try_sample(k)
@@ -388,9 +380,9 @@ class ControllerNode(SwitchingMixin, Node):
         if self.active is None or k not in self.meas or k not in self.rho or k not in self.ref:
             return
         if self._compute(k, self.rho[k], self.ref[k], self.meas[k]):
-            for buf in (self.rho, self.ref, self.meas):
-                for j in [j for j in buf if j <= k]:
-                    del buf[j]
+            self.rho.drop_before(k + 1)
+            self.ref.drop_before(k + 1)
+            self.meas.drop_before(k + 1)
 
     def _compute(self, k: int, rho: np.ndarray, r: np.ndarray, y: np.ndarray) -> bool:
         if self.active is None:
@@ -417,7 +409,7 @@ class ControllerNode(SwitchingMixin, Node):
             u, x_next = self.guard.safe, self.xk
             self.counts["safe_outputs"] += 1
         # Publish first (the plant waits for it), then keep the state: same arithmetic as step().
-        self.pub_u.publish(self.write_u(k * self.ts_ns, effort=u))
+        self.send_u(k * self.ts_ns, u)
         self.xk = x_next
         self.last_k = max(self.last_k, k)
         self.last_u = u

@@ -47,13 +47,14 @@ from ..core.sources import ModelSource
 from ..core.scheduling import sample_time_ns
 from ..core.steppers import PlantStepper
 from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_CONTROL, TOPIC_MEASUREMENT, TOPIC_SCHEDULING, TOPIC_STATE,
-                     JointStateWriter, LockstepBuffer, NodeConfigError, declare, declare_float_array, declare_loop_channels,
-                     declare_plant_source, load_plant, loop_channels, read_loop_sample, warn_unknown_parameters)
+                     LockstepBuffer, NodeConfigError, declare, declare_float_array, declare_loop_channels,
+                     declare_plant_source, load_plant, loop_channels, warn_unknown_parameters)
 from .runner import run_node
 from .loop_identity import ControlSourceLock, PublisherWatch, Throttle, new_instance_id, split_control_frame_id
 from .diagnostics import OK, WARN, Health, NodeDiagnostics
 from .realtime import FreeRunStats, RealtimeSettings, Ticker, declare_realtime
-from .local_bus import LocalBus, loop_publisher, loop_subscription
+from .local_bus import LocalBus, loop_publisher
+from .hot_path import clock_sender, sample_sender, sample_subscription
 
 NODE_NAME = "plant_node"
 
@@ -159,14 +160,23 @@ class PlantNode(Node):
         self.split_state = ch.names.split_state
         self.control_names = list(ch.controls)
 
-        self.write_y = JointStateWriter(ch.measurements, frame_id=self.run)
-        self.write_x = JointStateWriter(self.state_names, frame_id=self.run)
+        # the per-sample path (nodes/hot_path.py): one writer per published topic, one fused callback per subscription
         self.pub_y = loop_publisher(self, JointState, TOPIC_MEASUREMENT, LOOP_QOS, bus)
         self.pub_x = loop_publisher(self, JointState, TOPIC_STATE, LOOP_QOS, bus)
+        self.send_y = sample_sender(self.pub_y, ch.measurements, ("position",), frame_id=self.run)
+        self.send_x = sample_sender(self.pub_x, self.state_names, ("position", "velocity") if self.split_state
+                                    else ("position",), frame_id=self.run)
         self.pub_clock = loop_publisher(self, Clock, TOPIC_CLOCK, CLOCK_QOS, bus) if cfg.publish_clock else None
-        self.clock_msg = Clock()  # reused: only the stamp changes (publish serialises before returning)
-        loop_subscription(self, JointState, TOPIC_SCHEDULING, self._on_scheduling, LOOP_QOS, bus)
-        loop_subscription(self, JointState, TOPIC_CONTROL, self._on_control, LOOP_QOS, bus)
+        self.send_clock = clock_sender(self.pub_clock) if self.pub_clock is not None else None
+        # the control of this run from the locked controller instance, as its reader hands it over (one string
+        # object while the layout stays): recognised by identity, so its frame_id is parsed once, not every sample
+        self.accepted_frame: str | None = None
+        self.accepted_instance = ""
+        self.lockstep = cfg.mode == "lockstep"
+        sample_subscription(self, TOPIC_SCHEDULING, LOOP_QOS, bus, field="position", names=self.names, what="scheduling",
+                            ts_ns=self.ts_ns, callback=self._on_scheduling)
+        sample_subscription(self, TOPIC_CONTROL, LOOP_QOS, bus, field="effort", names=self.control_names, what="control",
+                            ts_ns=self.ts_ns, callback=self._on_control)
         self.t_start = time.monotonic()
         self.last_progress = time.monotonic()
         self.started = False
@@ -211,14 +221,12 @@ class PlantNode(Node):
         return self.k * self.ts_ns
 
     def _publish_clock(self) -> None:
-        if self.pub_clock is not None:
-            msg = self.clock_msg
-            msg.clock.sec, msg.clock.nanosec = divmod(self._t_ns(), 1_000_000_000)
-            self.pub_clock.publish(msg)
+        if self.send_clock is not None:
+            self.send_clock(self._t_ns())
 
     def _publish_measurement(self, *, then_clock: bool = False) -> None:
         t_ns = self._t_ns()
-        self.pub_y.publish(self.write_y(t_ns, position=self.y))
+        self.send_y(t_ns, self.y)
         if then_clock:
             self._publish_clock()
         if not self.pub_x.get_subscription_count():
@@ -228,17 +236,13 @@ class PlantNode(Node):
             return
         if self.split_state:
             n = self.plant.nx // 2
-            self.pub_x.publish(self.write_x(t_ns, position=self.x[:n], velocity=self.x[n:]))
+            self.send_x(t_ns, self.x[:n], self.x[n:])
         else:
-            self.pub_x.publish(self.write_x(t_ns, position=self.x))
+            self.send_x(t_ns, self.x)
 
-    def _on_scheduling(self, msg: JointState) -> None:
+    def _on_scheduling(self, k: int, rho: np.ndarray, _frame_id: str) -> None:
         if self.done.done():
             return  # finished: in a composed loop the executor may still spin (a recorder drains)
-        got = read_loop_sample(self, msg, "position", self.names, "scheduling", self.ts_ns)
-        if got is None:
-            return
-        k, rho = got
         if self.cfg.mode == "free_running":
             try:
                 self.stepper.matrices(rho)  # usable? (cached: the tick then reuses it)
@@ -286,19 +290,24 @@ class PlantNode(Node):
         self.rho = rho
         self._publish_measurement(then_clock=then_clock)
 
-    def _on_control(self, msg: JointState) -> None:
+    def _on_control(self, k: int, u: np.ndarray, frame_id: str) -> None:
         if self.done.done():
             return
-        got = read_loop_sample(self, msg, "effort", self.control_names, "control", self.ts_ns)
-        if got is None:
-            return
-        k, u = got
-        run, instance = split_control_frame_id(msg.header.frame_id)
+        lock = self.control_lock
+        if frame_id is self.accepted_frame and lock.instance == self.accepted_instance and self.lockstep:
+            # The lockstep hot path: the frame_id object of the last accepted control (this run, the locked
+            # instance: the checks below passed for it), so only the sample's own checks are left.
+            now = time.monotonic()
+            lock.last_heard = now  # what heard() and accept() record for the locked instance
+            if k == self.k and self.rho is not None:
+                self._finish_sample(u, now)
+                return
+        run, instance = split_control_frame_id(frame_id)
         if run != self.run:
             self._reject_control("foreign_control", f"control for run {run!r} (this run is {self.run!r}), k={k}")
             return
         now = time.monotonic()
-        self.control_lock.heard(instance, now)
+        lock.heard(instance, now)
         if self.cfg.mode == "free_running":
             if not self._from_locked(instance, now, k):
                 return
@@ -317,7 +326,8 @@ class PlantNode(Node):
             return
         if not self._from_locked(instance, now, k):
             return
-        self._finish_sample(u)
+        self.accepted_frame, self.accepted_instance = frame_id, instance
+        self._finish_sample(u, now)
 
     def _from_locked(self, instance: str, now: float, k: int) -> bool:
         accepted, note = self.control_lock.accept(instance, now)
@@ -335,25 +345,29 @@ class PlantNode(Node):
         if self.throttle(what):
             self.get_logger().warning(f"rejected {what.replace('_', ' ')} ({self.counts[what]} so far): {detail}")
 
-    def _finish_sample(self, u: np.ndarray) -> None:
+    def _finish_sample(self, u: np.ndarray, now: float) -> None:
         self.x = self.stepper.advance(self.x, u, self.rho)
-        self.k += 1
-        self.counts["samples"] += 1
-        self._mark_sample_time()
+        self.k = k = self.k + 1
         self.rho = None
         self.y = None
-        self.last_progress = time.monotonic()
-        for old in [j for j in self.early_rho if j < self.k]:
-            del self.early_rho[old]
-        if self.cfg.n_steps and self.k >= self.cfg.n_steps:
+        if self.cfg.n_steps and k >= self.cfg.n_steps:
+            self._sample_done(k, now)
             self._finish()
             return
-        rho = self.early_rho.pop(self.k, None)
+        rho = self.early_rho.pop(k, None)
         if rho is not None:
             # y_{k+1} first: it is on the critical path (controller), the tick is not (lookahead).
             self._start_sample(rho, then_clock=self._tick_due())
         else:
             self._publish_clock()
+        self._sample_done(k, now)  # the bookkeeping after what the other nodes wait for
+
+    def _sample_done(self, k: int, now: float) -> None:
+        """Sample ``k - 1`` is complete: count it, keep its time, drop scheduling samples before ``k``."""
+        self.counts["samples"] += 1
+        self._mark_sample_time(now)
+        self.last_progress = now
+        self.early_rho.drop_before(k)
 
     def _tick_due(self) -> bool:
         """Whether to tick at sample k although rho_k is here: the scheduling node's next batch is due.
@@ -416,12 +430,11 @@ class PlantNode(Node):
         self.x = self.stepper.advance(self.x, self.u_latest, rho)
         self.k += 1
         self.counts["samples"] += 1
-        self._mark_sample_time()
+        self._mark_sample_time(time.monotonic())
         if self.cfg.n_steps and self.k >= self.cfg.n_steps:
             self._finish()
 
-    def _mark_sample_time(self) -> None:
-        now = time.monotonic()
+    def _mark_sample_time(self, now: float) -> None:
         if self.t_first_sample is None:
             self.t_first_sample = now
             self.cpu_first_sample = time.process_time()  # the process's CPU (all threads): the bench's CPU per step

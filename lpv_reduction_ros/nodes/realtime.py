@@ -111,29 +111,35 @@ class FreeRunStats:
 
 
 class SampleCpu:
-    """Process CPU time (all threads) from a node's first to its last sample, per sample (the bench's CPU per step).
+    """Process CPU time (all threads) from a node's first sample on, per sample (the bench's CPU per step).
 
-    ``time.process_time`` at every sample (about 1 us); reported as ``cpu_us_per_step`` in the exit
+    ``time.process_time`` (a system call, 2.3 us here) at the first sample and at every
+    :attr:`EVERY`-th one after it, not at every sample; reported as ``cpu_us_per_step`` in the exit
     summary of the controller and scheduling nodes (the plant: its ``stats_file``), so that
     bench/bench_ros_loop.py gets each process's CPU per step of the running loop, without start-up.
     """
 
-    __slots__ = ("n", "first", "last")
+    __slots__ = ("n", "first", "last", "n_last")
+
+    #: Samples between two readings of the process's CPU time.
+    EVERY = 64
 
     def __init__(self) -> None:
         self.n = 0
+        self.n_last = 0
         self.first = self.last = 0.0
 
     def mark(self) -> None:
-        now = time.process_time()
-        if not self.n:
-            self.first = now
-        self.last = now
-        self.n += 1
+        n = self.n = self.n + 1
+        if n % self.EVERY == 1:
+            now = time.process_time()
+            if n == 1:
+                self.first = now
+            self.last, self.n_last = now, n
 
     def us_per_sample(self) -> float:
-        """Microseconds of CPU per sample between the first and the last (0 before two samples)."""
-        return (self.last - self.first) / (self.n - 1) * 1e6 if self.n > 1 else 0.0
+        """Microseconds of CPU per sample between the first and the last reading (0 before two readings)."""
+        return (self.last - self.first) / (self.n_last - 1) * 1e6 if self.n_last > 1 else 0.0
 
 
 @dataclass(frozen=True)

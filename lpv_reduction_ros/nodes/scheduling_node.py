@@ -28,7 +28,7 @@ from ..core.sources import ModelSource
 from ..core.errors import ConfigError
 from ..core.scheduling import (PROFILE_KINDS, ProfileSpec, SchedulingProfile, reference_from_spec, sample_time_ns,
                                scheduling_from_spec)
-from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, JointStateWriter, NodeConfigError, declare,
+from .common import (CLOCK_QOS, LOOP_QOS, MODES, TOPIC_CLOCK, TOPIC_REFERENCE, TOPIC_SCHEDULING, NodeConfigError, declare,
                      declare_float_array, declare_loop_channels, declare_plant_source, load_plant, loop_channels, ns_from_stamp,
                      warn_unknown_parameters)
 from .runner import run_node
@@ -36,6 +36,7 @@ from .loop_identity import new_instance_id
 from .diagnostics import OK, Health, NodeDiagnostics
 from .realtime import RealtimeSettings, SampleCpu, Ticker, declare_realtime
 from .local_bus import LocalBus, loop_publisher, loop_subscription
+from .hot_path import sample_sender
 from .sample_block import SampleBlocks
 
 NODE_NAME = "scheduling_node"
@@ -157,10 +158,10 @@ class SchedulingNode(Node):
         self.ref_samples = SampleBlocks(self.ref_profile, self.ts_ns)
         # rho and r depend on t_k alone: they carry this source's identity, not a plant run (loop_identity.py).
         self.instance = new_instance_id()
-        self.write_rho = JointStateWriter(self.names, frame_id=f"scheduling/{self.instance}")
-        self.write_r = JointStateWriter(channels.references, frame_id=f"scheduling/{self.instance}")
         self.pub_rho = loop_publisher(self, JointState, TOPIC_SCHEDULING, LOOP_QOS, bus)
         self.pub_r = loop_publisher(self, JointState, TOPIC_REFERENCE, LOOP_QOS, bus)
+        self.send_rho = sample_sender(self.pub_rho, self.names, ("position",), frame_id=f"scheduling/{self.instance}")
+        self.send_r = sample_sender(self.pub_r, channels.references, ("position",), frame_id=f"scheduling/{self.instance}")
         self.sent_up_to = -1
         self.last_tick = -1
         self.n_published = 0
@@ -189,8 +190,8 @@ class SchedulingNode(Node):
         t_ns = k * self.ts_ns
         rho = self.rho_samples(k)  # evaluated a block of samples at a time (nodes/sample_block.py)
         r = self.ref_samples(k)
-        self.pub_rho.publish(self.write_rho(t_ns, position=rho))
-        self.pub_r.publish(self.write_r(t_ns, position=r))
+        self.send_rho(t_ns, rho)
+        self.send_r(t_ns, r)
         self.n_published += 1
         self.cpu.mark()
 
