@@ -140,7 +140,7 @@ class PlantNode(Node):
         # lockstep ticks on demand: the highest sample of rho received, and the most samples ever held ahead
         self.rho_high = -1
         self.max_ahead = 0
-        self.asked_high = -1  # rho_high when the last due tick went out (one tick per answer)
+        self.awaited_high = -1  # the last sample of the answer to the last due tick (one tick per whole answer)
         self.y: np.ndarray | None = None
         self.done = Future()
         self.exit_code = 0
@@ -379,9 +379,11 @@ class PlantNode(Node):
         """
         if self.cfg.clock_every_sample:
             return True
-        if 2 * (self.rho_high - self.k) > self.max_ahead or self.rho_high <= self.asked_high:
+        if 2 * (self.rho_high - self.k) > self.max_ahead or self.rho_high < self.awaited_high:
             return False
-        self.asked_high = self.rho_high
+        # the answer reaches as far ahead as answers did (the scheduling node sends a batch as one message per
+        # sample: asked again as soon as its first sample came, it was asked at most samples of the batch)
+        self.awaited_high = max(self.rho_high + 1, self.k + self.max_ahead)
         return True
 
     def _retransmit(self) -> None:
