@@ -26,6 +26,7 @@ In a composed process (``loop_node``) an in-process topic stays what nodes/local
 
 from __future__ import annotations
 
+import array
 import math
 import struct
 import sys
@@ -33,9 +34,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .common import JointStateWriter, read_loop_sample
-from .local_bus import LocalBus, LocalPublisher
-from .wire import JointStateEncoder, WireError, decode_joint_state
+from .common import read_loop_sample
+from .local_bus import LocalBus, LocalJointState, LocalPublisher
+from .wire import Header, JointStateEncoder, Stamp, WireError, decode_joint_state
 
 __all__ = ["SampleReader", "SampleWriter", "sample_subscription", "sample_sender", "clock_sender", "FIELDS"]
 
@@ -201,20 +202,34 @@ class _WireSender:
 
 
 class _LocalSender:
-    """Publishes each sample as a JointState through a composed process's :class:`.local_bus.LocalPublisher`."""
+    """Delivers each sample in a composed process (:class:`.local_bus.LocalPublisher`), as DDS bytes when matched.
 
-    __slots__ = ("publisher", "fields", "_write")
+    The in-process snapshot (:class:`.local_bus.LocalJointState`: the fields a JointState written
+    with these values has) is made directly, without a message; the bytes, when someone outside the
+    process (or the in-process recorder) takes them, are the :class:`SampleWriter`'s.
+    """
+
+    __slots__ = ("publisher", "writer", "_names", "_empty", "_index")
 
     def __init__(self, publisher: LocalPublisher, names: Sequence[str], fields: Sequence[str], frame_id: str) -> None:
         self.publisher = publisher
-        self.fields = tuple(fields)
-        self._write = JointStateWriter(names, frame_id=frame_id)
+        self.writer = SampleWriter(names, fields, frame_id=frame_id)
+        self._names = list(names)  # shared by the snapshots, as a reused message's name list was
+        self._empty = array.array("d")
+        self._index = tuple(FIELDS.index(f) for f in fields)
 
     def __call__(self, t_ns: int, *values) -> None:
-        self.publisher.publish(self._write(t_ns, **dict(zip(self.fields, values))))
+        snap = LocalJointState.__new__(LocalJointState)
+        snap.header = Header(Stamp(*divmod(t_ns, 1_000_000_000)), self.writer.frame_id)
+        snap.name = self._names
+        arrays = [self._empty, self._empty, self._empty]
+        for i, v in zip(self._index, values):
+            arrays[i] = array.array("d", np.asarray(v, _F64).tobytes())
+        snap.position, snap.velocity, snap.effort = arrays
+        self.publisher.publish_snapshot(snap, lambda: self.writer(t_ns, *values))
 
     def set_frame_id(self, frame_id: str) -> None:
-        self._write.msg.header.frame_id = frame_id
+        self.writer.set_frame_id(frame_id)
 
 
 def sample_sender(publisher, names: Sequence[str], fields: Sequence[str], *, frame_id: str = ""):

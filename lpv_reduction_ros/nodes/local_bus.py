@@ -136,15 +136,18 @@ class LocalPublisher:
         return self._dds
 
     def publish(self, msg) -> None:
+        self.publish_snapshot(self._snapshot(msg) if self._local else None, lambda: self._encode(msg))
+
+    def publish_snapshot(self, snapshot, encode: Callable[[], bytes]) -> None:
+        """Deliver ``snapshot`` in the process; ``encode()``: the message's CDR bytes, made only when needed."""
         if self._local:
-            snapshot = self._snapshot(msg)
             queue = self.bus.queue
             for callback in self._local:
                 queue.append((callback, snapshot))
         dds = self._dds_subscribers()
         if self._raw or dds:
             # the CDR bytes DDS carries (nodes/wire.py): the in-process recorder's input, and what goes on DDS
-            data = self._encode(msg)
+            data = encode()
             if self._raw:
                 self.bus.post_raw(self.topic, data)
             if dds:

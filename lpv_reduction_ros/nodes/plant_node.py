@@ -168,8 +168,8 @@ class PlantNode(Node):
                                     else ("position",), frame_id=self.run)
         self.pub_clock = loop_publisher(self, Clock, TOPIC_CLOCK, CLOCK_QOS, bus) if cfg.publish_clock else None
         self.send_clock = clock_sender(self.pub_clock) if self.pub_clock is not None else None
-        # the control of this run from the locked controller instance, as its reader hands it over (one string
-        # object while the layout stays): recognised by identity, so its frame_id is parsed once, not every sample
+        # the frame_id object of the last accepted control (this run, the locked instance; its reader's while the
+        # layout stays, hot_path.py): recognised by identity, parsed and checked once, not every sample
         self.accepted_frame: str | None = None
         self.accepted_instance = ""
         self.lockstep = cfg.mode == "lockstep"
@@ -230,10 +230,7 @@ class PlantNode(Node):
         if then_clock:
             self._publish_clock()
         if not self.pub_x.get_subscription_count():
-            # Nobody matched: DDS would deliver the state to no one (the topic is VOLATILE, so a
-            # subscriber matched later could not get it either). The check costs a fraction of
-            # building and publishing the 20-value message to no one (bench/bench_ros_hotpath.py).
-            return
+            return  # VOLATILE: nobody matched would get it, not even one matched later (bench_ros_hotpath.py)
         if self.split_state:
             n = self.plant.nx // 2
             self.send_x(t_ns, self.x[:n], self.x[n:])
@@ -265,13 +262,10 @@ class PlantNode(Node):
         self._start_sample(rho)
 
     def _prepare(self, rho: np.ndarray) -> None:
-        """Discretise at an early ``rho`` now, while waiting for the control of the current sample.
+        """Discretise at an early ``rho`` now (cached by the stepper), off the critical path u_k -> y_{k+1}.
 
-        rho_{k+1} arrives ahead (scheduling lookahead) while the controller computes u_k; computing
-        ``Phi, Gamma, C`` at rho_{k+1} then (the stepper caches them by the exact bytes of rho)
-        takes the matrix exponential off the critical path u_k -> y_{k+1}. The values are the
-        ones :meth:`PlantStepper.matrices` computes at any time, so results do not change. An
-        unusable rho is reported when its sample starts.
+        The values are those :meth:`PlantStepper.matrices` computes at any time: results do not
+        change. An unusable rho is reported when its sample starts.
         """
         try:
             self.stepper.matrices(rho)
