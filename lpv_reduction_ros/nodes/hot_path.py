@@ -177,7 +177,7 @@ class SampleWriter:
         sec, nanosec = divmod(t_ns, 1_000_000_000)
         _STAMP.pack_into(buf, 4, sec, nanosec)
         for (start, end), v in zip(self._spans, values):
-            raw = np.asarray(v, _F64).tobytes()
+            raw = v.tobytes() if _NATIVE_LE and type(v) is np.ndarray and v.dtype.char == "d" else np.asarray(v, _F64).tobytes()
             if len(raw) != end - start:  # another length than the layout's: a new layout, as the encoder does
                 self._layout(tuple(np.asarray(w).size for w in values))
                 return self(t_ns, *values)
