@@ -10,8 +10,10 @@ about the same either way). ``time.process_time`` over ``--steps`` steps, the le
 blocks, per step.
 
 ``--tree DIR`` runs the nodes of another source tree (``git archive <commit> lpv_reduction_ros | tar -x -C
-DIR``): run it once per tree and compare. Usage: ``.venv/bin/python bench/bench_ros_node_step.py [--tree DIR]
-[--steps 3000] [--blocks 5] [--out FILE]``.
+DIR``); ``--compare DIR --repeat N`` runs ``--tree`` (label ``this tree``) and ``DIR`` (``before``) in turn, N times,
+each in its own process, and writes all rows and the medians. Usage: ``.venv/bin/python
+bench/bench_ros_node_step.py [--tree DIR] [--compare DIR --repeat 3] [--steps 3000] [--blocks 5] [--note ...]
+[--out FILE]``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -34,7 +38,12 @@ def main(argv=None) -> int:
     ap.add_argument("--blocks", type=int, default=5)
     ap.add_argument("--label", default="")
     ap.add_argument("--out", default="")
+    ap.add_argument("--compare", default="", help="another source tree, run in turn with --tree (label 'before')")
+    ap.add_argument("--repeat", type=int, default=3, help="with --compare: runs of each tree")
+    ap.add_argument("--note", default="")
     a = ap.parse_args(argv)
+    if a.compare:
+        return compare(a)
     sys.path.insert(0, str(Path(a.tree).resolve()))
     sys.path.insert(1, str(REPO / "bench"))
     import rclpy
@@ -136,6 +145,30 @@ def main(argv=None) -> int:
     if a.out:
         Path(a.out).write_text(json.dumps({"tree": a.tree, "label": a.label, "us_per_step": best, "blocks": results,
                                            "checks": checks, "load_average": list(load)}, indent=1) + "\n")
+    return 0
+
+
+def compare(a) -> int:
+    """Both trees in turn, each run in its own process; rows, medians and the load into ``--out``."""
+    rows = []
+    start = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    with tempfile.TemporaryDirectory() as tmp:
+        for rep in range(a.repeat):
+            order = [(a.tree, "this tree"), (a.compare, "before")]
+            for tree, label in order if rep % 2 == 0 else order[::-1]:
+                out = Path(tmp) / f"{rep}-{label}.json"
+                subprocess.run([sys.executable, __file__, "--tree", tree, "--label", label, "--steps", str(a.steps),
+                                "--blocks", str(a.blocks), "--out", str(out)], check=True, stderr=subprocess.DEVNULL)
+                rows.append({"repetition": rep + 1, **json.loads(out.read_text())})
+    medians = {label: {name: statistics.median(r["us_per_step"][name] for r in rows if r["label"] == label)
+                       for name in ("plant", "controller", "scheduling")} for label in ("this tree", "before")}
+    for label, m in medians.items():
+        print(f"median {label}: " + ", ".join(f"{k} {v:.1f}" for k, v in m.items()) + f" (sum {sum(m.values()):.1f}) us per step")
+    result = {"note": a.note, "uptime_at_start": start,
+              "uptime_at_end": subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(),
+              "steps": a.steps, "blocks": a.blocks, "rows": rows, "median_us_per_step": medians}
+    if a.out:
+        Path(a.out).write_text(json.dumps(result, indent=1) + "\n")
     return 0
 
 
