@@ -95,6 +95,9 @@ class _StopFlag:
 TEARDOWN_TIMEOUT_S = 8.0
 #: Composed processes: poll the executor at least this often while in-process deliveries run.
 BUS_POLL_PERIOD_S = 0.02
+#: How often the spin loop asks whether the context is still ok [s] (not after every event: a lock and a
+#: call into rclpy per event, on the lockstep loop's per-sample path; a shut-down context ends spin_once anyway).
+CONTEXT_POLL_S = 0.05
 
 
 @contextlib.contextmanager
@@ -126,7 +129,13 @@ def _spin(executor, context, stop, dones, bus, nodes, tickers=(), spin_margin: f
         if tickers:
             spin_ticking(executor, list(tickers), lambda: stop.signal is None and context.ok()
                          and not any(d.done() for d in dones), bus, spin_margin)
-        while stop.signal is None and context.ok() and not any(d.done() for d in dones):
+        finished = dones[0].done if len(dones) == 1 else (lambda: any(d.done() for d in dones))
+        context_checked = -1.0
+        while stop.signal is None and not finished():
+            if polled - context_checked >= CONTEXT_POLL_S:
+                if not context.ok():
+                    break
+                context_checked = polled
             if bus is not None and bus.queue:
                 bus.drain()
                 now = time.monotonic()
