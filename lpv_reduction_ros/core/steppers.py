@@ -129,11 +129,21 @@ class PlantStepper(_FrozenZOH):
 
     def output(self, x: np.ndarray, rho: np.ndarray) -> np.ndarray:
         """``y_k = C(rho_k) x_k``."""
-        return self.matrices(rho)[2] @ x
+        return self.output_at(self.matrices(rho), x)
 
     def advance(self, x: np.ndarray, u: np.ndarray, rho: np.ndarray) -> np.ndarray:
         """``x_{k+1} = Phi(rho_k) x_k + Gamma(rho_k) u_k``."""
-        Phi, Gam, _ = self.matrices(rho)
+        return self.advance_at(self.matrices(rho), x, u)
+
+    @staticmethod
+    def output_at(matrices: tuple[np.ndarray, ...], x: np.ndarray) -> np.ndarray:
+        """:meth:`output` with ``matrices = self.matrices(rho_k)`` at hand (a node keeps them per sample)."""
+        return matrices[2] @ x
+
+    @staticmethod
+    def advance_at(matrices: tuple[np.ndarray, ...], x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`advance` with ``matrices = self.matrices(rho_k)`` at hand."""
+        Phi, Gam, _ = matrices
         return Phi @ x + Gam @ u
 
 
@@ -168,7 +178,11 @@ class ControllerStepper(_FrozenZOH):
 
     def output(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, bool]:
         """``(u_k, saturated)``: the (limited) control from ``xk_k``, ``e_k`` and ``rho_k``."""
-        _, _, C, D = self.matrices(rho)
+        return self.output_at(self.matrices(rho), xk, e)
+
+    def output_at(self, matrices: tuple[np.ndarray, ...], xk: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, bool]:
+        """:meth:`output` with ``matrices = self.matrices(rho_k)`` at hand (a node keeps them per sample)."""
+        _, _, C, D = matrices
         u = C @ xk + D @ e
         saturated = False
         if self.u_limits is not None:
@@ -180,7 +194,12 @@ class ControllerStepper(_FrozenZOH):
 
     def update(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> np.ndarray:
         """``xk_{k+1} = Ad(rho_k) xk_k + Bd(rho_k) e_k``."""
-        Ad, Bd, _, _ = self.matrices(rho)
+        return self.update_at(self.matrices(rho), xk, e)
+
+    @staticmethod
+    def update_at(matrices: tuple[np.ndarray, ...], xk: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """:meth:`update` with ``matrices = self.matrices(rho_k)`` at hand."""
+        Ad, Bd, _, _ = matrices
         return Ad @ xk + Bd @ e
 
     def step(self, xk: np.ndarray, e: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:

@@ -396,8 +396,9 @@ class ControllerNode(SwitchingMixin, Node):
         saturated = False
         if not fault:
             try:
-                u, saturated = stepper.output(self.xk, e, rho)
-                x_next = stepper.update(self.xk, e, rho)
+                matrices = stepper.matrices(rho)  # once per sample (output and update need the same)
+                u, saturated = stepper.output_at(matrices, self.xk, e)
+                x_next = stepper.update_at(matrices, self.xk, e)
                 fault = self.guard.fault(u, x_next)
             except (LPVError, ArithmeticError, ValueError) as exc:  # e.g. rho outside the controller's range
                 fault = f"cannot evaluate the controller at rho={rho.tolist()}: {exc}"

@@ -136,7 +136,8 @@ class PlantNode(Node):
         self.x = x0
         self.k = 0
         self.rho: np.ndarray | None = None
-        self.early_rho = LockstepBuffer()
+        self.matrices: tuple[np.ndarray, ...] = ()  # the stepper's matrices at self.rho
+        self.early_rho = LockstepBuffer()  # k -> (rho_k, its matrices: empty if unusable)
         # lockstep ticks on demand: the highest sample of rho received, and the most samples ever held ahead
         self.rho_high = -1
         self.max_ahead = 0
@@ -254,27 +255,27 @@ class PlantNode(Node):
             self.counts["stale"] += 1
             return
         if k > self.k:
-            if self.early_rho.put(k, rho):
-                self._prepare(rho)
+            if self.early_rho.put(k, (rho, self._prepare(rho))):
                 self.rho_high = max(self.rho_high, k)
                 self.max_ahead = max(self.max_ahead, k - self.k)
             return
         self._start_sample(rho)
 
-    def _prepare(self, rho: np.ndarray) -> None:
-        """Discretise at an early ``rho`` now (cached by the stepper), off the critical path u_k -> y_{k+1}.
+    def _prepare(self, rho: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The matrices at an early ``rho``, now: off the critical path u_k -> y_{k+1}; empty if unusable.
 
         The values are those :meth:`PlantStepper.matrices` computes at any time: results do not
         change. An unusable rho is reported when its sample starts.
         """
         try:
-            self.stepper.matrices(rho)
+            return self.stepper.matrices(rho)
         except ValueError:
-            pass
+            return ()
 
-    def _start_sample(self, rho: np.ndarray, *, then_clock: bool = False) -> None:
+    def _start_sample(self, rho: np.ndarray, matrices: tuple[np.ndarray, ...] = (), *, then_clock: bool = False) -> None:
         try:
-            self.y = self.stepper.output(self.x, rho)
+            self.matrices = matrices or self.stepper.matrices(rho)  # kept for the step at the end of the sample
+            self.y = self.stepper.output_at(self.matrices, self.x)
         except ValueError as exc:  # rho outside the plant's range, feedthrough: drop the message
             self.counts["malformed"] += 1
             self.get_logger().error(f"cannot use scheduling value {rho.tolist()} at t_k={self._t_ns()} ns: {exc}")
@@ -340,7 +341,7 @@ class PlantNode(Node):
             self.get_logger().warning(f"rejected {what.replace('_', ' ')} ({self.counts[what]} so far): {detail}")
 
     def _finish_sample(self, u: np.ndarray, now: float) -> None:
-        self.x = self.stepper.advance(self.x, u, self.rho)
+        self.x = self.stepper.advance_at(self.matrices, self.x, u)  # those of self.rho
         self.k = k = self.k + 1
         self.rho = None
         self.y = None
@@ -348,10 +349,10 @@ class PlantNode(Node):
             self._sample_done(k, now)
             self._finish()
             return
-        rho = self.early_rho.pop(k, None)
-        if rho is not None:
+        early = self.early_rho.pop(k, None)
+        if early is not None:
             # y_{k+1} first: it is on the critical path (controller), the tick is not (lookahead).
-            self._start_sample(rho, then_clock=self._tick_due())
+            self._start_sample(*early, then_clock=self._tick_due())
         else:
             self._publish_clock()
         self._sample_done(k, now)  # the bookkeeping after what the other nodes wait for
