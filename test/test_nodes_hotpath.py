@@ -148,3 +148,34 @@ def test_lockstep_buffer_drop_before_removes_exactly_the_earlier_samples():
     buf.put(2000, 2000)
     buf.drop_before(2000)
     assert sorted(buf) == [2000]
+
+
+def test_snapshot_reader_checks_what_read_loop_sample_checks():
+    """In a composed process: the names list of a checked snapshot is not compared again, everything else is."""
+    from lpv_reduction_ros.nodes.hot_path import _SnapshotReader
+    from lpv_reduction_ros.nodes.local_bus import LocalJointState
+
+    names = ["y_1", "y_2"]
+    node, got = _Node(), []
+    reader = _SnapshotReader(node, "position", names, "measurement", TS_NS, lambda k, v, f: got.append((k, v.tolist(), f)))
+    own = list(names)  # the publisher's list: one object, snapshot after snapshot
+
+    def snap(k, values, name_list=own, off_grid_ns=0):
+        s = LocalJointState(_message("run", name_list, k, position=values))
+        s.name = name_list
+        s.header.stamp.nanosec += off_grid_ns
+        return s
+
+    cases = [(snap(1, [0.5, 1.5]), (1, [0.5, 1.5], "run")), (snap(2, [0.25, -1.0]), (2, [0.25, -1.0], "run")),
+             (snap(3, [np.nan, 1.0]), None), (snap(3, [1.0]), None), (snap(3, [1.0, np.inf]), None),
+             (snap(3, [1.0, 2.0], off_grid_ns=1), None), (snap(3, [1.0, 2.0], ["a", "b"]), None),
+             (snap(3, [1.0, 2.0]), (3, [1.0, 2.0], "run"))]
+    for i, (msg, want) in enumerate(cases):
+        before = node.counts["malformed"]
+        reader(msg)
+        reference = read_loop_sample(_Node(), msg, "position", names, "measurement", TS_NS)
+        if want is None:
+            assert reference is None and not got and node.counts["malformed"] == before + 1, i
+        else:
+            assert got.pop() == want and reference[0] == want[0] and reference[1].tolist() == want[1], i
+    assert reader._names_ok is own

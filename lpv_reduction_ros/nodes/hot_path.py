@@ -257,6 +257,40 @@ def clock_sender(publisher) -> Callable[[int], None]:
     return send_bytes
 
 
+class _SnapshotReader:
+    """An in-process snapshot (nodes/local_bus.py) -> ``callback(k, values, frame_id)``, read_loop_sample's checks.
+
+    The snapshots come from the process's own publishers, whose names list is one object per
+    topic: once a snapshot with that list passed every check, the names are not compared again
+    (the length, finite values and the stamp's grid still are); anything else takes
+    :func:`.common.read_loop_sample` in full.
+    """
+
+    __slots__ = ("node", "field", "names", "what", "ts_ns", "callback", "_names_ok", "_n")
+
+    def __init__(self, node, field: str, names: Sequence[str], what: str, ts_ns: int, callback: Callable) -> None:
+        self.node, self.field, self.names, self.what = node, field, list(names), what
+        self.ts_ns, self.callback = int(ts_ns), callback
+        self._names_ok: list | None = None
+        self._n = len(self.names)
+
+    def __call__(self, msg) -> None:
+        if msg.name is self._names_ok:
+            raw = getattr(msg, self.field)
+            if type(raw) is array.array and raw.typecode == "d" and len(raw) == self._n and all(map(math.isfinite, raw)):
+                stamp = msg.header.stamp
+                t_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+                if not t_ns % self.ts_ns:
+                    self.callback(t_ns // self.ts_ns, np.frombuffer(raw, np.float64).copy(), msg.header.frame_id)
+                    return
+        got = read_loop_sample(self.node, msg, self.field, self.names, self.what, self.ts_ns)
+        if got is None:
+            return
+        if type(msg.name) is list:
+            self._names_ok = msg.name
+        self.callback(got[0], got[1], msg.header.frame_id)
+
+
 def sample_subscription(node, topic: str, qos, bus: LocalBus | None, *, field: str, names: Sequence[str], what: str,
                         ts_ns: int, callback: Callable) -> None:
     """Subscribe ``callback(k, values, frame_id)`` to a JointState loop topic, every message checked.
@@ -267,11 +301,7 @@ def sample_subscription(node, topic: str, qos, bus: LocalBus | None, *, field: s
     from sensor_msgs.msg import JointState
 
     if bus is not None and topic in bus.local_topics:
-        def on_snapshot(msg) -> None:
-            got = read_loop_sample(node, msg, field, names, what, ts_ns)
-            if got is not None:
-                callback(got[0], got[1], msg.header.frame_id)
-        bus.subscribe(topic, on_snapshot)
+        bus.subscribe(topic, _SnapshotReader(node, field, names, what, ts_ns, callback))
         return
     node.create_subscription(JointState, topic, SampleReader(node, topic, field, names, what, ts_ns, callback), qos,
                              raw=True)
