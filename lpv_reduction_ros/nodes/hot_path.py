@@ -35,7 +35,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .common import read_loop_sample
-from .local_bus import LocalBus, LocalJointState, LocalPublisher
+from .local_bus import LocalBus, LocalJointState, LocalPublisher, reject_malformed
 from .wire import Header, JointStateEncoder, Stamp, WireError, decode_joint_state
 
 __all__ = ["SampleReader", "SampleWriter", "sample_subscription", "sample_sender", "clock_sender", "FIELDS"]
@@ -100,10 +100,7 @@ class SampleReader:
         try:
             msg = decode_joint_state(data)
         except WireError as exc:
-            counts = getattr(node, "counts", None)
-            if isinstance(counts, dict) and "malformed" in counts:
-                counts["malformed"] += 1
-            node.get_logger().warning(f"ignoring malformed message on {self.topic}: {exc}", throttle_duration_sec=1.0)
+            reject_malformed(node, self.topic, exc)
             return
         got = read_loop_sample(node, msg, self.field, self.names, self.what, self.ts_ns)
         if got is None:

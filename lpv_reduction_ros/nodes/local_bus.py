@@ -24,7 +24,7 @@ from collections.abc import Callable, Iterable
 from rclpy.node import Node
 from .wire import DECODERS, ENCODERS, Header, Stamp, WireError
 
-__all__ = ["LocalBus", "LocalPublisher", "WirePublisher", "LocalJointState", "LocalClock", "loop_publisher",
+__all__ = ["LocalBus", "LocalPublisher", "WirePublisher", "LocalJointState", "LocalClock", "loop_publisher", "reject_malformed",
            "loop_subscription"]
 
 
@@ -205,16 +205,21 @@ def loop_publisher(node: Node, msg_type, topic: str, qos, bus: LocalBus | None):
     return LocalPublisher(publisher, bus, topic, _SNAPSHOTS[msg_type.__name__], encode)
 
 
+def reject_malformed(node: Node, topic: str, exc: WireError) -> None:
+    """Undecodable bytes on ``topic``: counted in the node's ``counts["malformed"]`` (if it keeps one), logged."""
+    counts = getattr(node, "counts", None)
+    if isinstance(counts, dict) and "malformed" in counts:
+        counts["malformed"] += 1
+    node.get_logger().warning(f"ignoring malformed message on {topic}: {exc}", throttle_duration_sec=1.0)
+
+
 def _from_wire(node: Node, topic: str, decode: Callable, callback: Callable) -> Callable:
     """A raw subscription's callback: ``callback(decode(bytes))``; undecodable bytes are counted, logged, dropped."""
     def on_bytes(data: bytes) -> None:
         try:
             msg = decode(data)
         except WireError as exc:
-            counts = getattr(node, "counts", None)
-            if isinstance(counts, dict) and "malformed" in counts:
-                counts["malformed"] += 1
-            node.get_logger().warning(f"ignoring malformed message on {topic}: {exc}", throttle_duration_sec=1.0)
+            reject_malformed(node, topic, exc)
             return
         callback(msg)
     return on_bytes
