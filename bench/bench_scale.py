@@ -88,8 +88,9 @@ def _child(spec: dict) -> dict:
             # the baseline: modal), that is computed when first asked for, here, after the timed call
             wall_reduce, cpu_reduce = time.perf_counter() - t0, time.process_time() - cpu0
             deferred = not r.baseline_certificate.computed
-            b = r.bound
-            extra = {"baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
+            # the reported bound: the final certificate's (ReductionSettings.final_multipliers; r.bound for dg)
+            b = r.final_bound
+            extra = {"dg_bound": r.bound.gamma, "final_multipliers": r.final_multipliers, "baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
                      "baseline_deferred": deferred,
                      "starts": [{k: v for k, v in e.items() if k != "error"} for e in r.timings["starts"]],
                      "notes": list(r.synthesis.notes),

@@ -28,7 +28,7 @@ def chain2():
 
 
 def test_registry_holds_the_classes():
-    assert set(MULTIPLIER_CLASSES) == {"dg", "full-block", "full-block-banded", "full-block-diagonal"}
+    assert set(MULTIPLIER_CLASSES) == {"dg", "full-block", "full-block-banded", "full-block-diagonal", "full-block-pairs"}
     assert MAX_FULL_BLOCK_VERTICES == 1024
 
 
@@ -38,7 +38,7 @@ def test_random_lft_full_block_between_frozen_and_dg(seed):
     G = random_stable_lft(rng)
     dg = certified_l2_bound(G)
     frozen = frozen_hinf_grid(G, points_per_parameter=7).max
-    for name in ("full-block", "full-block-banded", "full-block-diagonal"):
+    for name in ("full-block", "full-block-banded", "full-block-diagonal", "full-block-pairs"):
         fb = certified_l2_bound(G, multipliers=name, dg_bound=dg)
         assert isinstance(fb.certificate, FullBlockCertificate)
         assert fb.gamma <= dg.gamma * (1 + 1e-6), (name, fb.gamma, dg.gamma)

@@ -81,6 +81,9 @@ MULTIPLIER_CLASSES: dict[str, MultiplierClass] = {
     "full-block-banded": MultiplierClass("full-block-banded", "full-block S-procedure with couplings between neighbouring "
                                          "parameters only (|i - j| <= 1): all 2^n_rho vertex conditions, fewer unknowns",
                                          _full_block("banded"), lambda msys: check_full_block_size(msys, "banded")),
+    "full-block-pairs": MultiplierClass("full-block-pairs", "full-block S-procedure as a sum of pieces, one per pair of "
+                                        "neighbouring parameters, each with its own 4 vertex conditions (any n_rho; an SDP)",
+                                        _full_block("pairs"), lambda msys: check_full_block_size(msys, "pairs")),
     "full-block-diagonal": MultiplierClass("full-block-diagonal", "full-block S-procedure without couplings between "
                                            "parameters: 2 n_rho vertex conditions (an SDP)", _full_block("block-diagonal"),
                                            lambda msys: check_full_block_size(msys, "block-diagonal")),

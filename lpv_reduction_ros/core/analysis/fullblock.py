@@ -8,7 +8,8 @@ Conditions and verification: :mod:`.fullblock_certificate`. The route
    with ``coupling="full"`` or ``"banded"`` the vertex conditions enter the SDP as cutting planes: a starting set
    (all vertices when there are at most :data:`ALL_VERTICES_IN_SDP`), then after each solve the
    vertices that the numpy check finds violated, until none is (every vertex is checked in numpy
-   each round, and again by the verification);
+   each round, and again by the verification); with ``"pairs"`` every piece's vertex conditions
+   (four per pair of neighbouring parameters) are in the one SDP;
 3. verifies the result in numpy (:func:`.fullblock_certificate.verify_full_block`) and reports the
    lower of the verified full-block bound and the D/G certificate verified as a full-block one.
 """
@@ -24,8 +25,9 @@ from ..errors import InfeasibleError, ModelValidationError, SolverError, Verific
 from ..lft import LFTSystem
 from ..linalg import sym
 from .certificate import L2Bound, Scaling, SolverStats, apply_scaling
-from .fullblock_certificate import (COUPLINGS, FullBlockCertificate, balancing, box_vertices, coupling_mask, dg_as_full_block,
-                                    scale_certificate, verify_full_block, vertex_eigenvalues)
+from .fullblock_certificate import (COUPLINGS, FullBlockCertificate, MultiplierPiece, balancing, box_vertices, coupling_mask,
+                                    dg_as_full_block, full_block_lmi_parts, piece_groups, pieces_sum, scale_certificate,
+                                    verify_full_block, vertex_eigenvalues)
 
 __all__ = ["full_block_bound", "ALL_VERTICES_IN_SDP", "MAX_FULL_BLOCK_UNKNOWNS", "MAX_CUT_ROUNDS"]
 
@@ -45,6 +47,9 @@ MAX_FULL_BLOCK_UNKNOWNS = 4000
 def full_block_unknowns(msys: LFTSystem, coupling: str) -> int:
     """Scalar unknowns of the full-block SDP: ``X``, ``Q``, ``R`` (symmetric) and ``S`` (full)."""
     sizes = [b.size for b in msys.blocks]
+    if coupling == "pairs":  # per piece Q, R symmetric and S full on the group's channels
+        ms = [sum(sizes[j] for j in g) for g in piece_groups(len(sizes))]
+        return msys.nx * (msys.nx + 1) // 2 + sum(2 * m * m + m for m in ms) + 1
     mask = coupling_mask(coupling, len(sizes))
     k = len(sizes)
     # Q_ii, R_ii symmetric and S_ii per parameter; Q_ij, R_ij, S_ij, S_ji per coupled pair i < j
@@ -56,12 +61,12 @@ def check_full_block_size(msys: LFTSystem, coupling: str) -> None:
     """ModelValidationError (naming ``multipliers``) when the full-block SDP is beyond the limits."""
     if coupling not in COUPLINGS:
         raise ModelValidationError(f"multipliers: coupling must be one of {COUPLINGS}, got {coupling!r}")
-    if coupling != "block-diagonal":
+    if coupling not in ("block-diagonal", "pairs"):
         box_vertices(len(msys.blocks))  # raises above MAX_FULL_BLOCK_VERTICES
     n = full_block_unknowns(msys, coupling)
     if n > MAX_FULL_BLOCK_UNKNOWNS:
         raise ModelValidationError(f"multipliers: the full-block SDP ({coupling} coupling) has {n} unknowns, above the limit "
-                                   f"{MAX_FULL_BLOCK_UNKNOWNS}; use 'full-block-banded', 'full-block-diagonal' or 'dg'")
+                                   f"{MAX_FULL_BLOCK_UNKNOWNS}; use 'full-block-pairs', 'full-block-diagonal' or 'dg'")
 
 
 def _patterned(cp, sizes, mask: np.ndarray, symmetric: bool):
@@ -85,6 +90,34 @@ def _patterned(cp, sizes, mask: np.ndarray, symmetric: bool):
     return cp.bmat(blocks)
 
 
+def _pair_pieces(cp, sizes: list[int], eps: float, cons: list):
+    """``coupling="pairs"``: one piece per group of :func:`piece_groups`, each with its own vertex conditions and
+    ``Q_jj <= 0`` appended to ``cons``; returns the sums ``Q, R, S`` (cvxpy expressions) and the pieces' variables."""
+    q = int(sum(sizes))
+    offsets = np.cumsum([0] + list(sizes))
+    Q = R = S = np.zeros((q, q))
+    pieces = []
+    for g in piece_groups(len(sizes)):
+        psizes = [sizes[j] for j in g]
+        ch = np.concatenate([np.arange(offsets[j], offsets[j + 1]) for j in g]).astype(int)
+        m = len(ch)
+        T = np.zeros((m, q))
+        T[np.arange(m), ch] = 1.0
+        Qp, Rp, Sp = cp.Variable((m, m), symmetric=True), cp.Variable((m, m), symmetric=True), cp.Variable((m, m))
+        Q, R, S = Q + T.T @ Qp @ T, R + T.T @ Rp @ T, S + T.T @ Sp @ T
+        lo = np.cumsum([0] + psizes)
+        for a, r in enumerate(psizes):
+            sl = slice(lo[a], lo[a + 1])
+            cons.append(0.5 * (Qp[sl, sl] + Qp[sl, sl].T) << -eps * np.eye(r))
+        for v in box_vertices(len(g)):
+            d = np.repeat(v, psizes)
+            Sd = cp.multiply(d[:, None], Sp)
+            V = cp.multiply(np.outer(d, d), Qp) + Sd + Sd.T + Rp
+            cons.append(0.5 * (V + V.T) >> eps * np.eye(m))
+        pieces.append((g, Qp, Sp, Rp))
+    return Q, R, S, pieces
+
+
 def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, solver: str, pi_cap: float | None,
            solver_options: dict | None):
     import cvxpy as cp
@@ -93,7 +126,12 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     sizes = [b.size for b in work.blocks]
     X = cp.Variable((nx, nx), symmetric=True)
     gam = cp.Variable()
-    if coupling == "full":
+    offsets = np.cumsum([0] + sizes)
+    cons = []
+    pieces = []
+    if coupling == "pairs":
+        Q, R, S, pieces = _pair_pieces(cp, sizes, eps, cons)
+    elif coupling == "full":
         Q, R, S = cp.Variable((q, q), symmetric=True), cp.Variable((q, q), symmetric=True), cp.Variable((q, q))
     else:
         mask = coupling_mask(coupling, len(sizes))
@@ -107,12 +145,13 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     M = cp.vstack([cp.hstack([X @ work.A + work.A.T @ X, X @ Bc]), cp.hstack([Bc.T @ X, np.zeros((q + nu, q + nu))])])
     M = M + Lw.T @ Q @ Lw + Lw.T @ S @ Lv + Lv.T @ S.T @ Lw + Lv.T @ R @ Lv - gam * (Lu.T @ Lu)
     big = cp.bmat([[M, Ly.T], [Ly, -gam * np.eye(ny)]])
-    cons = [0.5 * (big + big.T) << -eps * np.eye(n + ny), X >> eps * np.eye(nx)]
-    offsets = np.cumsum([0] + sizes)
-    for j, r in enumerate(sizes):
+    cons += [0.5 * (big + big.T) << -eps * np.eye(n + ny), X >> eps * np.eye(nx)]
+    for j, r in enumerate(sizes if coupling != "pairs" else ()):  # pairs: per piece (_pair_pieces)
         sl = slice(offsets[j], offsets[j + 1])
         cons.append(0.5 * (Q[sl, sl] + Q[sl, sl].T) << -eps * np.eye(r))
-    if coupling != "block-diagonal":
+    if coupling == "pairs":
+        pass
+    elif coupling != "block-diagonal":
         for v in vertices:
             d = np.repeat(v, sizes)
             Sd = cp.multiply(d[:, None], S)
@@ -132,9 +171,15 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     result = solve_with(prob, BOUND_SOLVERS, solver, solver_options, what="full-block bound", infeasible="the SDP is infeasible")
     if X.value is None or Q.value is None:
         raise SolverError(f"full-block bound: solver {solver} returned status {result.status!r} without a solution")
-    cert = FullBlockCertificate(X=sym(np.array(X.value)), Q=sym(np.array(Q.value)), S=np.array(S.value), R=sym(np.array(R.value)),
+    pieces_v = tuple(MultiplierPiece(parameters=g, Q=sym(np.array(Qp.value)), S=np.array(Sp.value), R=sym(np.array(Rp.value)))
+                     for g, Qp, Sp, Rp in pieces)
+    if pieces_v:  # the certificate's Q, S, R are exactly the sum of its pieces (the verification checks it)
+        Qv, Sv, Rv = pieces_sum(pieces_v, tuple(sizes))
+    else:
+        Qv, Sv, Rv = sym(np.array(Q.value)), np.array(S.value), sym(np.array(R.value))
+    cert = FullBlockCertificate(X=sym(np.array(X.value)), Q=Qv, S=Sv, R=Rv,
                                 block_parameters=tuple(b.parameter for b in work.blocks), block_sizes=tuple(sizes),
-                                coupling=coupling)
+                                coupling=coupling, pieces=pieces_v)
     return cert, result.stats
 
 
@@ -151,7 +196,7 @@ def _start_vertices(k: int) -> np.ndarray:
 def _cutting_planes(work: LFTSystem, coupling: str, *, eps: float, solver: str, solver_options: dict | None):
     """Solve with vertex cuts until every vertex holds (to the SDP's own strictness)."""
     k = len(work.blocks)
-    if coupling == "block-diagonal":
+    if coupling in ("block-diagonal", "pairs"):  # every multiplier condition is in the one SDP
         return _solve(work, coupling, np.zeros((0, k)), eps=eps, solver=solver, pi_cap=None, solver_options=solver_options)
     allv = box_vertices(k)
     active = _start_vertices(k)
@@ -197,6 +242,13 @@ def full_block_bound(msys: LFTSystem, dg: L2Bound, *, coupling: str, solver: str
         pass  # the D/G certificate verified as D/G; as a full-block one only the SDP below counts
     errors: list[str] = []
     eps_pass = eps
+    if coupling == "pairs" and msys.nw:
+        # The pieces leave the solver free to end with the [x, w] block of the LMI only eps from
+        # singular, below what the verification demands (margin * ||F0||): measured on the ten-parameter
+        # error system, eps = 1e-9 gave -5.0e-9 against -6.8e-9 needed. Ask for 10x that from the start.
+        c0 = scale_certificate(start, sc, inverse=True)
+        F0s, _ = full_block_lmi_parts(apply_scaling(msys, sc), np.eye(msys.nx), c0.Q, c0.S, c0.R)
+        eps_pass = max(eps, 10.0 * margin * max(1.0, float(np.linalg.norm(F0s, 2))))
     passes = 0
     for _ in range(max_passes if msys.nw else 0):  # no parameters: the D/G certificate is all there is
         passes += 1

@@ -388,7 +388,12 @@ class FixedStructureReductor:
         final = syn.bound
         if s.final_multipliers != "dg":
             t = time.perf_counter()
-            final = certified_l2_bound(difference(G, syn.controller), multipliers=s.final_multipliers)
+            error = difference(G, syn.controller)
+            # The engine's D/G certificate is one of this error system when the closed loop is it
+            # exactly (the usual case): the class starts from it (re-verified as its own kind)
+            # instead of a fresh D/G analysis (127 s CPU for the SDP of the ten-parameter order-4 one).
+            same = syn.closed_loop.merged().equals(error.merged())
+            final = certified_l2_bound(error, multipliers=s.final_multipliers, dg_bound=syn.bound if same else None)
             timings["final_certificate"] = time.perf_counter() - t
             if final.gamma < frozen.max * (1 - 1e-6):
                 raise VerificationError(f"internal consistency: {s.final_multipliers} bound {final.gamma} is below the frozen "
