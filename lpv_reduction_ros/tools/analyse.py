@@ -59,8 +59,10 @@ def build_parser() -> ArgumentParser:
                         f"auto: the SDP up to {AUTO_SDP_VARIABLES} unknowns (default auto; docs/analysis.md)")
     a.add_argument("--multipliers", choices=tuple(MULTIPLIER_CLASSES), default="dg",
                    help="multiplier class of a second certified bound reported beside the D/G one: full-block "
-                        "(full-block S-procedure, vertex conditions at all 2^n_rho vertices, n_rho <= 10) or "
-                        "full-block-diagonal (no couplings between parameters); default dg (the D/G bound only)")
+                        "(full-block S-procedure, vertex conditions at all 2^n_rho vertices, n_rho <= 10), "
+                        "full-block-banded (couplings between neighbouring parameters only), full-block-pairs "
+                        "(a sum of pieces on pairs of neighbouring parameters, 4 vertex conditions each, any n_rho) "
+                        "or full-block-diagonal (no couplings between parameters); default dg (the D/G bound only)")
     a.add_argument("--solver", choices=("clarabel", "scs"), default="clarabel",
                    help="SDP solver tried first (the other one is the fallback; default clarabel)")
     a.add_argument("--margin", type=float, default=VERIFY_MARGIN,
