@@ -90,7 +90,8 @@ def _child(spec: dict) -> dict:
             deferred = not r.baseline_certificate.computed
             # the reported bound: the final certificate's (ReductionSettings.final_multipliers; r.bound for dg)
             b = r.final_bound
-            extra = {"dg_bound": r.bound.gamma, "final_multipliers": r.final_multipliers, "baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
+            extra = {"dg_bound": r.bound.gamma, "final_multipliers": r.final_multipliers,
+                     "baseline_bound": r.baseline_bound.gamma, "frozen_lower_bound": r.frozen_error.max,
                      "baseline_deferred": deferred,
                      "starts": [{k: v for k, v in e.items() if k != "error"} for e in r.timings["starts"]],
                      "notes": list(r.synthesis.notes),

@@ -51,7 +51,8 @@ import scipy.linalg as sla
 
 from .certificate import VERIFY_MARGIN, L2Bound, Scaling, SolverStats, apply_scaling, bisect_gamma, lmi_parts
 
-__all__ = ["FullBlockCertificate", "MultiplierPiece", "COUPLINGS", "piece_groups", "MAX_FULL_BLOCK_VERTICES", "MULTIPLIER_REPAIR_TOL", "box_vertices",
+__all__ = ["FullBlockCertificate", "MultiplierPiece", "COUPLINGS", "piece_groups", "MAX_FULL_BLOCK_VERTICES",
+           "MULTIPLIER_REPAIR_TOL", "box_vertices",
            "full_block_lmi_parts", "verify_full_block", "coupling_mask", "pieces_sum", "MAX_PIECE_PARAMETERS",
            "balancing", "scale_certificate", "dg_as_full_block", "full_block_bound_from_certificate", "vertex_eigenvalues"]
 
@@ -255,7 +256,6 @@ def _verify_pieces(cert: FullBlockCertificate, *, scale: float,
     the certificate's ``(Q, S, R)`` (relative ``1e-9``). Returns the repaired pieces and every ``t``, ``s``."""
     sizes = tuple(cert.block_sizes)
     k = len(sizes)
-    offsets = np.cumsum((0,) + sizes)
     if not cert.pieces and k:
         raise VerificationError("certificate: a 'pairs' certificate has no pieces")
     Qs, Ss, Rs = pieces_sum(cert.pieces, sizes)
