@@ -75,7 +75,9 @@ DEFAULT_SCHEDULE = "auto"
 # 11: with 10, the starts after the first analysed by the reduction's route, the Riccati route for method
 # riccati (ReductionSettings.starts_analysis; "sdp" is the earlier SDP analysis; issue 11, ten parameters).
 # 12: 9, 10 and 11 together (three branches of one day, merged).
-ENGINE_REVISION = 12
+# 13: the final certificate of a class other than dg starts from the engine's D/G certificate when the
+# closed loop is the error system (before: a fresh D/G analysis of it); class full-block-pairs (issue 11).
+ENGINE_REVISION = 13
 
 
 def choose_method(cl_map, structure: Structure) -> str:
