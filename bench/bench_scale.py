@@ -15,6 +15,9 @@ be below ``-margin``) and the ratio of the times. Tasks:
 (or a method name) adds the second pass ``ReductionSettings.polish`` to the new route's reductions, keyed and
 shown apart (task ``affine8 (polish: other)``).
 
+A reduction's reported bound is its final certificate's (``ReductionResult.final_bound``: the D/G bound unless
+``final_multipliers`` is set through ``--settings``; the D/G bound is then kept as ``dg_bound`` in the results).
+
 ``--settings JSON`` adds further ``ReductionSettings`` fields to the new route's reductions (e.g.
 ``'{"stage_gain_tol": 1e-5, "tol": 1e-6}'``), keyed and shown apart (task ``lft4 (adaptive schedule, stage_gain_tol=1e-05,
 tol=1e-06)``).
