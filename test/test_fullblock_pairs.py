@@ -121,3 +121,14 @@ def test_reduction_final_certificate_with_pairs_starts_from_the_engines_certific
     assert r.synthesis.closed_loop.merged().equals(E.merged())  # so the engine's D/G certificate was the start
     assert r.frozen_error.max * (1 - 1e-6) <= r.final_bound.gamma <= r.bound.gamma * (1 + 1e-6)
     assert full_block_bound_from_certificate(E, c).gamma <= r.final_bound.gamma * (1 + 1e-6)
+
+
+def test_shipped_ten_parameter_config_selects_the_pairs_certificate():
+    from lpv_reduction_ros.core.reduction.config import load_reduction_config
+    from lpv_reduction_ros.resources import config_path
+
+    cfg = load_reduction_config(config_path("reduction_ten_parameters.yaml"))
+    s = cfg.settings
+    assert cfg.order == 4 and (s.structure, s.method, s.schedule, s.final_multipliers) == ("lft", "riccati", "auto",
+                                                                                           "full-block-pairs")
+    assert (cfg.model.spec.n_masses, cfg.model.spec.n_rho) == (10, 10)
