@@ -57,7 +57,9 @@ def _main(argv=None) -> int:
     s = red.summary
     tv = s["time_varying_lower_bound"]
     tv_text = f", time-varying lower bound {tv:.6g}" if tv is not None else ", time-varying lower bound off"
-    print(f"order {s['order']} {s['structure']}: certified bound {s['certified_bound']:.6g} "
+    final = s.get("final_multipliers", "dg")
+    final_text = f", {final} multipliers {s['final_certified_bound']:.6g}" if final != "dg" else ""
+    print(f"order {s['order']} {s['structure']}: certified bound {s['certified_bound']:.6g}{final_text} "
           f"(baseline {s['baseline_bound']:.6g}, frozen lower bound {s['frozen_lower_bound']:.6g}{tv_text}), "
           f"{s['n_evaluations']} evaluations, {time.perf_counter() - t0:.1f} s{' (cached)' if red.cached else ''} -> {out}")
     return 0
