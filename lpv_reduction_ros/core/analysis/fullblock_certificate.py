@@ -81,7 +81,9 @@ def coupling_mask(coupling: str, k: int) -> np.ndarray:
 
 def piece_groups(k: int) -> tuple[tuple[int, ...], ...]:
     """The parameter groups of ``coupling="pairs"``: ``(j, j + 1)`` for neighbours; ``(0,)`` for one parameter."""
-    return ((0,),) if k == 1 else tuple((j, j + 1) for j in range(k - 1)) if k > 1 else ()
+    if k == 1:
+        return ((0,),)
+    return tuple((j, j + 1) for j in range(k - 1))
 
 
 @dataclass(frozen=True, eq=False)
