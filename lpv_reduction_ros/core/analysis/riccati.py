@@ -95,6 +95,11 @@ class RiccatiSettings:
         (zero feedthrough columns skipped, block-diagonal ``R^-1`` and ``dR`` used, two products with
         ``dY`` instead of four; the same product to rounding); ``False``: the dense factored form of
         engine revision 8 (:meth:`~.riccati_barrier.AnalysisLinearization.hvp_dense`).
+    final_gamma_raises : tuple of float
+        Relative raises of gamma tried, smallest first, when the path's end point fails the Riccati
+        test after its last re-centring (rounding: near the optimum ``-R`` can be nearly singular,
+        docs/analysis.md, "Limits"); the final bisection then starts from the first raised point that
+        passes. ``()``: no raise, the route fails there (engine revision 13 and before).
     blas_threads : int or None
         BLAS threads during the route (``None``: the library's default). Threads only added
         synchronisation here: 10x slower at nx = 24 and 100x at nx = 100 with two threads on a
@@ -120,6 +125,7 @@ class RiccatiSettings:
     cg_pairs: int = 30
     cg_carry: bool = True
     structured_products: bool = True
+    final_gamma_raises: tuple[float, ...] = (1e-6, 1e-5, 1e-4, 1e-3)
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -153,6 +159,10 @@ class RiccatiSettings:
         if self.cap is not None and (isinstance(self.cap, bool) or not isinstance(self.cap, (int, float))
                                      or not math.isfinite(self.cap) or self.cap <= 1.0):
             raise ModelValidationError(f"cap: must be a number above 1 or None, got {self.cap!r}")
+        raises = self.final_gamma_raises
+        if not isinstance(raises, tuple) or any(isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r)
+                                                or r <= 0.0 for r in raises) or list(raises) != sorted(raises):
+            raise ModelValidationError(f"final_gamma_raises: must be a tuple of increasing positive numbers, got {raises!r}")
         if self.blas_threads is not None and (isinstance(self.blas_threads, bool) or not isinstance(self.blas_threads, int)
                                               or self.blas_threads < 1):
             raise ModelValidationError(f"blas_threads: must be a positive integer or None, got {self.blas_threads!r}")
@@ -231,6 +241,33 @@ def _recentre(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling) 
     """See :func:`recentre_step`; returns the system, family, point and the total scaling."""
     work, fam2, y2, combined, _ = recentre_step(msys, fam, y, scaling)
     return work, fam2, y2, combined
+
+
+def _final_point(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling,
+                 raises: tuple[float, ...]) -> tuple[LFTSystem, LMIFamily, np.ndarray, Scaling]:
+    """The path's end point re-centred for the final check, with gamma raised if it fails its Riccati test there.
+
+    At the end of the path ``-R`` can be nearly singular (its smallest eigenvalue of the order of the
+    barrier weight when the optimal multipliers make the LMI tight at infinite frequency): then
+    ``||R^-1||`` and the Hamiltonian are large, the extremal solutions lose digits, and the point that
+    passed in the stage's coordinates can fail the symmetry check of :func:`..kyp.riccati.riccati_pair`
+    after the re-centring (docs/analysis.md, "Limits"). A slightly larger gamma moves ``R`` away from
+    singular; the first of ``raises`` (relative) that passes is used, and the final bisection of
+    :func:`minimal_gamma` goes down from there.
+    """
+    errors = []
+    for rel in (0.0, *raises):
+        z = np.array(y, dtype=float)
+        z[fam.i_gamma] *= 1.0 + rel
+        try:
+            work, fam2, z2, total = _recentre(msys, fam, z, scaling)
+        except VerificationError as exc:
+            errors.append(f"gamma*(1+{rel:g}): {exc}")
+            continue
+        if _feasible(fam2, z2):
+            return work, fam2, z2, total
+        errors.append(f"gamma*(1+{rel:g}): the re-centred point fails the Riccati test")
+    raise VerificationError("certified bound (riccati): the end point of the path has no certificate: " + "; ".join(errors))
 
 
 def recentre_step(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling):
@@ -351,7 +388,8 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
                           barrier_parameter=nu, transport=transport)
         newton += res.newton_iterations
         # the check runs in re-centred coordinates, where the LMI is well scaled
-        work2, fam2, y2, total = _recentre(frame["sys"], res.barrier.family, res.y, frame["scaling"])
+        work2, fam2, y2, total = _final_point(frame["sys"], res.barrier.family, res.y, frame["scaling"],
+                                              settings.final_gamma_raises)
         g_star = minimal_gamma(fam2, y2)
         gamma, lam, cert_w = riccati_certificate(work2, fam2, y2, margin=margin, gamma_min=g_star)
         cert = unscale_certificate(cert_w, total)
