@@ -106,7 +106,9 @@ def test_preconditioned_truncated_newton_direction_is_the_newton_direction(sdp_c
 
 @pytest.mark.parametrize("field, value", [("centring", 0.0), ("centring", float("nan")), ("cg_memory", -1),
                                           ("cg_memory", 1.5), ("cg_pairs", 0),
-                                          ("phase_one_depth", 0.0), ("phase_one_depth", True)])
+                                          ("phase_one_depth", 0.0), ("phase_one_depth", True),
+                                          ("final_gamma_raises", (1e-4, 1e-6)), ("final_gamma_raises", [1e-6]),
+                                          ("final_gamma_raises", (0.0,))])
 def test_riccati_settings_reject_bad_preconditioner_options(field, value):
     with pytest.raises(ModelValidationError, match=field):
         RiccatiSettings(**{field: value})
@@ -212,3 +214,33 @@ def test_carried_pairs_and_structured_products_give_the_revision_8_bound(sdp_cer
         assert b.gamma == pytest.approx(sdp.gamma, rel=5e-3) and b.gamma >= sdp.gamma * (1 - 1e-4), (b.gamma, sdp.gamma)
         again = bound_from_certificate(G, b.certificate, margin=b.margin)
         assert again.gamma == pytest.approx(b.gamma, rel=1e-4) and again.max_eigenvalue < 0
+
+
+def test_ten_parameter_error_system_whose_path_ends_near_a_singular_R_is_certified():
+    """Issue 11: the error system of the saved ten-parameter lft_riccati model (about 12 s).
+
+    The path ends where the smallest eigenvalue of ``-R`` is about ``4e-7`` (the LMI nearly tight at
+    infinite frequency); after the last re-centring the anti-stabilising Riccati solution failed its
+    symmetry check there and the route raised VerificationError. The end point's gamma is now raised
+    by ``1e-6`` (``RiccatiSettings.final_gamma_raises``) before the final bisection. The SDP route
+    gives 0.1119534 on this system (127 s CPU, not run here).
+    """
+    from pathlib import Path
+
+    from lpv_reduction_ros.core import difference
+    from lpv_reduction_ros.core.analysis import frozen_hinf_grid
+    from lpv_reduction_ros.core.document import load_system
+
+    repo = Path(__file__).resolve().parent.parent
+    K = load_system(repo / "bench/results/models/N10_nrho10_order4_lft_riccati.json").system
+    E = difference(mass_spring_damper(n_masses=10, n_rho=10), K)
+    ric = certified_l2_bound(E, method="riccati")
+    assert ric.solver.solver == "riccati"
+    assert ric.gamma == pytest.approx(0.1119534, rel=5e-3), ric.gamma
+    again = bound_from_certificate(E, ric.certificate, margin=ric.margin)
+    assert again.gamma == pytest.approx(ric.gamma, rel=1e-4) and again.max_eigenvalue < 0
+    # never below a frozen lower bound (the nominal model and the two extreme corners)
+    lo = np.array([p.lo for p in E.parameters])
+    hi = np.array([p.hi for p in E.parameters])
+    frozen = frozen_hinf_grid(E, np.vstack([lo, 0.5 * (lo + hi), hi]))
+    assert ric.gamma >= frozen.max * (1 - 1e-7), (ric.gamma, frozen.max)

@@ -100,6 +100,10 @@ class RiccatiSettings:
         test after its last re-centring (rounding: near the optimum ``-R`` can be nearly singular,
         docs/analysis.md, "Limits"); the final bisection then starts from the first raised point that
         passes. ``()``: no raise, the route fails there (engine revision 13 and before).
+    keep_failed_recentring : bool
+        A stage's re-centred point can fail its Riccati test for the same reason; ``False``: the next
+        stage then goes on in the current coordinates; ``True``: the re-centred point is kept and the
+        path fails at it ("an iterate left the domain", engine revision 13 and before).
     blas_threads : int or None
         BLAS threads during the route (``None``: the library's default). Threads only added
         synchronisation here: 10x slower at nx = 24 and 100x at nx = 100 with two threads on a
@@ -126,6 +130,7 @@ class RiccatiSettings:
     cg_carry: bool = True
     structured_products: bool = True
     final_gamma_raises: tuple[float, ...] = (1e-6, 1e-5, 1e-4, 1e-3)
+    keep_failed_recentring: bool = False
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -145,7 +150,7 @@ class RiccatiSettings:
             raise ModelValidationError(f"centring: must be a positive number or None, got {self.centring!r}")
         if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
             raise ModelValidationError(f"cg_memory: must be a non-negative integer, got {self.cg_memory!r}")
-        for name in ("cg_carry", "structured_products"):
+        for name in ("cg_carry", "structured_products", "keep_failed_recentring"):
             if not isinstance(getattr(self, name), bool):
                 raise ModelValidationError(f"{name}: must be true or false, got {getattr(self, name)!r}")
         for name in ("newton_max_variables", "newton_iterations", "lbfgs_iterations", "lbfgs_memory", "cg_iterations",
@@ -372,8 +377,14 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
 
         def recentre(b: GapBarrier, z: np.ndarray):
             sys2, fam2, z2, sc2, step = recentre_step(frame["sys"], b.family, z, frame["scaling"])
-            frame.update(sys=sys2, scaling=sc2, step=step, family=fam2)
-            return b.with_family(fam2, step.T, step.S), z2
+            b2 = b.with_family(fam2, step.T, step.S)
+            if settings.keep_failed_recentring or b2.state(z2, 1.0) is not None:
+                frame.update(sys=sys2, scaling=sc2, step=step, family=fam2)
+                return b2, z2
+            # the re-centred point fails its Riccati test numerically (near a singular R, docs/analysis.md
+            # "Limits"): the next stage goes on in the current coordinates (the carried pairs unchanged)
+            frame.update(step=Scaling(T=np.eye(b.family.nx), S=[np.eye(r) for r in b.family.sizes]), family=b.family)
+            return b, z
 
         def transport(S: np.ndarray, Y: np.ndarray):
             # the curvature pairs (s, H s) into the re-centred coordinates: s as directions, H s as gradients
