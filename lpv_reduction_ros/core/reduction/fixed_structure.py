@@ -75,7 +75,11 @@ DEFAULT_SCHEDULE = "auto"
 # 11: with 10, the starts after the first analysed by the reduction's route, the Riccati route for method
 # riccati (ReductionSettings.starts_analysis; "sdp" is the earlier SDP analysis; issue 11, ten parameters).
 # 12: 9, 10 and 11 together (three branches of one day, merged).
-ENGINE_REVISION = 12
+# 14: the Riccati route of the analysis certifies where its path ends near a singular R (the end point's gamma
+# raised by 1e-6 if it fails its Riccati test after the last re-centring, a stage's failed re-centring not
+# taken; RiccatiSettings.final_gamma_raises, keep_failed_recentring): analyses that failed, and the reductions'
+# fallbacks after them, change (issue 11, ten parameters).
+ENGINE_REVISION = 14
 
 
 def choose_method(cl_map, structure: Structure) -> str:
