@@ -101,7 +101,8 @@ def run_variant(name: str, sdp: bool) -> dict:
         t = time.process_time()
         try:
             b = certified_l2_bound(E, method="riccati", riccati=settings)
-            row[label] = {"gamma": b.gamma, "newton": b.solver.iterations}
+            # objective: the smallest gamma of the Riccati test for the final multipliers (minimal_gamma)
+            row[label] = {"gamma": b.gamma, "newton": b.solver.iterations, "objective": b.solver.objective}
             if label == "default":
                 again = bound_from_certificate(E, b.certificate, margin=b.margin)
                 row[label]["recheck_gamma"] = again.gamma
