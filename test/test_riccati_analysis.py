@@ -108,7 +108,7 @@ def test_preconditioned_truncated_newton_direction_is_the_newton_direction(sdp_c
                                           ("cg_memory", 1.5), ("cg_pairs", 0),
                                           ("phase_one_depth", 0.0), ("phase_one_depth", True),
                                           ("final_gamma_raises", (1e-4, 1e-6)), ("final_gamma_raises", [1e-6]),
-                                          ("final_gamma_raises", (0.0,))])
+                                          ("final_gamma_raises", (0.0,)), ("keep_failed_recentring", 1)])
 def test_riccati_settings_reject_bad_preconditioner_options(field, value):
     with pytest.raises(ModelValidationError, match=field):
         RiccatiSettings(**{field: value})

@@ -8,9 +8,10 @@ by a Hamiltonian matrix (:mod:`..kyp.riccati`). The route
 2. re-centres the coordinates (``x -> X^{1/2} x``, ``(v, w) -> D^{1/2} (v, w)``, as the SDP route's
    rescaling passes do) and minimises gamma by path following on the convex Riccati-gap barrier
    (:mod:`..kyp.path`), with exact Newton steps;
-3. bisects the smallest gamma at which the Riccati test passes for the final multipliers, builds
-   ``X`` between the extremal solutions of the slightly perturbed Riccati equation, and verifies
-   the certificate in numpy like every other certificate (:func:`.certificate.verify_certificate`).
+3. bisects the smallest gamma at which the Riccati test passes for the final multipliers (from a
+   gamma raised by ``1e-6`` or more if the re-centred end point fails that test by rounding,
+   :func:`_final_point`), builds ``X`` between the extremal solutions of the slightly perturbed
+   Riccati equation, and verifies the certificate in numpy like every other certificate (:func:`.certificate.verify_certificate`).
 
 Cost per Newton step: a Schur form of a ``2 nx`` Hamiltonian, ``p`` Lyapunov solves with a
 diagonalised closed-loop matrix and a ``p x p`` Gram matrix, ``p`` the number of multiplier
