@@ -8,9 +8,10 @@ by a Hamiltonian matrix (:mod:`..kyp.riccati`). The route
 2. re-centres the coordinates (``x -> X^{1/2} x``, ``(v, w) -> D^{1/2} (v, w)``, as the SDP route's
    rescaling passes do) and minimises gamma by path following on the convex Riccati-gap barrier
    (:mod:`..kyp.path`), with exact Newton steps;
-3. bisects the smallest gamma at which the Riccati test passes for the final multipliers, builds
-   ``X`` between the extremal solutions of the slightly perturbed Riccati equation, and verifies
-   the certificate in numpy like every other certificate (:func:`.certificate.verify_certificate`).
+3. bisects the smallest gamma at which the Riccati test passes for the final multipliers (from a
+   gamma raised by ``1e-6`` or more if the re-centred end point fails that test by rounding,
+   :func:`_final_point`), builds ``X`` between the extremal solutions of the slightly perturbed
+   Riccati equation, and verifies the certificate in numpy like every other certificate (:func:`.certificate.verify_certificate`).
 
 Cost per Newton step: a Schur form of a ``2 nx`` Hamiltonian, ``p`` Lyapunov solves with a
 diagonalised closed-loop matrix and a ``p x p`` Gram matrix, ``p`` the number of multiplier
@@ -95,6 +96,15 @@ class RiccatiSettings:
         (zero feedthrough columns skipped, block-diagonal ``R^-1`` and ``dR`` used, two products with
         ``dY`` instead of four; the same product to rounding); ``False``: the dense factored form of
         engine revision 8 (:meth:`~.riccati_barrier.AnalysisLinearization.hvp_dense`).
+    final_gamma_raises : tuple of float
+        Relative raises of gamma tried, smallest first, when the path's end point fails the Riccati
+        test after its last re-centring (rounding: near the optimum ``-R`` can be nearly singular,
+        docs/analysis.md, "Limits"); the final bisection then starts from the first raised point that
+        passes. ``()``: no raise, the route fails there (engine revision 13 and before).
+    keep_failed_recentring : bool
+        A stage's re-centred point can fail its Riccati test for the same reason; ``False``: the next
+        stage then goes on in the current coordinates; ``True``: the re-centred point is kept and the
+        path fails at it ("an iterate left the domain", engine revision 13 and before).
     blas_threads : int or None
         BLAS threads during the route (``None``: the library's default). Threads only added
         synchronisation here: 10x slower at nx = 24 and 100x at nx = 100 with two threads on a
@@ -120,6 +130,8 @@ class RiccatiSettings:
     cg_pairs: int = 30
     cg_carry: bool = True
     structured_products: bool = True
+    final_gamma_raises: tuple[float, ...] = (1e-6, 1e-5, 1e-4, 1e-3)
+    keep_failed_recentring: bool = False
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -139,7 +151,7 @@ class RiccatiSettings:
             raise ModelValidationError(f"centring: must be a positive number or None, got {self.centring!r}")
         if isinstance(self.cg_memory, bool) or not isinstance(self.cg_memory, int) or self.cg_memory < 0:
             raise ModelValidationError(f"cg_memory: must be a non-negative integer, got {self.cg_memory!r}")
-        for name in ("cg_carry", "structured_products"):
+        for name in ("cg_carry", "structured_products", "keep_failed_recentring"):
             if not isinstance(getattr(self, name), bool):
                 raise ModelValidationError(f"{name}: must be true or false, got {getattr(self, name)!r}")
         for name in ("newton_max_variables", "newton_iterations", "lbfgs_iterations", "lbfgs_memory", "cg_iterations",
@@ -153,6 +165,10 @@ class RiccatiSettings:
         if self.cap is not None and (isinstance(self.cap, bool) or not isinstance(self.cap, (int, float))
                                      or not math.isfinite(self.cap) or self.cap <= 1.0):
             raise ModelValidationError(f"cap: must be a number above 1 or None, got {self.cap!r}")
+        raises = self.final_gamma_raises
+        if not isinstance(raises, tuple) or any(isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r)
+                                                or r <= 0.0 for r in raises) or list(raises) != sorted(raises):
+            raise ModelValidationError(f"final_gamma_raises: must be a tuple of increasing positive numbers, got {raises!r}")
         if self.blas_threads is not None and (isinstance(self.blas_threads, bool) or not isinstance(self.blas_threads, int)
                                               or self.blas_threads < 1):
             raise ModelValidationError(f"blas_threads: must be a positive integer or None, got {self.blas_threads!r}")
@@ -231,6 +247,33 @@ def _recentre(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling) 
     """See :func:`recentre_step`; returns the system, family, point and the total scaling."""
     work, fam2, y2, combined, _ = recentre_step(msys, fam, y, scaling)
     return work, fam2, y2, combined
+
+
+def _final_point(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling,
+                 raises: tuple[float, ...]) -> tuple[LFTSystem, LMIFamily, np.ndarray, Scaling]:
+    """The path's end point re-centred for the final check, with gamma raised if it fails its Riccati test there.
+
+    At the end of the path ``-R`` can be nearly singular (its smallest eigenvalue of the order of the
+    barrier weight when the optimal multipliers make the LMI tight at infinite frequency): then
+    ``||R^-1||`` and the Hamiltonian are large, the extremal solutions lose digits, and the point that
+    passed in the stage's coordinates can fail the symmetry check of :func:`..kyp.riccati.riccati_pair`
+    after the re-centring (docs/analysis.md, "Limits"). A slightly larger gamma moves ``R`` away from
+    singular; the first of ``raises`` (relative) that passes is used, and the final bisection of
+    :func:`minimal_gamma` goes down from there.
+    """
+    errors = []
+    for rel in (0.0, *raises):
+        z = np.array(y, dtype=float)
+        z[fam.i_gamma] *= 1.0 + rel
+        try:
+            work, fam2, z2, total = _recentre(msys, fam, z, scaling)
+        except VerificationError as exc:
+            errors.append(f"gamma*(1+{rel:g}): {exc}")
+            continue
+        if _feasible(fam2, z2):
+            return work, fam2, z2, total
+        errors.append(f"gamma*(1+{rel:g}): the re-centred point fails the Riccati test")
+    raise VerificationError("certified bound (riccati): the end point of the path has no certificate: " + "; ".join(errors))
 
 
 def recentre_step(msys: LFTSystem, fam: LMIFamily, y: np.ndarray, scaling: Scaling):
@@ -335,8 +378,14 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
 
         def recentre(b: GapBarrier, z: np.ndarray):
             sys2, fam2, z2, sc2, step = recentre_step(frame["sys"], b.family, z, frame["scaling"])
-            frame.update(sys=sys2, scaling=sc2, step=step, family=fam2)
-            return b.with_family(fam2, step.T, step.S), z2
+            b2 = b.with_family(fam2, step.T, step.S)
+            if settings.keep_failed_recentring or b2.state(z2, 1.0) is not None:
+                frame.update(sys=sys2, scaling=sc2, step=step, family=fam2)
+                return b2, z2
+            # the re-centred point fails its Riccati test numerically (near a singular R, docs/analysis.md
+            # "Limits"): the next stage goes on in the current coordinates (the carried pairs unchanged)
+            frame.update(step=Scaling(T=np.eye(b.family.nx), S=[np.eye(r) for r in b.family.sizes]), family=b.family)
+            return b, z
 
         def transport(S: np.ndarray, Y: np.ndarray):
             # the curvature pairs (s, H s) into the re-centred coordinates: s as directions, H s as gradients
@@ -351,7 +400,8 @@ def riccati_bound(msys: LFTSystem, *, settings: RiccatiSettings, margin: float, 
                           barrier_parameter=nu, transport=transport)
         newton += res.newton_iterations
         # the check runs in re-centred coordinates, where the LMI is well scaled
-        work2, fam2, y2, total = _recentre(frame["sys"], res.barrier.family, res.y, frame["scaling"])
+        work2, fam2, y2, total = _final_point(frame["sys"], res.barrier.family, res.y, frame["scaling"],
+                                              settings.final_gamma_raises)
         g_star = minimal_gamma(fam2, y2)
         gamma, lam, cert_w = riccati_certificate(work2, fam2, y2, margin=margin, gamma_min=g_star)
         cert = unscale_certificate(cert_w, total)

@@ -77,7 +77,11 @@ DEFAULT_SCHEDULE = "auto"
 # 12: 9, 10 and 11 together (three branches of one day, merged).
 # 13: the final certificate of a class other than dg starts from the engine's D/G certificate when the
 # closed loop is the error system (before: a fresh D/G analysis of it); class full-block-pairs (issue 11).
-ENGINE_REVISION = 13
+# 14: the Riccati route of the analysis certifies where its path ends near a singular R (the end point's gamma
+# raised by 1e-6 if it fails its Riccati test after the last re-centring, a stage's failed re-centring not
+# taken; RiccatiSettings.final_gamma_raises, keep_failed_recentring): analyses that failed, and the reductions'
+# fallbacks after them, change (issue 11, ten parameters). 13 and 14 together.
+ENGINE_REVISION = 14
 
 
 def choose_method(cl_map, structure: Structure) -> str:
