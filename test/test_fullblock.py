@@ -120,14 +120,19 @@ def _many_parameters(k: int, q_per: int = 1) -> LFTSystem:
                      blocks=tuple(Block(p.name, q_per) for p in params))
 
 
-def test_many_parameters_go_through_vertex_cutting_planes():
-    rng = np.random.default_rng(7)
-    k = 7  # 128 vertices: above ALL_VERTICES_IN_SDP, so the SDP gets them as cuts; all are checked in numpy
+def random_scalar_parameters(k: int, seed: int) -> LFTSystem:
+    """A stable two-state system with ``k`` parameters of one channel each (random couplings)."""
+    rng = np.random.default_rng(seed)
     params = tuple(Parameter(f"p{j}", -1.0, 1.0) for j in range(k))
-    G = LFTSystem(A=np.array([[-1.0, 2.0], [-2.0, -1.5]]), Bw=0.3 * rng.standard_normal((2, k)), Bu=np.ones((2, 1)),
-                  Cv=0.3 * rng.standard_normal((k, 2)), Dvw=np.zeros((k, k)), Dvu=0.2 * rng.standard_normal((k, 1)),
-                  Cy=np.array([[1.0, 0.5]]), Dyw=0.2 * rng.standard_normal((1, k)), Dyu=np.zeros((1, 1)), parameters=params,
-                  blocks=tuple(Block(p.name, 1) for p in params))
+    return LFTSystem(A=np.array([[-1.0, 2.0], [-2.0, -1.5]]), Bw=0.3 * rng.standard_normal((2, k)), Bu=np.ones((2, 1)),
+                     Cv=0.3 * rng.standard_normal((k, 2)), Dvw=np.zeros((k, k)), Dvu=0.2 * rng.standard_normal((k, 1)),
+                     Cy=np.array([[1.0, 0.5]]), Dyw=0.2 * rng.standard_normal((1, k)), Dyu=np.zeros((1, 1)), parameters=params,
+                     blocks=tuple(Block(p.name, 1) for p in params))
+
+
+def test_many_parameters_go_through_vertex_cutting_planes():
+    k = 7  # 128 vertices: above ALL_VERTICES_IN_SDP, so the SDP gets them as cuts; all are checked in numpy
+    G = random_scalar_parameters(k, seed=7)
     dg = certified_l2_bound(G)
     fb = certified_l2_bound(G, multipliers="full-block", dg_bound=dg)
     assert fb.gamma <= dg.gamma * (1 + 1e-6)

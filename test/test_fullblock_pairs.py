@@ -7,10 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lpv_reduction_ros.core import Block, LFTSystem, Parameter, VerificationError, difference, mass_spring_damper
+from lpv_reduction_ros.core import VerificationError, difference, mass_spring_damper
 from lpv_reduction_ros.core.analysis import FullBlockCertificate, certified_l2_bound, frozen_hinf_grid, full_block_bound_from_certificate
 from lpv_reduction_ros.core.analysis.fullblock_certificate import MultiplierPiece, box_vertices, piece_groups, pieces_sum
 from lpv_reduction_ros.core.reduction import FixedStructureReductor, ReductionSettings
+from test_fullblock import random_scalar_parameters
 
 
 @pytest.fixture(scope="module")
@@ -99,12 +100,7 @@ def test_corrupted_pieces_fail(chain3):
 def test_more_parameters_than_the_vertex_limit():
     # twelve parameters: 2^12 vertices are beyond the full and banded classes; the pieces need 44
     k = 12
-    rng = np.random.default_rng(3)
-    params = tuple(Parameter(f"p{j}", -1.0, 1.0) for j in range(k))
-    G = LFTSystem(A=np.array([[-1.0, 2.0], [-2.0, -1.5]]), Bw=0.3 * rng.standard_normal((2, k)), Bu=np.ones((2, 1)),
-                  Cv=0.3 * rng.standard_normal((k, 2)), Dvw=np.zeros((k, k)), Dvu=0.2 * rng.standard_normal((k, 1)),
-                  Cy=np.array([[1.0, 0.5]]), Dyw=0.2 * rng.standard_normal((1, k)), Dyu=np.zeros((1, 1)), parameters=params,
-                  blocks=tuple(Block(p.name, 1) for p in params))
+    G = random_scalar_parameters(k, seed=3)
     dg = certified_l2_bound(G)
     pairs = certified_l2_bound(G, multipliers="full-block-pairs", dg_bound=dg)
     assert len(pairs.certificate.pieces) == k - 1
