@@ -149,15 +149,13 @@ def _solve(work: LFTSystem, coupling: str, vertices: np.ndarray, *, eps: float, 
     for j, r in enumerate(sizes if coupling != "pairs" else ()):  # pairs: per piece (_pair_pieces)
         sl = slice(offsets[j], offsets[j + 1])
         cons.append(0.5 * (Q[sl, sl] + Q[sl, sl].T) << -eps * np.eye(r))
-    if coupling == "pairs":
-        pass
-    elif coupling != "block-diagonal":
+    if coupling in ("full", "banded"):  # (pairs: its pieces' conditions are in cons already)
         for v in vertices:
             d = np.repeat(v, sizes)
             Sd = cp.multiply(d[:, None], S)
             V = cp.multiply(np.outer(d, d), Q) + Sd + Sd.T + R
             cons.append(0.5 * (V + V.T) >> eps * np.eye(q))
-    else:
+    elif coupling == "block-diagonal":
         for j, r in enumerate(sizes):
             sl = slice(offsets[j], offsets[j + 1])
             for d in (-1.0, 1.0):
